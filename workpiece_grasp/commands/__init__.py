@@ -1,0 +1,1 @@
+"""Implementations of the `workpiece-grasp` sub-commands that run without the simulator."""

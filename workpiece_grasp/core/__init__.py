@@ -1,0 +1,1 @@
+"""Pure algorithms of the pipeline: numpy in, numpy out; no ROS, no simulator."""
