@@ -1,0 +1,74 @@
+"""What every node shares: the Jazzy main() pattern, parameter declaration with descriptors
+and ranges, the QoS profile, and throttled warnings."""
+import time
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog']
+
+# Reliable, keep-last: a stripe/ambient pair is useless when one frame of it is lost, so the
+# pipeline's topics are reliable (README: QoS).
+RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                          reliability=ReliabilityPolicy.RELIABLE)
+
+
+def declare(node, name, default, description, low=None, high=None, read_only=False,
+            step=None):
+    """Declare a parameter with a descriptor (description with units, optional range) and
+    return its value. Integer ranges need integer bounds; floats get a FloatingPointRange."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                               step=int(step or 1))]
+        elif isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(low), to_value=float(high), step=float(step or 0.0))]
+    return node.declare_parameter(name, default, desc).value
+
+
+def accept_all(_params):
+    """A parameter callback that accepts every change (ranges are checked by rclpy)."""
+    return SetParametersResult(successful=True)
+
+
+class ThrottledLog:
+    """Warn at most once per ``period`` seconds per key, counting what was suppressed."""
+
+    def __init__(self, logger, period=2.0):
+        self._logger = logger
+        self._period = period
+        self._last = {}
+        self._suppressed = {}
+
+    def warn(self, key, text):
+        """Log ``text`` as a warning unless the same key was logged less than a period ago."""
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) < self._period:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        extra = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        self._logger.warning(text + (f' (+{extra} similar suppressed)' if extra else ''))
+
+
+def run_node(node_factory, args=None):
+    """Jazzy's main(): init, build the node, spin until Ctrl-C or shutdown, clean up; exit 0."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
