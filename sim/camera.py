@@ -108,7 +108,7 @@ class DistortionMap:
     """Resampling of an ideal render into the distorted sensor image of the same model.
 
     For each sensor pixel the ideal pixel it sees is found by undistorting its coordinate
-    (cv2.undistortPointsIter), once per model; images are then remapped with cv2.remap.
+    (cv2.undistortPoints, iterated to convergence), once per model; images are then remapped with cv2.remap.
     """
 
     def __init__(self, model: CameraModel):
@@ -119,8 +119,9 @@ class DistortionMap:
         if self.identity:
             ideal = pts
         else:
-            ideal = cv2.undistortPointsIter(
-                pts, model.K, model.D, None, model.K,
+            # Iterate to convergence: the default 5 iterations leave errors in the corners.
+            ideal = cv2.undistortPoints(
+                pts, model.K, model.D, None, None, model.K,
                 (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9))
         ideal = ideal.reshape(model.height, model.width, 2)
         self.map_x = ideal[..., 0].astype(np.float32)

@@ -1,0 +1,257 @@
+"""The simulated cell at work: seeded scenes (a target workpiece among distractors, light and
+glare), the carry arm's view pose, and captures of ambient and stripe images with their
+ground truth (depth, instance mask, the target's true planes, pose, centre of mass).
+
+``SimCell`` is what the sim node and the dataset writer drive; it owns one ``Cell``.
+"""
+from dataclasses import dataclass, field
+import time
+
+import numpy as np
+
+from workpiece_grasp.core.geometry import look_at_rotation, make_transform, transform_points
+from workpiece_grasp.core.kinematics import IKError
+
+from . import workpieces as wpl
+from .camera import DistortionMap, render_pass
+from .cell import Cell
+from .projector import Projector
+from .rendering import (Material, random_lighting, sensor, shade, shadow_test, surface_frame,
+                        noise_field)
+
+__all__ = ['SimCell', 'Capture', 'PartInScene', 'METAL', 'TABLE']
+
+TABLE = Material(diffuse=1.0, ks=0.35, shininess=25.0, mirror=0.55, roughness=0.07, texture=1.0)
+METAL = Material(diffuse=0.85, ks=0.8, shininess=60.0, mirror=0.9, roughness=0.05, texture=0.4)
+PLASTIC = Material(diffuse=1.0, ks=0.25, shininess=15.0, mirror=0.05, roughness=0.2)
+PAINT = Material(diffuse=1.0, ks=0.1, shininess=8.0, mirror=0.02, roughness=0.3, texture=0.5)
+
+# Where targets lie (world x, y, m): in the carry arm's reach and away from the jig.
+TARGET_AREA = ((0.42, 0.60), (0.08, 0.36))
+
+
+@dataclass
+class PartInScene:
+    """A workpiece placed in the world: its model, body id, pose and material."""
+
+    part: object
+    body: int
+    T_world_part: np.ndarray
+    material: Material
+    stripe_reflectance: float
+
+
+@dataclass
+class Capture:
+    """One camera frame as the sensor delivers it (distorted, noisy) plus ground truth."""
+
+    image: np.ndarray            # H x W x 3 uint8 RGB
+    depth: np.ndarray            # H x W float32, m along optical z, NaN where nothing
+    instance: np.ndarray         # H x W int32 body ids (-1 nothing)
+    stripe_index: np.ndarray     # H x W int16 light plane lighting each pixel (-1 none)
+    T_world_camera: np.ndarray
+    joint_positions: dict
+    projector_on: bool
+    seconds: float = 0.0
+
+
+@dataclass
+class _Ideal:
+    """The cached ideal render of one view: reused by the projector-off and -on frames."""
+
+    key: tuple
+    radiance: np.ndarray
+    stripes: np.ndarray
+    stripe_index: np.ndarray
+    depth: np.ndarray
+    instance: np.ndarray
+
+
+@dataclass
+class SceneInfo:
+    """What a new scene is: its seed, target, distractors and the view joints."""
+
+    seed: int
+    target: PartInScene
+    distractors: list = field(default_factory=list)
+    view_joints: np.ndarray = None
+
+
+class SimCell:
+    """Cell + camera + projector + scene randomiser. ``seed`` fixes textures and scenes."""
+
+    def __init__(self, cfg=None, seed=0, width=None, height=None, planes=None):
+        self.cell = Cell(cfg)
+        cfg = self.cell.cfg
+        cam_cfg = dict(cfg['carry_arm']['camera'])
+        if width or height:
+            scale_w = (width or cam_cfg['width']) / cam_cfg['width']
+            cam_cfg['fx'] *= scale_w
+            cam_cfg['fy'] *= scale_w
+            cam_cfg['width'] = width or cam_cfg['width']
+            cam_cfg['height'] = height or cam_cfg['height']
+        self.camera_model = type(self.cell.camera_model).from_config(cam_cfg)
+        self.distortion = DistortionMap(self.camera_model)
+        proj_cfg = dict(cfg['carry_arm']['projector'])
+        if planes:
+            proj_cfg['planes'] = int(planes)
+        T_cam_proj = np.linalg.inv(self.cell.tool_frames['camera_optical_frame']) \
+            @ self.cell.tool_frames['projector_frame']
+        self.projector = Projector.from_config(proj_cfg, T_cam_proj)
+        self.projector_enabled = False
+        self.texture = noise_field(seed)
+        self.glare_texture = noise_field(seed + 1)
+        self.materials = {b: (TABLE if name == 'table' else PAINT)
+                          for name, b in self.cell.static_bodies.items()}
+        for body in self.cell.arms.values():
+            self.materials[body] = PLASTIC
+        self.lighting = random_lighting(np.random.default_rng(seed))
+        self.scene = None
+        self.parts = []
+        self._ideal = None
+        self._version = 0
+
+    # --- scenes --------------------------------------------------------------------------
+    def clear_parts(self) -> None:
+        """Remove every workpiece from the world."""
+        import pybullet as p
+        for part in self.parts:
+            p.removeBody(part.body, physicsClientId=self.cell.client)
+            self.materials.pop(part.body, None)
+        self.parts = []
+        self._version += 1
+
+    def add_part(self, part, T_world_part, rng, static=False) -> PartInScene:
+        """Spawn a workpiece at a pose, with a randomised metal finish."""
+        body = wpl.spawn(self.cell.client, part, T_world_part, static=static)
+        mat = Material(diffuse=METAL.diffuse, ks=float(rng.uniform(0.5, 1.0)),
+                       shininess=float(rng.uniform(30, 90)),
+                       mirror=float(rng.uniform(0.5, 1.0)),
+                       roughness=float(rng.uniform(0.03, 0.1)), texture=METAL.texture)
+        placed = PartInScene(part, body, np.asarray(T_world_part, float), mat,
+                             float(rng.uniform(0.6, 1.0)))
+        self.materials[body] = mat
+        self.parts.append(placed)
+        self._version += 1
+        return placed
+
+    def new_scene(self, seed: int, distractors=None, kind=None) -> SceneInfo:
+        """A seeded scene: a target, 0 to 4 distractors around it (sometimes touching its
+        neighbourhood), new light and glare, and the carry arm at a view pose above it."""
+        rng = np.random.default_rng(seed)
+        self.clear_parts()
+        self.lighting = random_lighting(rng)
+        target_part = wpl.random_workpiece(rng, kind=kind)
+        (x0, x1), (y0, y1) = TARGET_AREA
+        tx, ty, tyaw = rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi)
+        target = self.add_part(target_part, wpl.resting_transform(target_part, tx, ty, tyaw),
+                               rng)
+        placed = [(np.array([tx, ty]), _radius(target_part))]
+        n_distractors = int(rng.integers(0, 5)) if distractors is None else int(distractors)
+        others = []
+        for _ in range(n_distractors):
+            part = wpl.random_workpiece(rng)
+            r = _radius(part)
+            for _attempt in range(30):
+                ang = rng.uniform(-np.pi, np.pi)
+                # Half of them close enough to touch the target's neighbourhood.
+                gap = rng.uniform(0.002, 0.02) if rng.random() < 0.5 else rng.uniform(0.02, 0.1)
+                centre = np.array([tx, ty]) + (placed[0][1] + r + gap) * np.array(
+                    [np.cos(ang), np.sin(ang)])
+                if all(np.linalg.norm(centre - c) > rc + r + 0.002 for c, rc in placed):
+                    break
+            else:
+                continue
+            placed.append((centre, r))
+            T = wpl.resting_transform(part, centre[0], centre[1], rng.uniform(-np.pi, np.pi))
+            others.append(self.add_part(part, T, rng))
+        view = self.view_pose(target, rng)
+        self.scene = SceneInfo(seed, target, others, view)
+        return self.scene
+
+    def view_pose(self, target: PartInScene, rng, distance=None) -> np.ndarray:
+        """Carry-arm joints that put the camera about ``distance`` (default 0.37 to 0.43 m)
+        above the target, tilted up to 12 degrees, the target near the image centre."""
+        kin = self.cell.kinematics['carry_arm']
+        T_tool_cam = self.cell.tool_frames['camera_optical_frame']
+        centre = transform_points(target.T_world_part, target.part.com[None])[0]
+        centre[2] = max(centre[2], 0.0)
+        seed_q = np.asarray(self.cell.cfg['carry_arm']['home'], float)
+        for _ in range(50):
+            dist = distance or rng.uniform(0.37, 0.43)
+            tilt, azimuth = np.radians(rng.uniform(0, 12)), rng.uniform(-np.pi, np.pi)
+            direction = np.array([np.sin(tilt) * np.cos(azimuth),
+                                  np.sin(tilt) * np.sin(azimuth), -np.cos(tilt)])
+            aim = centre + np.r_[rng.uniform(-0.015, 0.015, 2), 0.0]
+            yaw = rng.uniform(-0.5, 0.5)
+            up = np.array([np.cos(yaw), np.sin(yaw), 0.0])  # image up roughly along +x
+            R = look_at_rotation(direction, up)
+            T_world_cam = make_transform(R, aim - dist * direction)
+            try:
+                q = kin.ik(T_world_cam @ np.linalg.inv(T_tool_cam), seed_q).q
+            except IKError:
+                continue
+            self.cell.set_joints('carry_arm', q)
+            self._version += 1
+            return q
+        raise IKError('no reachable view pose above the target')
+
+    # --- capture -------------------------------------------------------------------------
+    def _ideal_render(self) -> _Ideal:
+        """Ideal render of the current view (cached until the view or the scene changes)."""
+        T = self.cell.camera_pose()
+        key = (self._version, tuple(np.round(T.ravel(), 9)))
+        if self._ideal is not None and self._ideal.key == key:
+            return self._ideal
+        model = self.camera_model
+        albedo, depth, seg = render_pass(self.cell.client, T, model)
+        frame = surface_frame(depth, seg, model, T)
+        centre = frame.points[model.height // 2, model.width // 2]
+        lamp_visible = shadow_test(self.cell.client, frame, self.lighting.lamp, centre)
+        radiance = shade(albedo, frame, self.lighting, self.materials, PAINT, lamp_visible,
+                         self.texture, self.glare_texture)
+        reflectance = np.full(seg.shape, 0.7, np.float32)
+        for part in self.parts:
+            reflectance[seg == part.body] = part.stripe_reflectance
+        stripes, intensity, index = self.projector.radiance(self.cell.client, frame, T,
+                                                            reflectance)
+        d = self.distortion
+        self._ideal = _Ideal(key, radiance, stripes, d.labels(index.astype(np.int32)).astype(
+            np.int16), d.depth(depth, seg), d.labels(seg))
+        return self._ideal
+
+    def capture(self, rng=None, projector_on=None) -> Capture:
+        """One sensor frame of the current view, with the projector as set (or as given)."""
+        t0 = time.perf_counter()
+        rng = rng or np.random.default_rng()
+        on = self.projector_enabled if projector_on is None else projector_on
+        ideal = self._ideal_render()
+        radiance = ideal.radiance + ideal.stripes if on else ideal.radiance
+        image = sensor(radiance, self.camera_model, self.distortion, self.lighting, rng)
+        q = self.cell.joints('carry_arm')
+        names = self.cell.joint_names('carry_arm')
+        return Capture(image, ideal.depth, ideal.instance,
+                       ideal.stripe_index if on else np.full_like(ideal.stripe_index, -1),
+                       self.cell.camera_pose(), dict(zip(names, map(float, q))), on,
+                       time.perf_counter() - t0)
+
+    def target_truth(self) -> dict:
+        """The target's ground truth in the world: planes (n . x = d), pose, com, mass."""
+        t = self.scene.target
+        return {'planes': [{'normal': [float(v) for v in pl['normal']],
+                            'offset': float(pl['offset'])}
+                           for pl in wpl.top_planes(t.part, t.T_world_part)],
+                'T_world_part': [float(v) for v in t.T_world_part.ravel()],
+                'com': [float(v) for v in transform_points(t.T_world_part, t.part.com[None])[0]],
+                'mass': float(t.part.mass), 'kind': t.part.kind, 'name': t.part.name,
+                'body': int(t.body)}
+
+    def close(self) -> None:
+        """Release the physics client."""
+        self.cell.close()
+
+
+def _radius(part) -> float:
+    """Radius of the part's footprint around its centre of mass (m)."""
+    v = np.asarray(part.vertices)[:, :2] - np.asarray(part.com)[:2]
+    return float(np.max(np.linalg.norm(v, axis=1)))
