@@ -1,0 +1,462 @@
+"""Segmentation of the target workpiece from a loose polygon (METHOD.md section 1).
+
+Three methods on the same inputs (an H x W x 3 uint8 RGB image and a polygon in pixels):
+
+- ``rfc``: graph cut whose data term is relative fuzzy connectedness (eq. 2 to 5) and whose
+  boundary term is the generalised Potts model (eq. 6), solved exactly by Boykov-Kolmogorov
+  max-flow (PyMaxflow), with the Potts parameter K chosen per image by a stopping rule;
+- ``graphcut``: basic Boykov-Jolly graph cut, data term from the seeds' feature histograms,
+  same boundary term (the paper's first comparison);
+- ``grabcut``: OpenCV GrabCut initialised from the polygon's mask.
+
+Choices of ours (METHOD.md marks them **(ours)**):
+
+- Seeds. Outside the polygon is background (a hard constraint). Object seeds are the inner
+  part of the polygon (distance to its edge at least ``seed_core`` of the largest), less the
+  pixels whose feature is far from that region's median (robust spread, so glare, shadow and
+  bits of other parts under a loose polygon are dropped).
+- Object connectedness is computed with paths confined to the polygon, since the target lies
+  inside it; background connectedness from the outside pixels. Both are exactly what the whole
+  frame would give, so the work is done on the polygon's bounding box plus one pixel and the
+  result does not depend on that region of interest.
+- Feature scale: sigma_psi and the Potts sigma are given in units of the root mean squared
+  neighbour difference in the region of interest (GrabCut's beta), so that no absolute grey
+  level or colour is assumed. The paper's "sigma^2 the variance of the image" would let one
+  bright glare change every weight.
+- K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
+  is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
+  continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
+  Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
+  previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
+  the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
+"""
+import time
+from dataclasses import dataclass, field, fields, replace
+
+import cv2
+import maxflow
+import numpy as np
+
+from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, affinity_levels,
+                                                      connectedness_from_levels,
+                                                      neighbour_sq_differences)
+
+__all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
+           'MAX_IMAGE_PIXELS', 'segment', 'polygon_mask', 'object_seeds', 'image_features',
+           'potts_weights', 'min_cut', 'cut_energy', 'error_rate', 'mask_boundary']
+
+METHODS = ('rfc', 'graphcut', 'grabcut')
+FEATURES = ('intensity', 'lab')
+# Refused before any work: a camera frame is a few megapixels.
+MAX_IMAGE_PIXELS = 40_000_000
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    """Parameters of ``segment``; the defaults are the tuned values (config/segmentation.yaml).
+
+    Widths are relative to the ROI's root mean squared neighbour feature difference.
+    """
+    method: str = 'rfc'
+    feature: str = 'lab'             # 'intensity' (the paper) or 'lab' (CIELAB distances)
+    lightness_weight: float = 1.0    # CIELAB only: weight of L* against a*, b*
+    connectivity: int = 8            # 4 or 8
+    sigma_psi: float = 1.0           # affinity width (eq. 5), relative
+    affinity_threshold: float = 0.1  # affinities below it are 0 (in [0, 1])
+    data_weight: float = 1.0         # lambda of eq. 2
+    k: float = 2.0                   # Potts K of the first cut (eq. 6)
+    k_ratio: float = 0.5             # K_{i+1} = K_i * k_ratio
+    k_steps: int = 4                 # at most this many cuts (1: K fixed)
+    k_tolerance: float = 0.002       # stop when the mask changes by at most this area fraction
+    seed_core: float = 0.5           # object seeds: inner part of the polygon (fraction)
+    seed_spread: float = 2.5         # and within this many robust deviations of its median
+    background_seed_margin: float = 2.0  # rfc: inside pixels unreachable from the object
+    #   seeds and this much likelier (natural log) background than object: background seeds
+    histogram_bins: int = 16         # basic graph cut: bins per feature channel
+    grabcut_iterations: int = 5
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f'method must be one of {METHODS}, got {self.method!r}')
+        if self.feature not in FEATURES:
+            raise ValueError(f'feature must be one of {FEATURES}, got {self.feature!r}')
+        if self.connectivity not in (4, 8):
+            raise ValueError(f'connectivity must be 4 or 8, got {self.connectivity}')
+        positive = ('sigma_psi', 'data_weight', 'k', 'seed_core', 'seed_spread',
+                    'lightness_weight')
+        for name in positive:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f'{name} must be a positive number, got {value}')
+        if not 0.0 <= self.affinity_threshold < 1.0:
+            raise ValueError('affinity_threshold must lie in [0, 1)')
+        if not 0.0 < self.k_ratio < 1.0:
+            raise ValueError('k_ratio must lie in (0, 1)')
+        if not 0.0 <= self.k_tolerance < 1.0:
+            raise ValueError('k_tolerance must lie in [0, 1)')
+        if not np.isfinite(self.background_seed_margin) or self.background_seed_margin < 0:
+            raise ValueError('background_seed_margin must be a number >= 0')
+        if self.seed_core >= 1.0:
+            raise ValueError('seed_core must be below 1')
+        for name in ('k_steps', 'histogram_bins', 'grabcut_iterations'):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f'{name} must be at least 1')
+
+    @classmethod
+    def from_dict(cls, values: dict) -> 'SegmentationParams':
+        """Parameters from a mapping (unknown keys raise ValueError)."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f'unknown segmentation parameters {unknown}')
+        return cls(**values)
+
+    def as_dict(self) -> dict:
+        """The parameters as a plain dict (for YAML)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def with_(self, **changes) -> 'SegmentationParams':
+        """A copy with some parameters changed."""
+        return replace(self, **changes)
+
+
+@dataclass
+class SegmentationResult:
+    """What ``segment`` returns.
+
+    mask: H x W bool, True on the target. k: the Potts K of the returned cut (None for
+    GrabCut); ks: every K tried, in order; changes: the mask change (area fraction) after each
+    cut but the first. roi: (y0, y1, x0, x1) of the region worked on. timings: seconds per
+    stage ('features', 'connectedness', 'graph', 'cuts', 'total').
+    """
+    mask: np.ndarray
+    method: str
+    k: float = None
+    ks: list = field(default_factory=list)
+    changes: list = field(default_factory=list)
+    roi: tuple = (0, 0, 0, 0)
+    object_seed_count: int = 0
+    timings: dict = field(default_factory=dict)
+
+
+def _check_image(image) -> np.ndarray:
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f'image must be uint8, got {img.dtype}')
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 2 or img.shape[1] < 2:
+        raise ValueError(f'image must be H x W x 3 (RGB) or H x W, got shape {img.shape}')
+    if img.shape[0] * img.shape[1] > MAX_IMAGE_PIXELS:
+        raise ValueError(f'image of {img.shape[1]} x {img.shape[0]} is larger than '
+                         f'{MAX_IMAGE_PIXELS} pixels')
+    return img
+
+
+def polygon_mask(polygon, shape) -> np.ndarray:
+    """Rasterise a polygon (N x 2, pixels, x right, y down) into an H x W bool mask.
+
+    Pixel (x, y) is inside when its centre is. The polygon may extend past the image (it is
+    clipped). Raises ValueError for fewer than 3 points, non-finite coordinates, zero area,
+    no pixel inside the image, or no pixel of the image left outside it.
+    """
+    poly = np.asarray(polygon, dtype=float)
+    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+        raise ValueError(f'polygon must be N x 2 with N >= 3, got shape {poly.shape}')
+    if not np.isfinite(poly).all():
+        raise ValueError('polygon has non-finite coordinates')
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if area < 1e-9:
+        raise ValueError('polygon has zero area')
+    h, w = int(shape[0]), int(shape[1])
+    if x.max() < 0 or y.max() < 0 or x.min() > w - 1 or y.min() > h - 1:
+        raise ValueError(f'polygon lies outside the {w} x {h} image')
+    # fillPoly with 8 fractional bits: sub-pixel vertices, clipped by OpenCV.
+    pts = np.clip(np.rint(poly * 256.0), -2 ** 26, 2 ** 26).astype(np.int32)
+    canvas = np.zeros((h, w), dtype=np.uint8)
+    cv2.fillPoly(canvas, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=8)
+    mask = canvas.astype(bool)
+    if not mask.any():
+        raise ValueError('polygon covers no pixel of the image')
+    if mask.all():
+        raise ValueError('polygon covers the whole image: no background left')
+    return mask
+
+
+def image_features(image, feature: str, lightness_weight: float = 1.0) -> np.ndarray:
+    """Per-pixel features: H x W x 1 grey level (0 to 255) or H x W x 3 CIELAB.
+
+    image: H x W x 3 uint8 RGB. CIELAB: L* (0 to 100) times ``lightness_weight`` (below 1
+    it discounts shading and shadows against chromaticity), a*, b* (about -128 to 127), from
+    OpenCV's 8-bit conversion (a lookup, quantised to about 0.4 units). Returns float32.
+    """
+    if feature == 'intensity':
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)[:, :, None]
+    if feature == 'lab':
+        lab = cv2.cvtColor(image, cv2.COLOR_RGB2Lab).astype(np.float32)
+        lab[:, :, 0] *= np.float32(100.0 / 255.0 * lightness_weight)
+        lab[:, :, 1:] -= np.float32(128.0)
+        return lab
+    raise ValueError(f'feature must be one of {FEATURES}, got {feature!r}')
+
+
+def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5) -> np.ndarray:
+    """Robust object seeds inside the polygon.
+
+    features: H x W x C float; inside: H x W bool (the polygon). The core is the set of inside
+    pixels whose distance to the polygon's edge is at least ``core`` times the largest; from it
+    the pixels farther than ``spread`` robust deviations (1.4826 MAD, per channel, at least
+    2 % of the channel's range in the core) from the core's median are dropped. Returns
+    H x W bool (the core itself when fewer than 10 pixels would be left).
+    """
+    dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1,
+                                                                                      1:-1]
+    core_mask = dist >= core * dist.max()
+    samples = features[core_mask]
+    median = np.median(samples, axis=0)
+    mad = 1.4826 * np.median(np.abs(samples - median), axis=0)
+    span = samples.max(axis=0) - samples.min(axis=0)
+    scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
+    z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
+    seeds = core_mask & (z <= spread)
+    return seeds if seeds.sum() >= 10 else core_mask
+
+
+def potts_weights(sq_differences, mean_sq: float) -> np.ndarray:
+    """Boundary weights of eq. 6 without K: exp(-d^2 / (2 sigma^2)) / |offset|.
+
+    sq_differences: (D, H, W) float32 from ``neighbour_sq_differences``; sigma^2 = mean_sq
+    (squared feature units). Diagonal edges are divided by sqrt(2) (Boykov-Jolly). Returns
+    (D, H, W) float32; 0 where the neighbour lies outside the image.
+    """
+    w = np.exp(np.asarray(sq_differences, dtype=np.float32)
+               * np.float32(-0.5 / max(float(mean_sq), 1e-12)))
+    if w.shape[0] == 4:
+        w[2:] *= np.float32(1.0 / np.sqrt(2.0))
+    return w
+
+
+_STRUCTURES = [np.zeros((3, 3)) for _ in FORWARD_OFFSETS]
+for _k, (_dy, _dx) in enumerate(FORWARD_OFFSETS):
+    _STRUCTURES[_k][1 + _dy, 1 + _dx] = 1.0
+
+
+class _CutSolver:
+    """One grid graph (n-links = pair weights, hard background), solved for growing unary
+    scales: each step adds t-link capacity and continues the max-flow."""
+
+    def __init__(self, pair_weights, hard_background):
+        h, w = pair_weights.shape[1:]
+        self.graph = maxflow.GraphFloat(h * w, pair_weights.shape[0] * h * w)
+        self.ids = self.graph.add_grid_nodes((h, w))
+        for k in range(pair_weights.shape[0]):
+            self.graph.add_grid_edges(self.ids, weights=pair_weights[k],
+                                      structure=_STRUCTURES[k], symmetric=True)
+        if hard_background is not None and hard_background.any():
+            # Larger than any cut that keeps the pixel background: a hard constraint.
+            big = 2.0 * float(pair_weights.sum()) + 1.0
+            self.graph.add_grid_tedges(self.ids, 0.0, np.where(hard_background, big, 0.0))
+        self.scale = 0.0
+
+    def solve(self, unary_object, unary_background, scale):
+        """Mask minimising scale * D + W; scale must not decrease between calls."""
+        delta = scale - self.scale
+        if delta < 0:
+            raise ValueError('unary scale must not decrease')
+        # Source side = object: a node on the source side pays its sink capacity.
+        self.graph.add_grid_tedges(self.ids, delta * unary_background, delta * unary_object)
+        self.scale = scale
+        self.graph.maxflow()
+        return ~self.graph.get_grid_segments(self.ids)
+
+
+def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
+    """Exact minimiser of eq. 1 by Boykov-Kolmogorov max-flow.
+
+    unary_object, unary_background: H x W costs of labelling a pixel object / background.
+    pair_weights: (D, H, W) costs of a label change on each forward edge (FORWARD_OFFSETS;
+    D = 2 or 4). hard_background: optional H x W bool forced to background.
+    Returns H x W bool (True = object).
+    """
+    u1 = np.asarray(unary_object, dtype=float)
+    u0 = np.asarray(unary_background, dtype=float)
+    pw = np.asarray(pair_weights, dtype=float)
+    if u1.shape != u0.shape or pw.ndim != 3 or pw.shape[1:] != u1.shape \
+            or pw.shape[0] not in (2, 4):
+        raise ValueError('unaries must be H x W and pair weights (2 or 4, H, W)')
+    if (u1 < 0).any() or (u0 < 0).any() or (pw < 0).any():
+        raise ValueError('costs must be non-negative')
+    return _CutSolver(pw, hard_background).solve(u1, u0, 1.0)
+
+
+def cut_energy(mask, unary_object, unary_background, pair_weights) -> float:
+    """Energy (eq. 1) of a labelling: the unaries of its labels plus the weights of the
+    forward edges whose two pixels differ (arguments as in ``min_cut``)."""
+    mask = np.asarray(mask, dtype=bool)
+    h, w = mask.shape
+    energy = float(np.where(mask, unary_object, unary_background).sum())
+    for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:np.asarray(pair_weights).shape[0]]):
+        xs = slice(max(0, -dx), w - max(0, dx))
+        xq = slice(max(0, dx), w + min(0, dx))
+        cut = mask[:h - dy, xs] != mask[dy:, xq]
+        energy += float(np.asarray(pair_weights)[k, :h - dy, xs][cut].sum())
+    return energy
+
+
+def _roi(inside):
+    rows = np.flatnonzero(inside.any(axis=1))
+    cols = np.flatnonzero(inside.any(axis=0))
+    h, w = inside.shape
+    return (max(rows[0] - 1, 0), min(rows[-1] + 2, h), max(cols[0] - 1, 0),
+            min(cols[-1] + 2, w))
+
+
+def _histogram_costs(features, samples_a, samples_b, bins):
+    # -log of the smoothed, normalised histograms of two sample sets, looked up per pixel.
+    lo = np.minimum(samples_a.min(axis=0), samples_b.min(axis=0))
+    hi = np.maximum(samples_a.max(axis=0), samples_b.max(axis=0))
+    width = np.maximum(hi - lo, 1e-6) / bins
+
+    def index(f):
+        b = np.clip(((f - lo) / width).astype(np.int64), 0, bins - 1)
+        flat = np.zeros(b.shape[:-1], dtype=np.int64)
+        for c in range(b.shape[-1]):
+            flat = flat * bins + b[..., c]
+        return flat
+
+    size = bins ** features.shape[2]
+    pix = index(features)
+    costs = []
+    for samples in (samples_a, samples_b):
+        hist = np.bincount(index(samples), minlength=size).astype(float) + 1.0
+        costs.append(-np.log(hist / hist.sum())[pix])
+    return costs
+
+
+def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
+            method: str = None) -> SegmentationResult:
+    """Segment the target inside ``polygon``.
+
+    image: H x W x 3 uint8 RGB (or H x W grey). polygon: N x 2 pixels (x right, y down).
+    method: overrides ``params.method``. Returns a SegmentationResult whose mask is H x W
+    bool. Raises ValueError on a bad image, polygon or parameter.
+    """
+    t_start = time.perf_counter()
+    params = params if method is None else params.with_(method=method)
+    img = _check_image(image)
+    inside_full = polygon_mask(polygon, img.shape[:2])
+    if params.method == 'grabcut':
+        return _grabcut(img, inside_full, params, t_start)
+    y0, y1, x0, x1 = _roi(inside_full)
+    inside = inside_full[y0:y1, x0:x1]
+    timings = {}
+    t = time.perf_counter()
+    feats = image_features(img[y0:y1, x0:x1], params.feature, params.lightness_weight)
+    d2 = neighbour_sq_differences(feats, params.connectivity)
+    finite = np.isfinite(d2[:2])
+    mean_sq = max(float(d2[:2][finite].mean()), 1e-6)
+    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread)
+    timings['features'] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    outside = ~inside
+    if params.method == 'graphcut' or params.background_seed_margin > 0:
+        band = _background_band(inside_full, (y0, y1, x0, x1))
+        band_feats = image_features(img[band[0]:band[1], band[2]:band[3]], params.feature,
+                                    params.lightness_weight)
+        band_outside = ~inside_full[band[0]:band[1], band[2]:band[3]]
+        cost_object, cost_background = _histogram_costs(
+            feats, feats[seeds], band_feats[band_outside], params.histogram_bins)
+    if params.method == 'rfc':
+        levels = affinity_levels(d2, params.sigma_psi * np.sqrt(mean_sq),
+                                 params.affinity_threshold)
+        mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
+        background_seeds = outside
+        if params.background_seed_margin > 0:
+            # Holes and uncovered table inside a loose polygon: no path from the object seeds
+            # reaches them (every one crosses an affinity below the threshold), no path from
+            # outside either, and they look like the background, not like the object seeds.
+            background_seeds = outside | ((mu_object == 0) & inside & (
+                cost_object - cost_background > params.background_seed_margin))
+        mu_background = connectedness_from_levels(levels, background_seeds)
+        # eq. 2: labelling p object costs its connectedness to the background, and back.
+        unary_object, unary_background = mu_background, mu_object
+    else:
+        unary_object, unary_background = cost_object, cost_background
+    timings['connectedness'] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    solver = _CutSolver(potts_weights(d2, mean_sq), outside)
+    timings['graph'] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    ks, changes, roi_mask, previous = [], [], None, None
+    for i in range(int(params.k_steps)):
+        k = params.k * params.k_ratio ** i
+        roi_mask = solver.solve(unary_object, unary_background, params.data_weight / k)
+        ks.append(k)
+        if previous is not None:
+            changes.append(float((roi_mask != previous).sum()) / max(int(roi_mask.sum()), 1))
+            if changes[-1] <= params.k_tolerance:
+                break
+        previous = roi_mask
+    timings['cuts'] = time.perf_counter() - t
+    mask = np.zeros(img.shape[:2], dtype=bool)
+    mask[y0:y1, x0:x1] = roi_mask
+    timings['total'] = time.perf_counter() - t_start
+    return SegmentationResult(mask=mask, method=params.method, k=ks[-1], ks=ks,
+                              changes=changes, roi=(y0, y1, x0, x1),
+                              object_seed_count=int(seeds.sum()), timings=timings)
+
+
+def _background_band(inside_full, roi):
+    # The basic graph cut's background histogram needs more than the one-pixel ring: the
+    # box grown by a quarter of its size (at least 8 pixels) on every side.
+    y0, y1, x0, x1 = roi
+    h, w = inside_full.shape
+    margin = max(8, (y1 - y0 + x1 - x0) // 8)
+    return (max(y0 - margin, 0), min(y1 + margin, h), max(x0 - margin, 0),
+            min(x1 + margin, w))
+
+
+def _grabcut(img, inside, params, t_start):
+    gc_mask = np.where(inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
+    t = time.perf_counter()
+    cv2.grabCut(cv2.cvtColor(img, cv2.COLOR_RGB2BGR), gc_mask, None, bgd, fgd,
+                int(params.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
+    mask = (gc_mask == cv2.GC_FGD) | (gc_mask == cv2.GC_PR_FGD)
+    return SegmentationResult(mask=mask, method='grabcut', roi=(0, img.shape[0], 0,
+                                                                  img.shape[1]),
+                              timings={'grabcut': time.perf_counter() - t,
+                                       'total': time.perf_counter() - t_start})
+
+
+def error_rate(mask, truth) -> float:
+    """Error rate of eq. 7: |seg - M| summed over the labelled pixels, over sum M.
+
+    mask: H x W bool (or 0/255). truth: H x W uint8 ground truth, 255 object, 0 background,
+    128 ignored (left out of both sums). Returns a fraction (0.01 = 1 %). Raises ValueError
+    on mismatched shapes or a truth without object pixels.
+    """
+    seg = np.asarray(mask).astype(bool)
+    truth = np.asarray(truth)
+    if truth.shape != seg.shape:
+        raise ValueError(f'mask {seg.shape} and truth {truth.shape} differ in shape')
+    labelled = truth != 128
+    obj = truth == 255
+    n_obj = int(obj.sum())
+    if n_obj == 0:
+        raise ValueError('the ground truth has no object pixel')
+    return float((seg != obj)[labelled].sum()) / n_obj
+
+
+def mask_boundary(mask) -> np.ndarray:
+    """The mask's boundary: H x W bool, object pixels with a background 4-neighbour."""
+    m = np.asarray(mask, dtype=bool)
+    eroded = cv2.erode(m.astype(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]],
+                                                    np.uint8), borderType=cv2.BORDER_CONSTANT,
+                       borderValue=0)
+    return m & ~eroded.astype(bool)
