@@ -210,8 +210,8 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5) -> np
     2 % of the channel's range in the core) from the core's median are dropped. Returns
     H x W bool (the core itself when fewer than 10 pixels would be left).
     """
-    dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1,
-                                                                                      1:-1]
+    padded = np.pad(inside, 1).astype(np.uint8)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
     core_mask = dist >= core * dist.max()
     samples = features[core_mask]
     median = np.median(samples, axis=0)
@@ -428,8 +428,7 @@ def _grabcut(img, inside, params, t_start):
     cv2.grabCut(cv2.cvtColor(img, cv2.COLOR_RGB2BGR), gc_mask, None, bgd, fgd,
                 int(params.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
     mask = (gc_mask == cv2.GC_FGD) | (gc_mask == cv2.GC_PR_FGD)
-    return SegmentationResult(mask=mask, method='grabcut', roi=(0, img.shape[0], 0,
-                                                                  img.shape[1]),
+    return SegmentationResult(mask=mask, method='grabcut', roi=(0, img.shape[0], 0, img.shape[1]),
                               timings={'grabcut': time.perf_counter() - t,
                                        'total': time.perf_counter() - t_start})
 

@@ -1,0 +1,108 @@
+"""Fuzzy connectedness against a brute-force max-min closure on small random images."""
+import itertools
+
+import numpy as np
+import pytest
+
+from workpiece_grasp.core.fuzzy_connectedness import (LEVELS, affinity_levels,
+                                                      connectedness_from_levels,
+                                                      fuzzy_connectedness,
+                                                      neighbour_sq_differences)
+
+
+def brute_force(features, seeds, sigma, threshold, connectivity, allowed, rounded=True):
+    """Max-min path strength by a Floyd-Warshall closure over all pixel pairs (eq. 3)."""
+    f = np.asarray(features, dtype=float)
+    f = f[:, :, None] if f.ndim == 2 else f
+    h, w = f.shape[:2]
+    n = h * w
+    strength = np.zeros((n, n))
+    offsets = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+    if connectivity == 8:
+        offsets += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+    for y, x in itertools.product(range(h), range(w)):
+        for dy, dx in offsets:
+            qy, qx = y + dy, x + dx
+            if 0 <= qy < h and 0 <= qx < w and allowed[y, x] and allowed[qy, qx]:
+                kappa = np.exp(-np.sum((f[y, x] - f[qy, qx]) ** 2) / (2 * sigma ** 2))
+                kappa = 0.0 if kappa < threshold else kappa
+                if rounded:
+                    kappa = np.rint(kappa * LEVELS) / LEVELS
+                strength[y * w + x, qy * w + qx] = kappa
+    for k in range(n):
+        strength = np.maximum(strength, np.minimum(strength[:, k:k + 1], strength[k:k + 1, :]))
+    seed_idx = np.flatnonzero((seeds & allowed).ravel())
+    out = strength[seed_idx].max(axis=0) if seed_idx.size else np.zeros(n)
+    out[seed_idx] = 1.0
+    return out.reshape(h, w)
+
+
+@pytest.mark.parametrize('connectivity', [4, 8])
+@pytest.mark.parametrize('case', range(6))
+def test_equals_brute_force(connectivity, case):
+    rng = np.random.default_rng(case)
+    h, w = rng.integers(3, 8, size=2)
+    channels = 1 + case % 3
+    features = rng.integers(0, 40, size=(h, w, channels)).astype(np.float32)
+    seeds = rng.random((h, w)) < 0.15
+    seeds[0, 0] = True
+    allowed = rng.random((h, w)) < (0.8 if case % 2 else 1.01)
+    sigma, threshold = 8.0 + case, [0.0, 0.05, 0.3][case % 3]
+    got = fuzzy_connectedness(features, seeds, sigma, threshold, connectivity, allowed)
+    want = brute_force(features, seeds, sigma, threshold, connectivity, allowed)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    # The 16-bit levels are the only approximation: within half a level of the exact values.
+    exact = brute_force(features, seeds, sigma, threshold, connectivity, allowed, False)
+    np.testing.assert_allclose(got, exact, atol=0.5 / LEVELS + 1e-7)
+    assert np.all(got[~allowed] == 0)
+
+
+def test_threshold_cuts_paths_and_levels_are_shared():
+    # Two flat halves joined by one strong step: a threshold above the step's affinity
+    # disconnects the right half completely.
+    f = np.zeros((4, 6), np.float32)
+    f[:, 3:] = 10.0
+    seeds = np.zeros((4, 6), bool)
+    seeds[0, 0] = True
+    step = np.exp(-100 / (2 * 5.0 ** 2))
+    open_ = fuzzy_connectedness(f, seeds, 5.0, threshold=0.0)
+    np.testing.assert_allclose(open_[:, 3:], step, atol=1e-5)
+    np.testing.assert_allclose(open_[:, :3], 1.0)
+    cut = fuzzy_connectedness(f, seeds, 5.0, threshold=step + 0.01)
+    assert np.all(cut[:, 3:] == 0) and np.all(cut[:, :3] == 1)
+    levels = affinity_levels(neighbour_sq_differences(f, 8), 5.0)
+    assert levels.shape == (4, 4, 6) and levels.dtype == np.uint16
+    assert np.all(levels[0, :, -1] == 0)  # no right neighbour in the last column
+    np.testing.assert_array_equal(connectedness_from_levels(levels, seeds),
+                                  fuzzy_connectedness(f, seeds, 5.0, connectivity=8))
+
+
+def test_no_seed_gives_zero():
+    f = np.random.default_rng(1).random((5, 5))
+    assert not fuzzy_connectedness(f, np.zeros((5, 5), bool), 1.0).any()
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    (dict(features=np.zeros((0, 3))), 'features'),
+    (dict(features=np.full((3, 3), np.nan)), 'NaN'),
+    (dict(features=np.array([['a']])), 'numeric'),
+    (dict(seeds=np.ones((2, 2), bool)), 'seeds'),
+    (dict(seeds=np.ones((3, 3), int)), 'seeds'),
+    (dict(allowed=np.ones((3, 4), bool)), 'allowed'),
+    (dict(sigma_psi=0.0), 'sigma_psi'),
+    (dict(sigma_psi=np.inf), 'sigma_psi'),
+    (dict(threshold=1.5), 'threshold'),
+    (dict(connectivity=6), 'connectivity'),
+])
+def test_bad_input(kwargs, match):
+    args = dict(features=np.zeros((3, 3)), seeds=np.ones((3, 3), bool), sigma_psi=1.0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        fuzzy_connectedness(**args)
+
+
+def test_bad_levels():
+    with pytest.raises(ValueError, match='levels'):
+        connectedness_from_levels(np.zeros((3, 4, 4), np.uint16), np.ones((4, 4), bool))
+    with pytest.raises(ValueError, match='levels'):
+        connectedness_from_levels(np.zeros((2, 4, 4), np.float32), np.ones((4, 4), bool))
