@@ -1,0 +1,401 @@
+"""Stripe extraction and identification: from a stripe image and its ambient twin to sub-pixel
+stripe centres that each know their light plane (METHOD.md section 2).
+
+The paper's steps, as done here:
+
+1. **Raw stripe by its RGB feature**: the stripe image minus the ambient image (projector
+   off), projected on the projector's colour, ``f = (S - A) . c / |c|^2`` (float32, grey
+   levels of stripe intensity). The matched projection keeps the colour's signal and averages
+   the other channels' noise; texture, glare and shadows cancel in the difference.
+2. **Thinning**: every light plane contains the projector's y axis, which is parallel to the
+   camera's y axis, so stripes run down the image. A stripe is thinned to one point per image
+   row: a local maximum of ``f`` along the row over a window of ``2 h + 1`` pixels **(ours:
+   row-wise ridge detection in place of morphological thinning; exact for any stripe that is
+   not close to horizontal, and compiled)**.
+3. **Sub-pixel centre across the stripe**: a Gaussian fit of the cross-profile, the weighted
+   least-squares parabola through ``ln f`` with weights ``f^2`` (Guo's closed form) over the
+   window. On a tilted ridge the row section is still a Gaussian, so the centre is exact.
+4. **Noise deletion**: a peak needs contrast ``>= max(min_contrast, noise_factor * sigma_n)``
+   (``sigma_n`` a robust noise estimate of ``f``) and a fitted width within
+   ``[min_sigma, max_sigma]`` pixels (rejecting speckle and broad glare changes).
+5. **Stripe fitting**: peaks are linked row to row into segments, predicting each next centre
+   from the segment's running slope; a jump larger than ``link_px`` (a depth step: the
+   part's edge onto the table, a hole, an occluder) starts a new segment. Segments shorter
+   than ``min_length`` rows are noise and go; ``trim`` rows at each end (profiles cut by an
+   edge) go too.
+6. **Identification** (which light plane each segment is) **(ours)**: the depth of a stripe
+   pixel on plane i is ``z_i = d_i / (n_i . ray)``; the planes fan out, so in a window of about
+   one stripe period (~120 mm at 0.4 m) around any reference depth exactly one plane fits.
+   Each segment takes the plane whose median depth is nearest a reference: first the working
+   distance, then the length-weighted median depth of the segments so labelled (so a part
+   well off the working distance is still labelled right). Segments are judged one by one, so
+   a stripe broken by a hole or an occluder is labelled right on both sides, and counting
+   stripes (which fails at every gap) is never needed. Segments farther than
+   ``depth_window`` from the reference are dropped.
+"""
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+from workpiece_grasp.core.triangulation import undistort_pixels
+
+__all__ = ['StripeOptions', 'StripePeaks', 'colour_feature', 'extract_stripes',
+           'identify_stripes', 'StripeLabels']
+
+
+@dataclass(frozen=True)
+class StripeOptions:
+    """Tuning of stripe extraction (pixels and grey levels) and identification (metres).
+
+    colour: projector colour (RGB, 0..1). min_contrast: least stripe intensity of a peak,
+    grey levels. noise_factor: a peak must also exceed this many robust noise sigmas.
+    half_window: h, the cross-profile window is 2 h + 1 pixels. min_sigma, max_sigma:
+    accepted fitted 1-sigma stripe width, pixels. link_px: largest deviation of a centre from
+    its segment's prediction, pixels per row of gap. max_gap: rows a segment may skip.
+    min_length: fewest rows in a kept segment. trim: rows dropped at each segment end.
+    mask_dilation: pixels the target mask grows by before stripes are searched in it.
+    working_distance: expected depth of the target, metres. depth_window: largest distance
+    of a segment's depth from the reference depth, metres.
+    """
+
+    colour: tuple = (1.0, 0.12, 0.10)
+    min_contrast: float = 12.0
+    noise_factor: float = 6.0
+    half_window: int = 3
+    min_sigma: float = 0.6
+    max_sigma: float = 4.0
+    link_px: float = 0.6
+    max_gap: int = 2
+    min_length: int = 12
+    trim: int = 2
+    mask_dilation: int = 2
+    working_distance: float = 0.40
+    depth_window: float = 0.055
+
+    def __post_init__(self):
+        c = np.asarray(self.colour, dtype=float)
+        if c.shape != (3,) or np.any(c < 0) or not np.any(c > 0):
+            raise ValueError(f'colour must be 3 non-negative numbers, not all 0: {self.colour}')
+        if self.half_window < 1 or self.max_gap < 0 or self.min_length < 1 or self.trim < 0:
+            raise ValueError('half_window >= 1, max_gap >= 0, min_length >= 1, trim >= 0')
+        if not 0 < self.min_sigma < self.max_sigma or self.link_px <= 0:
+            raise ValueError('need 0 < min_sigma < max_sigma and link_px > 0')
+        if self.min_contrast <= 0 or self.noise_factor < 0 or self.mask_dilation < 0:
+            raise ValueError('need min_contrast > 0, noise_factor >= 0, mask_dilation >= 0')
+        if self.working_distance <= 0 or self.depth_window <= 0:
+            raise ValueError('working_distance and depth_window must be > 0 (metres)')
+
+
+@dataclass
+class StripePeaks:
+    """Stripe centres, one per image row and segment, in row order within each segment.
+
+    pixels: N x 2 float64 sub-pixel centres (u, v) in the (distorted) image.
+    amplitude: N float32 fitted peak intensity, grey levels. sigma: N float32 fitted 1-sigma
+    width along the row, pixels. segment: N int32 segment label 0..S-1.
+    threshold: the contrast threshold used (grey levels).
+    """
+
+    pixels: np.ndarray
+    amplitude: np.ndarray
+    sigma: np.ndarray
+    segment: np.ndarray
+    threshold: float
+
+    @property
+    def segment_count(self) -> int:
+        """Number of segments S."""
+        return int(self.segment.max()) + 1 if self.segment.size else 0
+
+
+@dataclass
+class StripeLabels:
+    """Light-plane index of every peak (N int32, -1 where the segment was dropped), one per
+    segment (S int32, -1 dropped), and the reference depth used (metres)."""
+
+    stripe: np.ndarray
+    segment_stripe: np.ndarray
+    reference_depth: float
+
+
+def _check_images(stripes, ambient, mask):
+    stripes, ambient = np.asarray(stripes), np.asarray(ambient)
+    if stripes.ndim != 3 or stripes.shape[2] != 3 or stripes.dtype != np.uint8:
+        raise ValueError(f'stripe image must be H x W x 3 uint8 RGB, got {stripes.shape} '
+                         f'{stripes.dtype}')
+    if ambient.shape != stripes.shape or ambient.dtype != np.uint8:
+        raise ValueError(f'ambient image {ambient.shape} {ambient.dtype} does not match the '
+                         f'stripe image {stripes.shape} uint8')
+    mask = np.asarray(mask)
+    if mask.shape != stripes.shape[:2]:
+        raise ValueError(f'mask of {mask.shape[1]} x {mask.shape[0]} does not match the '
+                         f'image of {stripes.shape[1]} x {stripes.shape[0]}')
+    return (np.ascontiguousarray(stripes), np.ascontiguousarray(ambient),
+            np.ascontiguousarray(mask != 0))
+
+
+@njit(cache=True)
+def _feature(stripes, ambient, w, r0, r1, c0, c1):
+    out = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+    clipped = np.zeros((r1 - r0, c1 - c0), dtype=np.bool_)
+    main = np.argmax(w)
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            acc = 0.0
+            for k in range(3):
+                acc += w[k] * (np.float32(stripes[r, c, k]) - np.float32(ambient[r, c, k]))
+            out[r - r0, c - c0] = acc
+            clipped[r - r0, c - c0] = stripes[r, c, main] == 255
+    return out, clipped
+
+
+@njit(cache=True)
+def _gauss_fit(f, clipped, r, c, half):
+    # Weighted least squares of ln f = a + b x + q x^2 with weights f^2 (Guo), x = u - c;
+    # saturated samples carry no shape and are left out, so a clipped top is fitted from
+    # its flanks. Returns (ok, offset, sigma, amplitude).
+    s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
+    for k in range(-half, half + 1):
+        y = f[r, c + k]
+        if y <= 0.0 or clipped[r, c + k]:
+            continue
+        wgt = y * y
+        ly = np.log(y)
+        x = float(k)
+        s0 += wgt
+        s1 += wgt * x
+        s2 += wgt * x * x
+        s3 += wgt * x * x * x
+        s4 += wgt * x * x * x * x
+        t0 += wgt * ly
+        t1 += wgt * x * ly
+        t2 += wgt * x * x * ly
+    det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s2 * s3) + s2 * (s1 * s3 - s2 * s2)
+    if det <= 1e-12 * s0 * s0 * s0:
+        return False, 0.0, 0.0, 0.0
+    a = (t0 * (s2 * s4 - s3 * s3) - s1 * (t1 * s4 - s3 * t2) + s2 * (t1 * s3 - s2 * t2)) / det
+    b = (s0 * (t1 * s4 - s3 * t2) - t0 * (s1 * s4 - s2 * s3) + s2 * (s1 * t2 - t1 * s2)) / det
+    q = (s0 * (s2 * t2 - t1 * s3) - s1 * (s1 * t2 - t1 * s2) + t0 * (s1 * s3 - s2 * s2)) / det
+    if q >= 0.0:
+        return False, 0.0, 0.0, 0.0
+    return True, -b / (2.0 * q), np.sqrt(-1.0 / (2.0 * q)), np.exp(a - b * b / (4.0 * q))
+
+
+@njit(cache=True)
+def _row_peaks(f, clipped, roi, threshold, half, min_sigma, max_sigma):
+    rows, cols = f.shape
+    cap = rows * (cols // (half + 1) + 1)
+    pu = np.empty(cap, dtype=np.float64)
+    pv = np.empty(cap, dtype=np.int32)
+    amp = np.empty(cap, dtype=np.float32)
+    sig = np.empty(cap, dtype=np.float32)
+    n = 0
+    for r in range(rows):
+        c = half
+        while c < cols - half:
+            fc = f[r, c]
+            if not roi[r, c] or fc < threshold:
+                c += 1
+                continue
+            is_max = True
+            for k in range(-half, half + 1):
+                if k != 0 and (f[r, c + k] > fc or (k < 0 and f[r, c + k] == fc)):
+                    is_max = False
+                    break
+            if not is_max:
+                c += 1
+                continue
+            # On a flat (saturated) top the maximum sample may sit off centre: re-centre the
+            # window on the fitted centre, twice at most.
+            centre = c
+            ok, offset, sigma, peak = _gauss_fit(f, clipped, r, centre, half)
+            for _ in range(2):
+                step = int(np.round(offset)) if ok else 0
+                if step == 0 or not half <= centre + step < cols - half:
+                    break
+                centre += step
+                ok, offset, sigma, peak = _gauss_fit(f, clipped, r, centre, half)
+            if ok and abs(offset) <= 0.5 and min_sigma <= sigma <= max_sigma \
+                    and roi[r, centre]:
+                pu[n] = centre + offset
+                pv[n] = r
+                amp[n] = peak
+                sig[n] = sigma
+                n += 1
+            c = max(c, centre) + half + 1
+    return pu[:n], pv[:n], amp[:n], sig[:n]
+
+
+@njit(cache=True)
+def _link(pu, pv, link_px, max_gap, min_length, trim):
+    n = pu.shape[0]
+    label = np.full(n, -1, dtype=np.int64)
+    slope = np.zeros(n)
+    has_slope = np.zeros(n, dtype=np.bool_)
+    resid = np.zeros(n)
+    succ = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return label
+    v0 = pv[0]
+    nrows = pv[n - 1] - v0 + 1
+    start = np.full(nrows + 1, n, dtype=np.int64)
+    for j in range(n - 1, -1, -1):
+        start[pv[j] - v0] = j
+    for r in range(nrows - 1, -1, -1):
+        if start[r] == n or start[r] > start[r + 1]:
+            start[r] = start[r + 1]
+    next_label = 0
+    for j in range(n):
+        r = pv[j] - v0
+        best, best_res, best_gap = -1, 0.0, 0
+        for g in range(1, max_gap + 2):
+            rp = r - g
+            if rp < 0:
+                break
+            for i in range(start[rp], start[rp + 1]):
+                pred = pu[i] + slope[i] * g
+                # Without a slope yet the stripe's tilt is unknown: allow more.
+                tol = link_px * g if has_slope[i] else 2.5 * link_px * g
+                res = abs(pu[j] - pred)
+                if res <= tol and (best < 0 or res < best_res):
+                    best, best_res, best_gap = i, res, g
+            if best >= 0:
+                break
+        # A peak already continued takes a closer rival from the same row only.
+        if best >= 0 and succ[best] >= 0 and (pv[succ[best]] != pv[j]
+                                              or resid[succ[best]] <= best_res):
+            best = -1
+        if best >= 0:
+            if succ[best] >= 0:
+                label[succ[best]] = next_label
+                has_slope[succ[best]] = False
+                slope[succ[best]] = 0.0
+                next_label += 1
+            succ[best] = j
+            label[j] = label[best]
+            resid[j] = best_res
+            step = (pu[j] - pu[best]) / best_gap
+            slope[j] = 0.5 * (slope[best] + step) if has_slope[best] else step
+            has_slope[j] = True
+        else:
+            label[j] = next_label
+            next_label += 1
+    count = np.zeros(next_label, dtype=np.int64)
+    for j in range(n):
+        count[label[j]] += 1
+    rank = np.zeros(next_label, dtype=np.int64)
+    new_id = np.full(next_label, -1, dtype=np.int64)
+    kept = 0
+    for s in range(next_label):
+        if count[s] >= min_length + 2 * trim:
+            new_id[s] = kept
+            kept += 1
+    out = np.full(n, -1, dtype=np.int64)
+    for j in range(n):
+        s = label[j]
+        k = rank[s]
+        rank[s] += 1
+        if new_id[s] >= 0 and trim <= k < count[s] - trim:
+            out[j] = new_id[s]
+    return out
+
+
+def colour_feature(stripes, ambient, colour=(1.0, 0.12, 0.10), rows=None, cols=None):
+    """Stripe intensity ``(S - A) . c / |c|^2`` as H x W float32 (grey levels).
+
+    stripes, ambient: H x W x 3 uint8 RGB. colour: the projector's RGB colour (0..1).
+    rows, cols: optional ``(start, stop)`` to compute a crop only (then the crop's shape).
+    """
+    stripes, ambient, _ = _check_images(stripes, ambient, np.ones(np.shape(stripes)[:2]))
+    c = np.asarray(colour, dtype=np.float32)
+    w = (c / float(c @ c)).astype(np.float32)
+    r0, r1 = rows or (0, stripes.shape[0])
+    c0, c1 = cols or (0, stripes.shape[1])
+    return _feature(stripes, ambient, w, int(r0), int(r1), int(c0), int(c1))[0]
+
+
+def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptions()
+                    ) -> StripePeaks:
+    """Sub-pixel stripe centres inside the (dilated) mask, linked into segments.
+
+    stripes: H x W x 3 uint8 RGB image with the projector on; ambient: the same, projector
+    off. mask: H x W, nonzero on the target (segmentation). Returns StripePeaks (possibly
+    empty). Raises ValueError when the images or the mask do not fit together.
+    """
+    stripes, ambient, roi = _check_images(stripes, ambient, mask)
+    if options.mask_dilation:
+        size = 2 * options.mask_dilation + 1
+        roi = cv2.dilate(roi.view(np.uint8), np.ones((size, size), np.uint8)).view(bool)
+    empty = StripePeaks(np.empty((0, 2)), np.empty(0, np.float32), np.empty(0, np.float32),
+                        np.empty(0, np.int32), float(options.min_contrast))
+    rows = np.flatnonzero(roi.any(axis=1))
+    if rows.size == 0:
+        return empty
+    cols = np.flatnonzero(roi.any(axis=0))
+    h = options.half_window
+    r0, r1 = int(rows[0]), int(rows[-1]) + 1
+    c0, c1 = max(int(cols[0]) - h, 0), min(int(cols[-1]) + 1 + h, stripes.shape[1])
+    c = np.asarray(options.colour, dtype=np.float32)
+    f, clipped = _feature(stripes, ambient, (c / float(c @ c)).astype(np.float32), r0, r1, c0,
+                          c1)
+    sub = f[::3, ::3]
+    noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else 0.0
+    threshold = max(float(options.min_contrast), options.noise_factor * noise)
+    pu, pv, amp, sig = _row_peaks(f, clipped, np.ascontiguousarray(roi[r0:r1, c0:c1]),
+                                  np.float32(threshold), h, options.min_sigma,
+                                  options.max_sigma)
+    seg = _link(pu, pv, float(options.link_px), options.max_gap, options.min_length,
+                options.trim)
+    keep = seg >= 0
+    return StripePeaks(pixels=np.column_stack([pu[keep] + c0, pv[keep] + r0]).astype(float),
+                       amplitude=amp[keep], sigma=sig[keep],
+                       segment=seg[keep].astype(np.int32), threshold=threshold)
+
+
+def _weighted_median(values, weights):
+    order = np.argsort(values)
+    cum = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cum, 0.5 * cum[-1])])
+
+
+def identify_stripes(peaks: StripePeaks, light_planes, K, D,
+                     options: StripeOptions = StripeOptions()) -> StripeLabels:
+    """Which light plane each segment of ``peaks`` is (see the module docstring, step 6).
+
+    light_planes: P x 4 ``[a, b, c, d]`` in the camera optical frame (metres), in index order.
+    K: 3 x 3 intrinsics, D: distortion (plumb_bob). Uses options.working_distance and
+    options.depth_window (metres). Returns StripeLabels.
+    """
+    planes = np.asarray(light_planes, dtype=float)
+    if planes.ndim != 2 or planes.shape[1] != 4 or planes.shape[0] == 0:
+        raise ValueError(f'light_planes must be P x 4, got shape {planes.shape}')
+    n_seg = peaks.segment_count
+    if n_seg == 0:
+        return StripeLabels(np.full(peaks.segment.shape, -1, np.int32),
+                            np.empty(0, np.int32), float(options.working_distance))
+    rays = undistort_pixels(peaks.pixels, K, D)
+    denom = rays @ planes[:, :2].T + planes[:, 2]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        depth = np.where(np.abs(denom) > 1e-9, planes[:, 3] / denom, np.inf)
+    depth[~(depth > 0)] = np.inf   # behind the camera: no depth on that plane
+    # Median depth of every segment on every plane (S x P): sort by segment once.
+    order = np.argsort(peaks.segment, kind='stable')
+    bounds = np.searchsorted(peaks.segment[order], np.arange(n_seg + 1))
+    seg_depth = np.array([np.median(depth[order[a:b]], axis=0)
+                          for a, b in zip(bounds[:-1], bounds[1:])])
+    lengths = np.diff(bounds).astype(float)
+    rows = np.arange(n_seg)
+    reference = float(options.working_distance)
+    for update in range(3):
+        gap = np.abs(seg_depth - reference)
+        choice = np.argmin(gap, axis=1)
+        near = gap[rows, choice] <= options.depth_window
+        if update == 2 or not near.any():
+            break
+        reference = _weighted_median(seg_depth[rows, choice][near], lengths[near])
+    choice[~near] = -1
+    segment_stripe = choice.astype(np.int32)
+    return StripeLabels(stripe=segment_stripe[peaks.segment], segment_stripe=segment_stripe,
+                        reference_depth=reference)
