@@ -23,7 +23,7 @@ from workpiece_grasp.core.geometry import look_at_rotation, make_transform
 from .camera import CameraModel, back_project, render_pass
 
 __all__ = ['Material', 'Lighting', 'random_lighting', 'SurfaceFrame', 'surface_frame',
-           'shade', 'shadow_test', 'sensor', 'noise_field']
+           'shade', 'shadow_test', 'sensor', 'noise_field', 'auto_exposure']
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,7 @@ def random_lighting(rng: np.random.Generator, centre=(0.5, 0.2)) -> Lighting:
     panels = np.column_stack([
         cx + rng.uniform(-0.5, 0.5, n_panels), cy + rng.uniform(-0.5, 0.5, n_panels),
         rng.uniform(1.2, 2.2, n_panels), rng.uniform(0.05, 0.3, n_panels),
-        rng.uniform(0.02, 0.12, n_panels), rng.uniform(0.6, 1.6, n_panels)])
+        rng.uniform(0.02, 0.12, n_panels), rng.uniform(0.8, 2.2, n_panels)])
     return Lighting(lamp=lamp, lamp_intensity=float(rng.uniform(0.8, 1.6)),
                     ambient=float(rng.uniform(0.12, 0.3)), panels=panels,
                     exposure=float(rng.uniform(0.85, 1.15)),
@@ -127,22 +127,34 @@ def surface_frame(depth, seg, model: CameraModel, T_world_cam) -> SurfaceFrame:
     return SurfaceFrame(pw, nw, view @ R.T, pc, seg, valid)
 
 
-def shadow_test(client, frame: SurfaceFrame, source, target, fov_deg=80.0, size=512,
-                bias=0.002) -> np.ndarray:
-    """Whether each pixel's surface point is seen from ``source`` (world, m): a depth pass
-    from ``source`` looking at ``target`` (a shadow map). Returns H x W float32 in [0, 1]."""
-    forward = np.asarray(target, float) - np.asarray(source, float)
+def shadow_test(client, frame: SurfaceFrame, source, size=768, bias=0.002,
+                penumbra_px=2.0) -> np.ndarray:
+    """How much of the lamp at ``source`` (world, m) each pixel's surface point sees: a
+    depth pass from ``source`` (a shadow map whose field of view is fitted to the points in
+    view, so that its texels stay small), sampled with a 3 x 3 percentage-closer filter and
+    softened by ``penumbra_px``. Returns H x W float32 in [0, 1]."""
+    pts = frame.points[frame.valid]
+    if pts.size == 0:
+        return np.ones(frame.valid.shape, np.float32)
+    source = np.asarray(source, float)
+    target = pts.mean(axis=0)
+    forward = target - source
     up = [0, 0, 1] if abs(forward[2]) < 0.9 * np.linalg.norm(forward) else [1, 0, 0]
     T_world_src = make_transform(look_at_rotation(forward, up), source)
-    f = size / 2 / np.tan(np.radians(fov_deg) / 2)
+    local = (pts[::97] - source) @ T_world_src[:3, :3]
+    half = np.arctan(np.max(np.abs(local[:, :2]) / np.maximum(local[:, 2:], 1e-6))) + 0.03
+    f = size / 2 / np.tan(min(half, np.radians(75)))
     model = CameraModel(size, size, f, f, (size - 1) / 2, (size - 1) / 2, near=0.05, far=5.0)
     _, depth_src, _ = render_pass(client, T_world_src, model, colour=False)
-    return visibility_from(depth_src, model, T_world_src, frame.points, bias)
+    lit = visibility_from(depth_src, model, T_world_src, frame.points, bias, pcf=True)
+    return cv2.GaussianBlur(lit, (0, 0), penumbra_px) if penumbra_px > 0 else lit
 
 
-def visibility_from(depth_src, model: CameraModel, T_world_src, points, bias) -> np.ndarray:
+def visibility_from(depth_src, model: CameraModel, T_world_src, points, bias,
+                    pcf=False) -> np.ndarray:
     """1 where ``points`` (H x W x 3 world) are not behind the surface in ``depth_src`` (a
-    depth pass of ``model`` at ``T_world_src``), 0 where occluded; outside its view: 1."""
+    depth pass of ``model`` at ``T_world_src``), 0 where occluded; outside its view: 1. With
+    ``pcf`` the test is averaged over the 3 x 3 neighbouring texels (soft shadow edges)."""
     T = np.linalg.inv(T_world_src).astype(np.float32)
     ps = points @ T[:3, :3].T + T[:3, 3]
     z = ps[..., 2]
@@ -151,13 +163,15 @@ def visibility_from(depth_src, model: CameraModel, T_world_src, points, bias) ->
         v = model.fy * ps[..., 1] / z + model.cy
     inside = (z > 0) & (u >= 0) & (u <= model.width - 1) & (v >= 0) & (v <= model.height - 1)
     far = np.where(np.isfinite(depth_src), depth_src, np.inf).astype(np.float32)
-    # The occluder depth: the nearest of the 2 x 2 neighbours, so edges do not leak light.
-    near = cv2.erode(far, np.ones((2, 2), np.uint8))
-    ui = np.clip(np.round(u), 0, model.width - 1).astype(np.int32)
-    vi = np.clip(np.round(v), 0, model.height - 1).astype(np.int32)
-    occ = near[vi, ui]
-    lit = ~inside | (z <= occ + bias * (1 + 2 * z))
-    return lit.astype(np.float32)
+    threshold = z - bias * (1 + 2 * z)
+    offsets = [(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1)] if pcf else [(0, 0)]
+    lit = np.zeros(z.shape, np.float32)
+    for du, dv in offsets:
+        ui = np.clip(np.round(u) + du, 0, model.width - 1).astype(np.int32)
+        vi = np.clip(np.round(v) + dv, 0, model.height - 1).astype(np.int32)
+        lit += (far[vi, ui] >= threshold)
+    lit /= len(offsets)
+    return np.where(inside, lit, 1.0).astype(np.float32)
 
 
 def shade(albedo_u8, frame: SurfaceFrame, lighting: Lighting, materials: dict,
@@ -229,16 +243,23 @@ def _material_maps(seg, materials: dict, default: Material):
     return maps
 
 
-def sensor(radiance, model: CameraModel, distortion, lighting: Lighting, rng,
+def auto_exposure(radiance, lighting: Lighting, target=0.22) -> float:
+    """Exposure gain that puts the scene's median radiance at ``target`` of full scale (what a
+    camera's auto-exposure does), times the lighting's own exposure error."""
+    median = float(np.median(radiance[::8, ::8].mean(axis=-1)))
+    return lighting.exposure * target / max(median, 1e-3)
+
+
+def sensor(radiance, model: CameraModel, distortion, lighting: Lighting, rng, gain=1.0,
            blur_sigma=0.7, full_well=2000.0, read_noise=2.5) -> np.ndarray:
-    """From linear radiance (ideal geometry) to the 8-bit RGB the sensor delivers: vignetting,
-    lens distortion, blur, shot + read noise, exposure, gamma 1/2.2, saturation."""
+    """From linear radiance (ideal geometry) to the 8-bit RGB the sensor delivers: exposure
+    ``gain``, vignetting, lens distortion, blur, shot + read noise, gamma 1/2.2, saturation."""
     h, w = radiance.shape[:2]
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     r2 = ((u - model.cx) / model.fx) ** 2 + ((v - model.cy) / model.fy) ** 2
     cos4 = 1.0 / (1.0 + r2) ** 2
     vig = (1 - lighting.vignetting) + lighting.vignetting * cos4
-    img = radiance * (vig * lighting.exposure)[..., None]
+    img = radiance * (vig * gain)[..., None]
     img = distortion.image(img.astype(np.float32))
     img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
     electrons = np.clip(img, 0, 4.0) * full_well * 0.5

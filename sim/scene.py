@@ -16,8 +16,8 @@ from . import workpieces as wpl
 from .camera import DistortionMap, render_pass
 from .cell import Cell
 from .projector import Projector
-from .rendering import (Material, random_lighting, sensor, shade, shadow_test, surface_frame,
-                        noise_field)
+from .rendering import (Material, auto_exposure, noise_field, random_lighting, sensor, shade,
+                        shadow_test, surface_frame)
 
 __all__ = ['SimCell', 'Capture', 'PartInScene', 'METAL', 'TABLE']
 
@@ -65,6 +65,7 @@ class _Ideal:
     stripe_index: np.ndarray
     depth: np.ndarray
     instance: np.ndarray
+    gain: float
 
 
 @dataclass
@@ -206,8 +207,7 @@ class SimCell:
         model = self.camera_model
         albedo, depth, seg = render_pass(self.cell.client, T, model)
         frame = surface_frame(depth, seg, model, T)
-        centre = frame.points[model.height // 2, model.width // 2]
-        lamp_visible = shadow_test(self.cell.client, frame, self.lighting.lamp, centre)
+        lamp_visible = shadow_test(self.cell.client, frame, self.lighting.lamp)
         radiance = shade(albedo, frame, self.lighting, self.materials, PAINT, lamp_visible,
                          self.texture, self.glare_texture)
         reflectance = np.full(seg.shape, 0.7, np.float32)
@@ -217,7 +217,8 @@ class SimCell:
                                                             reflectance)
         d = self.distortion
         self._ideal = _Ideal(key, radiance, stripes, d.labels(index.astype(np.int32)).astype(
-            np.int16), d.depth(depth, seg), d.labels(seg))
+            np.int16), d.depth(depth, seg), d.labels(seg), auto_exposure(radiance,
+                                                                          self.lighting))
         return self._ideal
 
     def capture(self, rng=None, projector_on=None) -> Capture:
@@ -227,7 +228,8 @@ class SimCell:
         on = self.projector_enabled if projector_on is None else projector_on
         ideal = self._ideal_render()
         radiance = ideal.radiance + ideal.stripes if on else ideal.radiance
-        image = sensor(radiance, self.camera_model, self.distortion, self.lighting, rng)
+        image = sensor(radiance, self.camera_model, self.distortion, self.lighting, rng,
+                       gain=ideal.gain)
         q = self.cell.joints('carry_arm')
         names = self.cell.joint_names('carry_arm')
         return Capture(image, ideal.depth, ideal.instance,
