@@ -156,9 +156,10 @@ def _check_image(image) -> np.ndarray:
 def polygon_mask(polygon, shape) -> np.ndarray:
     """Rasterise a polygon (N x 2, pixels, x right, y down) into an H x W bool mask.
 
-    Pixel (x, y) is inside when its centre is. The polygon may extend past the image (it is
-    clipped). Raises ValueError for fewer than 3 points, non-finite coordinates, zero area,
-    no pixel inside the image, or no pixel of the image left outside it.
+    OpenCV's rasterisation: the pixels inside the outline and those it passes through. The
+    polygon may extend past the image (it is clipped). Raises ValueError for fewer than 3
+    points, non-finite coordinates, zero area, no pixel inside the image, or no pixel of the
+    image left outside it.
     """
     poly = np.asarray(polygon, dtype=float)
     if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
@@ -170,15 +171,13 @@ def polygon_mask(polygon, shape) -> np.ndarray:
     if area < 1e-9:
         raise ValueError('polygon has zero area')
     h, w = int(shape[0]), int(shape[1])
-    if x.max() < 0 or y.max() < 0 or x.min() > w - 1 or y.min() > h - 1:
-        raise ValueError(f'polygon lies outside the {w} x {h} image')
     # fillPoly with 8 fractional bits: sub-pixel vertices, clipped by OpenCV.
     pts = np.clip(np.rint(poly * 256.0), -2 ** 26, 2 ** 26).astype(np.int32)
     canvas = np.zeros((h, w), dtype=np.uint8)
     cv2.fillPoly(canvas, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=8)
     mask = canvas.astype(bool)
     if not mask.any():
-        raise ValueError('polygon covers no pixel of the image')
+        raise ValueError(f'polygon lies outside the {w} x {h} image')
     if mask.all():
         raise ValueError('polygon covers the whole image: no background left')
     return mask

@@ -1,0 +1,277 @@
+"""Segmentation core: exact graph cut, region-of-interest invariance, the K stopping rule,
+baselines, error rate, and every bad-input path."""
+import itertools
+
+import cv2
+import numpy as np
+import pytest
+
+from workpiece_grasp.core import segmentation as seg
+from workpiece_grasp.core.fuzzy_connectedness import (affinity_levels,
+                                                      connectedness_from_levels,
+                                                      neighbour_sq_differences)
+from workpiece_grasp.core.segmentation import (SegmentationParams, cut_energy, error_rate,
+                                               mask_boundary, min_cut, polygon_mask, segment)
+
+
+def plate_scene(seed=0, h=120, w=160, grey=True):
+    """A plate with a hole and a glare spot on a textured table, a distractor touching the
+    loose polygon, sensor noise. Returns (RGB image, polygon N x 2, truth 255/0/128)."""
+    rng = np.random.default_rng(seed)
+    table = np.array([140.0, 110.0, 80.0]) if grey else rng.uniform(40, 120, 3)
+    plate = np.array([175.0, 177.0, 182.0]) if grey else rng.uniform(150, 230, 3)
+    texture = cv2.resize(rng.normal(0, 1, (h // 6, w // 6)).astype(np.float32), (w, h))
+    img = table + 12.0 * texture[:, :, None]
+    truth = np.zeros((h, w), np.uint8)
+    corners = np.array([[40, 30], [115, 25], [120, 90], [45, 95]]) + rng.integers(-4, 5, (4, 2))
+    cv2.fillPoly(truth, [corners.astype(np.int32)], 255)
+    distractor = np.zeros((h, w), np.uint8)
+    cv2.rectangle(distractor, (124, 40), (155, 80), 1, -1)
+    img[(truth > 0) | (distractor > 0)] = plate
+    hole = np.zeros((h, w), np.uint8)
+    cv2.circle(hole, (70, 60), 7, 1, -1)
+    img[hole > 0] = (table + 12.0 * texture[:, :, None])[hole > 0]  # the table shows through
+    truth[hole > 0] = 0
+    yy, xx = np.mgrid[0:h, 0:w]
+    img += 90.0 * np.exp(-(((xx - 95) / 8.0) ** 2 + ((yy - 45) / 5.0) ** 2))[:, :, None]
+    img += rng.normal(0, 3.0, img.shape)
+    img = np.clip(cv2.GaussianBlur(img, (0, 0), 0.7), 0, 255).astype(np.uint8)
+    polygon = np.array([[32, 18], [126, 14], [130, 100], [36, 104]], float)
+    edge = cv2.morphologyEx(truth, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    truth[edge] = 128
+    return img, polygon, truth
+
+
+# --- the graph cut is exact --------------------------------------------------------------
+
+@pytest.mark.parametrize('directions', [2, 4])
+@pytest.mark.parametrize('case', range(4))
+def test_min_cut_energy_equals_exhaustive_minimum(directions, case):
+    rng = np.random.default_rng(10 + case)
+    h, w = 3, 4
+    u1, u0 = rng.random((h, w)), rng.random((h, w))
+    pw = rng.random((directions, h, w)) * 0.6
+    hard = rng.random((h, w)) < 0.2 if case % 2 else None
+    mask = min_cut(u1, u0, pw, hard)
+    best = np.inf
+    for bits in itertools.product([False, True], repeat=h * w):
+        labels = np.array(bits).reshape(h, w)
+        if hard is not None and (labels & hard).any():
+            continue
+        best = min(best, cut_energy(labels, u1, u0, pw))
+    assert cut_energy(mask, u1, u0, pw) == pytest.approx(best, abs=1e-9)
+    if hard is not None:
+        assert not (mask & hard).any()
+
+
+def test_cut_energy_counts_edges():
+    mask = np.array([[True, False], [True, True]])
+    u1, u0 = np.full((2, 2), 1.0), np.full((2, 2), 10.0)
+    pw = np.ones((4, 2, 2))
+    # unaries 3 x 1 + 10; edges that differ: right (0,0)-(0,1), down (0,1)-(1,1),
+    # down-left (0,1)-(1,0)
+    assert cut_energy(mask, u1, u0, pw) == pytest.approx(13 + 3 * 1.0)
+
+
+def test_min_cut_bad_input():
+    with pytest.raises(ValueError, match='non-negative'):
+        min_cut(-np.ones((2, 2)), np.ones((2, 2)), np.ones((2, 2, 2)))
+    with pytest.raises(ValueError, match='H x W'):
+        min_cut(np.ones((2, 2)), np.ones((2, 3)), np.ones((2, 2, 2)))
+
+
+# --- the whole method ----------------------------------------------------------------------
+
+@pytest.mark.parametrize('grey', [True, False])
+def test_rfc_segments_plate_better_than_baselines(grey):
+    img, polygon, truth = plate_scene(1, grey=grey)
+    rfc = segment(img, polygon)
+    err = error_rate(rfc.mask, truth)
+    assert err < 0.04
+    assert err < error_rate(segment(img, polygon, method='graphcut').mask, truth)
+    assert rfc.object_seed_count > 100
+    assert set(rfc.timings) >= {'features', 'connectedness', 'graph', 'cuts', 'total'}
+    assert not rfc.mask[60 - 2:60 + 3, 70 - 2:70 + 3].any()  # the hole
+    assert rfc.mask[45, 95]  # the glare on the plate
+
+
+def test_intensity_feature_and_4_neighbourhood_work():
+    img, polygon, truth = plate_scene(2)
+    result = segment(img, polygon, SegmentationParams(feature='intensity', connectivity=4))
+    assert error_rate(result.mask, truth) < 0.05
+
+
+def test_result_does_not_depend_on_the_frame_around_the_polygon():
+    img, polygon, _ = plate_scene(3)
+    rng = np.random.default_rng(0)
+    big = rng.integers(0, 256, (img.shape[0] + 70, img.shape[1] + 90, 3), dtype=np.uint8)
+    big[40:40 + img.shape[0], 50:50 + img.shape[1]] = img
+    params = SegmentationParams(background_seed_margin=0.0)
+    small = segment(img, polygon, params)
+    large = segment(big, polygon + [50, 40], params)
+    np.testing.assert_array_equal(large.mask[40:40 + img.shape[0], 50:50 + img.shape[1]],
+                                  small.mask)
+    assert large.mask.sum() == small.mask.sum()
+
+
+def test_region_of_interest_equals_whole_frame_computation():
+    # The same energy built on the whole image (public pieces) has the same minimiser.
+    img, polygon, _ = plate_scene(4)
+    params = SegmentationParams(background_seed_margin=0.0, k_steps=1)
+    result = segment(img, polygon, params)
+    y0, y1, x0, x1 = result.roi
+    inside = polygon_mask(polygon, img.shape[:2])
+    feats = seg.image_features(img, params.feature)
+    d2 = neighbour_sq_differences(feats, params.connectivity)
+    roi_d2 = d2[:2, y0:y1, x0:x1]
+    roi_d2 = roi_d2[np.isfinite(roi_d2)]
+    # the last column's / row's forward edges of the ROI leave it: drop them as segment does
+    roi_own = neighbour_sq_differences(feats[y0:y1, x0:x1], params.connectivity)[:2]
+    mean_sq = float(roi_own[np.isfinite(roi_own)].mean())
+    levels = affinity_levels(d2, params.sigma_psi * np.sqrt(mean_sq), params.affinity_threshold)
+    seeds = np.zeros_like(inside)
+    seeds[y0:y1, x0:x1] = seg.object_seeds(feats[y0:y1, x0:x1], inside[y0:y1, x0:x1],
+                                           params.seed_core, params.seed_spread)
+    mu_o = connectedness_from_levels(levels, seeds, inside)
+    mu_b = connectedness_from_levels(levels, ~inside)
+    scale = params.data_weight / params.k
+    whole = min_cut(scale * mu_b, scale * mu_o, seg.potts_weights(d2, mean_sq), ~inside)
+    np.testing.assert_array_equal(whole, result.mask)
+    assert roi_d2.size > 0
+
+
+def test_incremental_k_sequence_equals_fresh_cuts():
+    # Lowering K = raising the unary scale by adding t-link capacity to the solved graph:
+    # every step must reach the minimum energy of a graph built from scratch.
+    rng = np.random.default_rng(3)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    solver = seg._CutSolver(pw, hard)
+    masks = []
+    for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
+        mask = solver.solve(u1, u0, scale)
+        fresh = min_cut(scale * u1, scale * u0, pw, hard)
+        assert cut_energy(mask, scale * u1, scale * u0, pw) == pytest.approx(
+            cut_energy(fresh, scale * u1, scale * u0, pw), rel=1e-9)
+        masks.append(mask)
+    assert len({m.tobytes() for m in masks}) >= 3  # the labelling really changed
+    with pytest.raises(ValueError, match='decrease'):
+        solver.solve(u1, u0, 1.0)
+
+
+def test_k_sequence_in_segment_equals_a_single_cut():
+    img, polygon, _ = plate_scene(5, grey=False)
+    stepped = segment(img, polygon, SegmentationParams(k=64.0, k_steps=8, k_tolerance=0.0))
+    assert stepped.ks[:2] == [64.0, 32.0]
+    fresh = segment(img, polygon, SegmentationParams(k=stepped.k, k_steps=1))
+    np.testing.assert_array_equal(stepped.mask, fresh.mask)
+
+
+def test_stopping_rule_stops_on_a_stable_mask():
+    img, polygon, _ = plate_scene(6)
+    loose = segment(img, polygon, SegmentationParams(k=4.0, k_steps=6, k_tolerance=0.5))
+    assert loose.ks == [4.0, 2.0] and loose.k == 2.0 and loose.changes[0] <= 0.5
+    strict = segment(img, polygon, SegmentationParams(k=4.0, k_steps=6, k_tolerance=0.0))
+    assert len(strict.ks) == len(strict.changes) + 1
+    assert all(c > 0 for c in strict.changes[:-1])
+    assert len(strict.ks) == 6 or strict.changes[-1] == 0.0
+    fixed = segment(img, polygon, SegmentationParams(k_steps=1))
+    assert fixed.ks == [SegmentationParams().k] and fixed.changes == []
+
+
+def test_grabcut_baseline_runs_on_the_polygon():
+    img, polygon, truth = plate_scene(7)
+    result = segment(img, polygon, SegmentationParams(grabcut_iterations=2), method='grabcut')
+    inside = polygon_mask(polygon, img.shape[:2])
+    assert result.k is None and result.mask.any() and not (result.mask & ~inside).any()
+    assert error_rate(result.mask, truth) < 1.0
+
+
+def test_grey_image_accepted():
+    img, polygon, truth = plate_scene(8)
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    assert error_rate(segment(grey, polygon).mask, truth) < 0.1
+
+
+# --- error rate and helpers ----------------------------------------------------------------
+
+def test_error_rate_eq7_ignores_128():
+    truth = np.array([[255, 255, 0, 128]], np.uint8)
+    assert error_rate(np.array([[1, 0, 1, 1]], bool), truth) == pytest.approx(1.0)
+    assert error_rate(np.array([[1, 1, 0, 1]], bool), truth) == 0.0
+    assert error_rate(np.array([[255, 0, 0, 0]], np.uint8), truth) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match='no object'):
+        error_rate(np.zeros((1, 4), bool), np.zeros((1, 4), np.uint8))
+    with pytest.raises(ValueError, match='shape'):
+        error_rate(np.zeros((2, 4), bool), truth)
+
+
+def test_mask_boundary():
+    m = np.zeros((5, 5), bool)
+    m[1:4, 1:4] = True
+    b = mask_boundary(m)
+    assert b.sum() == 8 and not b[2, 2]
+
+
+def test_polygon_mask_subpixel_and_clipping():
+    m = polygon_mask([[-5, -5], [4.6, -5], [4.6, 3.4], [-5, 3.4]], (10, 10))
+    assert m[:4, :5].all() and not m[5:].any() and not m[:, 6:].any()
+
+
+# --- bad input -----------------------------------------------------------------------------
+
+GOOD_POLY = [[10, 10], [50, 10], [50, 40], [10, 40]]
+
+
+@pytest.mark.parametrize('polygon, match', [
+    ([[1, 1], [5, 5]], 'N >= 3'),
+    ([[1, 1, 1], [5, 5, 5], [1, 5, 1]], 'N x 2'),
+    ([[1, 1], [5, 5], [9, 9]], 'zero area'),
+    ([[1, 1], [1, 1], [1, 1], [1, 1]], 'zero area'),
+    ([[1, 1], [np.nan, 5], [9, 1]], 'non-finite'),
+    ([[100, 100], [200, 100], [200, 200]], 'outside'),
+    ([[-30, -30], [-10, -30], [-10, -10]], 'outside'),
+    ([[-10, -10], [100, -10], [100, 100], [-10, 100]], 'whole image'),
+    ([[-30, 10], [-1.5, 10], [-1.5, 30]], 'outside'),
+])
+def test_bad_polygon(polygon, match):
+    img = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(ValueError, match=match):
+        segment(img, polygon)
+
+
+@pytest.mark.parametrize('image, match', [
+    (np.zeros((48, 64, 3), np.float32), 'uint8'),
+    (np.zeros((48, 64, 4), np.uint8), 'H x W x 3'),
+    (np.zeros((48,), np.uint8), 'H x W x 3'),
+    (np.zeros((1, 64, 3), np.uint8), 'H x W x 3'),
+])
+def test_bad_image(image, match):
+    with pytest.raises(ValueError, match=match):
+        segment(image, GOOD_POLY)
+
+
+def test_image_far_too_large(monkeypatch):
+    monkeypatch.setattr(seg, 'MAX_IMAGE_PIXELS', 1000)
+    with pytest.raises(ValueError, match='larger than'):
+        segment(np.zeros((48, 64, 3), np.uint8), GOOD_POLY)
+
+
+@pytest.mark.parametrize('changes', [
+    dict(method='watershed'), dict(feature='hsv'), dict(connectivity=6), dict(k=0.0),
+    dict(k_ratio=1.0), dict(sigma_psi=-1.0), dict(affinity_threshold=1.0),
+    dict(k_tolerance=-0.1), dict(seed_core=1.0), dict(k_steps=0),
+    dict(background_seed_margin=-1.0), dict(lightness_weight=np.nan),
+])
+def test_bad_parameters(changes):
+    with pytest.raises(ValueError):
+        SegmentationParams(**changes)
+
+
+def test_params_from_dict():
+    p = SegmentationParams.from_dict({'k': 3.0, 'feature': 'intensity'})
+    assert p.k == 3.0 and p.as_dict()['feature'] == 'intensity'
+    with pytest.raises(ValueError, match='unknown'):
+        SegmentationParams.from_dict({'kk': 1.0})
