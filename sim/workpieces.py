@@ -29,8 +29,9 @@ from scipy.spatial import ConvexHull
 from workpiece_grasp.core.geometry import invert_transform, make_transform, quat_from_matrix
 
 __all__ = ['Face', 'Workpiece', 'KINDS', 'STEEL_DENSITY', 'CUP_RADIUS', 'make_plate', 'make_bent',
-           'make_outline', 'random_workpiece', 'spawn', 'part_pose', 'resting_transform',
-           'top_planes', 'on_material', 'edge_distance', 'cup_positions', 'footprint']
+           'make_outline', 'random_workpiece', 'plate_from_outline', 'spawn', 'part_pose',
+           'resting_transform', 'top_planes', 'on_material', 'edge_distance', 'cup_positions',
+           'footprint']
 
 KINDS = ('plate', 'bent', 'outline')
 STEEL_DENSITY = 7850.0           # kg/m^3
@@ -484,6 +485,13 @@ def _face_collision_pieces(face, thickness):
 
 
 def _assemble(rng, kind, faces, thickness, extra=None) -> Workpiece:
+    """A Workpiece with a random name and colour (see ``_build``)."""
+    rgba, specular = _random_colour(rng)
+    name = f'{kind}_{int(rng.integers(0, 16 ** 6)):06x}'
+    return _build(name, kind, faces, thickness, rgba, specular, extra)
+
+
+def _build(name, kind, faces, thickness, rgba, specular, extra=None) -> Workpiece:
     """Mesh, mass properties and collision pieces of ``faces`` (plus ``extra`` = (verts,
     normals, tris, pieces) of the bend), moved so the footprint is centred on the origin."""
     verts, norms, tris, vface, pieces, offset = [], [], [], [], [], 0
@@ -510,12 +518,38 @@ def _assemble(rng, kind, faces, thickness, extra=None) -> Workpiece:
     S = make_transform(t=shift)
     faces = tuple(Face(f.outline, f.holes, S @ f.T_part_face, f.bend_edges) for f in faces)
     mass, com, inertia = _mass_properties(verts, tris, STEEL_DENSITY)
-    rgba, specular = _random_colour(rng)
-    name = f'{kind}_{int(rng.integers(0, 16 ** 6)):06x}'
     return Workpiece(name, kind, faces, float(thickness), STEEL_DENSITY * thickness, mass, com,
-                     inertia, rgba, specular, verts, norms, tris.astype(np.int32),
+                     inertia, tuple(rgba), tuple(specular), verts, norms, tris.astype(np.int32),
                      np.concatenate(vface).astype(np.int32),
                      tuple(pc + shift for pc in pieces))
+
+
+def plate_from_outline(outline, holes=(), thickness=0.002, name='plate', kind='plate',
+                       rgba=(0.62, 0.63, 0.64, 1.0), specular=(0.6, 0.6, 0.6)) -> Workpiece:
+    """A flat part of a given shape: ``outline`` (K, 2) m and ``holes`` (Kh, 2) m rings in
+    any orientation (holes inside the outline, disjoint), ``thickness`` m. Raises ValueError
+    on a self-intersecting outline, a hole off the sheet or a bad thickness or kind."""
+    if not 0.0005 <= thickness <= 0.01:
+        raise ValueError(f'thickness must be 0.5 to 10 mm, got {thickness} m')
+    if kind not in ('plate', 'outline'):
+        raise ValueError(f"kind must be 'plate' or 'outline' for a flat part, got {kind!r}")
+    outline = np.asarray(outline, dtype=float)
+    if outline.ndim != 2 or outline.shape[1] != 2 or len(outline) < 3:
+        raise ValueError(f'outline must be (K >= 3, 2), got {outline.shape}')
+    outline = _oriented(outline, ccw=True)
+    if not _is_simple(outline):
+        raise ValueError('outline intersects itself')
+    rings = []
+    for hole in holes:
+        hole = np.asarray(hole, dtype=float)
+        if hole.ndim != 2 or hole.shape[1] != 2 or len(hole) < 3:
+            raise ValueError(f'a hole must be (Kh >= 3, 2), got {hole.shape}')
+        hole = _oriented(hole, ccw=False)
+        if not _valid_hole(hole, outline, rings, 0.0):
+            raise ValueError('every hole must lie inside the outline, apart from the others')
+        rings.append(hole)
+    face = Face(outline, tuple(rings), make_transform(t=[0.0, 0.0, thickness]))
+    return _build(name, kind, (face,), float(thickness), rgba, specular)
 
 
 # --------------------------------------------------------------------------------------------
