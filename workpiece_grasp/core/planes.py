@@ -15,7 +15,8 @@ Steps as this module implements them (choices marked *(ours)* in METHOD.md's sen
   their neighbours are dropped as wrong data; the rest is split into straight lines where the
   polyline bends by more than ``split_threshold`` (split-and-merge on the chord) *(ours)*.
 * S2: the seed is the available point nearest to the centroid of the available points, with
-  its M (``seed_neighbours``) nearest available points (KD-tree).
+  its M (``seed_neighbours``) nearest available points (one query per seed, so a partial
+  sort of the distances rather than a KD-tree; the local normals of S5 use a KD-tree).
 * S3, S4: the local plane is the least-squares plane of the seed points and every point of
   the lines they lie on; when that set is one straight line (a stripe cloud) the seed line's
   own local normal is used instead.
@@ -132,7 +133,7 @@ def _running_median(x, half):
     """Median over a window of 2 * half + 1 rows (edge rows repeated) of x (n x 3)."""
     padded = np.concatenate([np.repeat(x[:1], half, 0), x, np.repeat(x[-1:], half, 0)])
     win = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
-    return np.median(win, axis=2)
+    return np.partition(win, half, axis=2)[:, :, half]
 
 
 def _split_polyline(smooth, threshold, min_points):
@@ -321,7 +322,6 @@ class _Grower:
         self.tried = np.zeros(n_elem, bool)
         self.perm = self.kept[np.argsort(elem_of[self.kept], kind='stable')]
         self.starts = np.searchsorted(elem_of[self.perm], np.arange(n_elem))
-        self.tree = cKDTree(points[self.kept])
         self.stripe = stripe
         self.cos_th = np.cos(np.radians(params.normal_angle_deg))
         self.members = []  # (point indices, element indices) of each plane found
@@ -345,11 +345,11 @@ class _Grower:
 
     def grow(self, seed):
         """S3, S4, S6 from one seed point; True when a plane came out."""
-        m = self.p.seed_neighbours + 1
-        k = min(self.kept.size, 8 * m)
-        _, nn = self.tree.query(self.points[seed], k=k)
-        near = self.kept[np.atleast_1d(nn)]
-        near = near[self.avail[self.elem_of[near]]][:m]
+        # One query per seed: a vectorised partial sort beats building a KD-tree for it.
+        pool = self.available_points()
+        m = min(self.p.seed_neighbours + 1, pool.size)
+        d2 = ((self.points[pool] - self.points[seed]) ** 2).sum(1)
+        near = pool[np.argpartition(d2, m - 1)[:m]]
         seed_elems = np.unique(self.elem_of[near])
         in_seed = np.isin(self.elem_of, seed_elems)
         if in_seed.sum() < 3:
