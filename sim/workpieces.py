@@ -226,26 +226,38 @@ def _checked_face(wp, face_index) -> Face:
     return wp.faces[int(face_index)]
 
 
-def _query_xy(wp, face_index, xy):
-    face = _checked_face(wp, face_index)
+def _checked_xy(xy) -> np.ndarray:
     xy = np.asarray(xy, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ValueError(f'xy must be (N, 2), got {xy.shape}')
-    return face, xy, _segments([face.outline, *face.holes])
+    return xy
+
+
+def _seats(face, radius, step) -> np.ndarray:
+    """Grid points (step m) of ``face`` where a disc of ``radius`` m lies on the sheet."""
+    lo, hi = face.outline.min(axis=0) + radius, face.outline.max(axis=0) - radius
+    if np.any(hi < lo):
+        return np.empty((0, 2))
+    gx, gy = (np.arange(lo[k], hi[k] + 1e-12, step) for k in range(2))
+    xy = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
+    a, b = _segments([face.outline, *face.holes])
+    ok = _odd_crossings(xy, a, b)
+    ok[ok] = _segment_distance(xy[ok], a, b) > radius
+    return xy[ok]
 
 
 def on_material(wp, face_index, xy) -> np.ndarray:
     """(N,) bool: which face-local points ``xy`` ((N, 2) m) of face ``face_index`` lie on the
     sheet, i.e. inside the outline and outside every hole."""
-    _, xy, (a, b) = _query_xy(wp, face_index, xy)
-    return _odd_crossings(xy, a, b)
+    face = _checked_face(wp, face_index)
+    return _odd_crossings(_checked_xy(xy), *_segments([face.outline, *face.holes]))
 
 
 def edge_distance(wp, face_index, xy) -> np.ndarray:
     """(N,) float64 m: unsigned distance from face-local points ``xy`` ((N, 2) m) to the
     nearest edge of face ``face_index``: its outline (a bend edge included) or a hole."""
-    _, xy, (a, b) = _query_xy(wp, face_index, xy)
-    return _segment_distance(xy, a, b)
+    face = _checked_face(wp, face_index)
+    return _segment_distance(_checked_xy(xy), *_segments([face.outline, *face.holes]))
 
 
 def cup_positions(wp, face_index, radius=CUP_RADIUS, step=_CUP_STEP) -> np.ndarray:
@@ -253,15 +265,7 @@ def cup_positions(wp, face_index, radius=CUP_RADIUS, step=_CUP_STEP) -> np.ndarr
     the sheet of face ``face_index`` without touching an edge or a hole; empty if none."""
     if radius <= 0 or step <= 0:
         raise ValueError('radius and step must be positive')
-    face = _checked_face(wp, face_index)
-    lo, hi = face.outline.min(axis=0) + radius, face.outline.max(axis=0) - radius
-    if np.any(hi < lo):
-        return np.empty((0, 2))
-    gx, gy = (np.arange(lo[k], hi[k] + 1e-12, step) for k in range(2))
-    xy = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
-    ok = on_material(wp, face_index, xy)
-    ok[ok] = edge_distance(wp, face_index, xy[ok]) > radius
-    return xy[ok]
+    return _seats(_checked_face(wp, face_index), radius, step)
 
 
 # --------------------------------------------------------------------------------------------
@@ -280,11 +284,10 @@ def _valid_hole(hole, outline, holes, margin) -> bool:
     return not np.any(_odd_crossings(np.vstack(rings), ha, hb))
 
 
-def _random_hole(rng, lo, hi, centre=None) -> np.ndarray:
-    """A round hole (6 to 40 mm) or a slot (15 to 40 mm by 6 to 14 mm) inside box lo..hi,
-    clockwise; at ``centre`` if given."""
-    if centre is None:
-        centre = rng.uniform(lo, hi)
+def _random_hole(rng, lo, hi) -> np.ndarray:
+    """A clockwise round hole (6 to 40 mm) or slot (15 to 40 mm by 6 to 14 mm) centred in
+    the box lo..hi."""
+    centre = rng.uniform(lo, hi)
     if rng.random() < 0.65:
         return _circle(centre, rng.uniform(0.003, 0.020))[::-1].copy()
     width = rng.uniform(0.006, 0.014)
@@ -294,24 +297,16 @@ def _random_hole(rng, lo, hi, centre=None) -> np.ndarray:
 
 
 def _face_admits_cup(outline, holes) -> bool:
-    face = Face(outline, tuple(holes), np.eye(4))
-    probe = _probe_workpiece(face)
-    return len(cup_positions(probe, 0, CUP_RADIUS + 0.001)) > 0
+    """A seat for the cup (1 mm to spare) exists on the sheet."""
+    return len(_seats(Face(outline, tuple(holes), np.eye(4)), CUP_RADIUS + 0.001,
+                      _CUP_STEP)) > 0
 
 
-def _probe_workpiece(face) -> Workpiece:
-    """A geometry-only Workpiece around one face, for the polygon queries during generation."""
-    empty = np.empty((0, 3))
-    return Workpiece('probe', 'plate', (face,), 0.0, 0.0, 0.0, np.zeros(3), np.zeros((3, 3)),
-                     (0, 0, 0, 1), (0, 0, 0), empty, empty, np.empty((0, 3), np.int32),
-                     np.empty(0, np.int32), ())
-
-
-def _add_holes(rng, outline, count, margin, keep_cup, hard=False, box=None) -> list:
-    """Up to ``count`` random holes on ``outline``. ``hard`` puts the first one (20 to 40 mm)
-    near the centre of ``box`` (default the outline's bounding box); ``keep_cup`` rejects holes
-    that would leave no seat for the cup."""
-    lo, hi = (outline.min(axis=0), outline.max(axis=0)) if box is None else box
+def _add_holes(rng, outline, count, margin, keep_cup, hard=False) -> list:
+    """Up to ``count`` random holes on ``outline``, ``margin`` m from every edge. ``hard``
+    puts the first one (20 to 40 mm) near the centre of the outline's bounding box;
+    ``keep_cup`` rejects holes that would leave no seat for the cup."""
+    lo, hi = outline.min(axis=0), outline.max(axis=0)
     holes = []
     if hard:
         for _ in range(_MAX_TRIES):
@@ -645,11 +640,9 @@ def make_bent(rng) -> Workpiece:
         if face_b.area > face_a.area and len(cup_positions(wp, 1)) == 0:
             continue
         # Stable on flange A: the com must project well inside A's footprint.
-        support = (wp.faces[0].T_part_face[:3, :3] @ np.column_stack(
-            [out_a, np.zeros(len(out_a))]).T).T[:, :2] + wp.faces[0].T_part_face[:2, 3]
-        probe = _probe_workpiece(Face(support, (), np.eye(4)))
+        a, b = _segments([out_a + wp.faces[0].T_part_face[:2, 3]])   # A is only shifted
         com_xy = wp.com[None, :2]
-        if on_material(probe, 0, com_xy)[0] and edge_distance(probe, 0, com_xy)[0] > 0.01:
+        if _odd_crossings(com_xy, a, b)[0] and _segment_distance(com_xy, a, b)[0] > 0.01:
             return wp
     raise RuntimeError('make_bent: no stable part found')
 
