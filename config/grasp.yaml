@@ -1,0 +1,33 @@
+# grasp_node: planes (S1 to S9) and the optimal suction grasp (Algorithm 1). SI units.
+# The names match workpiece_grasp.core.planes.PlaneParams and core.grasp.GraspParams;
+# `workpiece-grasp grasp --config config/grasp.yaml` reads the same file.
+grasp_node:
+  ros__parameters:
+    # Suction cup (robot geometry, sim/assets/cell.yaml: carry_arm.suction_cup)
+    inner_radius: 0.015          # m; criterion: boundary clearance > inner radius
+    outer_radius: 0.020          # m; the seal check's rim is at (inner + outer) / 2
+    vacuum_pressure: 60000.0     # Pa below ambient
+    # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
+    areal_density: 15.7          # kg/m^2
+    friction: 0.5                # cup-to-part friction coefficient
+    safety_factor: 2.0
+    # Algorithm 1
+    alpha: 0.5                   # lambda = alpha * clearance of the initial point
+    max_shift: 0.06              # m; criterion: distance from the initial point
+    score_unit: 0.001            # m; the length unit inside the score's logarithms
+    candidates: 5
+    candidate_spacing: 0.005     # m between candidates
+    pixel: 0.001                 # m; plane image resolution
+    gap_fill: 1.25               # closing across stripes, times the stripe spacing
+    seal_tolerance: 0.001        # m; cloud points under the cup off the plane
+    # Plane segmentation (S1 to S9)
+    line_threshold: 0.001        # m; S1
+    split_threshold: 0.0015      # m; S1
+    gap: 0.006                   # m; S1
+    seed_neighbours: 30          # S2: M
+    distance_threshold: 0.001    # m; S6: th
+    normal_angle_deg: 8.0        # deg; S5, S6
+    min_points: 40
+    max_planes: 8
+    # Normals point towards this direction (world +z: the camera looks down on the table)
+    up: [0.0, 0.0, 1.0]
