@@ -7,6 +7,8 @@ ground truth (depth, instance mask, the target's true planes, pose, centre of ma
 from dataclasses import dataclass, field
 import time
 
+import pybullet as p
+
 import numpy as np
 
 from workpiece_grasp.core.geometry import look_at_rotation, make_transform, transform_points
@@ -115,7 +117,6 @@ class SimCell:
     # --- scenes --------------------------------------------------------------------------
     def clear_parts(self) -> None:
         """Remove every workpiece from the world."""
-        import pybullet as p
         for part in self.parts:
             p.removeBody(part.body, physicsClientId=self.cell.client)
             self.materials.pop(part.body, None)
@@ -201,7 +202,7 @@ class SimCell:
     def _ideal_render(self) -> _Ideal:
         """Ideal render of the current view (cached until the view or the scene changes)."""
         T = self.cell.camera_pose()
-        key = (self._version, tuple(np.round(T.ravel(), 9)))
+        key = self._view_key(T)
         if self._ideal is not None and self._ideal.key == key:
             return self._ideal
         model = self.camera_model
@@ -220,6 +221,23 @@ class SimCell:
             np.int16), d.depth(depth, seg), d.labels(seg), auto_exposure(radiance,
                                                                           self.lighting))
         return self._ideal
+
+    def _view_key(self, T_world_cam) -> tuple:
+        """What the ideal render depends on: the scene's version, the camera pose and where
+        the parts are (to 10 um), so that a part moved by physics is rendered anew."""
+        poses = [p.getBasePositionAndOrientation(part.body, physicsClientId=self.cell.client)
+                 for part in self.parts]
+        flat = [v for pos, orn in poses for v in (*pos, *orn)]
+        return (self._version, tuple(np.round(T_world_cam.ravel(), 6)),
+                tuple(np.round(flat, 5)))
+
+    def cup_touching_part(self, reach=0.003) -> bool:
+        """Whether a workpiece lies within ``reach`` (m) in front of the cup's lip."""
+        T = self.cell.link_pose('carry_arm', 'cup_lip')
+        start = T[:3, 3]
+        end = start + T[:3, 2] * reach
+        hit = p.rayTest(start.tolist(), end.tolist(), physicsClientId=self.cell.client)[0]
+        return hit[0] in {part.body for part in self.parts}
 
     def capture(self, rng=None, projector_on=None) -> Capture:
         """One sensor frame of the current view, with the projector as set (or as given)."""
@@ -240,11 +258,12 @@ class SimCell:
     def target_truth(self) -> dict:
         """The target's ground truth in the world: planes (n . x = d), pose, com, mass."""
         t = self.scene.target
+        T = wpl.part_pose(self.cell.client, t.body)  # where physics has it now
         return {'planes': [{'normal': [float(v) for v in pl['normal']],
                             'offset': float(pl['offset'])}
-                           for pl in wpl.top_planes(t.part, t.T_world_part)],
-                'T_world_part': [float(v) for v in t.T_world_part.ravel()],
-                'com': [float(v) for v in transform_points(t.T_world_part, t.part.com[None])[0]],
+                           for pl in wpl.top_planes(t.part, T)],
+                'T_world_part': [float(v) for v in T.ravel()],
+                'com': [float(v) for v in transform_points(T, t.part.com[None])[0]],
                 'mass': float(t.part.mass), 'kind': t.part.kind, 'name': t.part.name,
                 'body': int(t.body)}
 
