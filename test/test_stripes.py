@@ -79,7 +79,9 @@ def render_scene(part=None, half_size=(0.15, 0.09), hole=(0.0, 0.0, 0.0), table_
     base = np.repeat(texture[..., None], 3, axis=2) * [1.0, 0.9, 0.8]
     ambient = base + rng.normal(0, noise, base.shape)
     lit = base + COLOUR * intensity[..., None] + rng.normal(0, noise, base.shape)
-    to_u8 = lambda a: np.clip(np.round(a), 0, 255).astype(np.uint8)  # noqa: E731
+    def to_u8(linear):   # the sensor's gamma 2.2 encoding, as the sim's
+        return np.round(255 * (np.clip(linear, 0, 255) / 255) ** (1 / 2.2)).astype(np.uint8)
+
     return SimpleNamespace(stripes=to_u8(lit), ambient=to_u8(ambient),
                            mask=(on_part * 255).astype(np.uint8), points=points, angle=angle,
                            index=index)
@@ -107,10 +109,17 @@ def test_feature_is_the_colour_projection_of_the_difference():
     ambient = np.zeros((2, 2, 3), np.uint8)
     stripes[0, 0] = (110, 22, 20)
     ambient[0, 0] = (10, 10, 10)
-    f = colour_feature(stripes, ambient, (1.0, 0.12, 0.10))
+    stripes[1, 0] = (255, 250, 250)
+    f, weight = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=1.0)
     c = np.array([1.0, 0.12, 0.10])
     assert f[0, 0] == pytest.approx(np.array([100, 12, 10]) @ c / (c @ c), rel=1e-6)
-    assert f[1, 1] == 0.0
+    assert f[1, 1] == 0.0 and weight[0, 0] == 1.0
+    # Saturated red: green and blue carry the estimate, bounded below by red's headroom.
+    assert f[1, 0] == pytest.approx(max(255.0, (250 * 0.12 + 250 * 0.10) / (0.12 ** 2 + 0.1 ** 2)))
+    assert 0 < weight[1, 0] < 0.1
+    f, _ = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=2.2)
+    assert f[0, 0] == pytest.approx(((110 / 255) ** 2.2 - (10 / 255) ** 2.2) * 255 / 1.0244,
+                                    rel=0.02)
 
 
 def test_stripes_on_a_plane_are_found_and_identified_with_a_hole_breaking_one():

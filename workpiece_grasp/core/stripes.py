@@ -33,25 +33,28 @@ The paper's steps, as done here:
    stripes (which fails at every gap) is never needed. Segments farther than
    ``depth_window`` from the reference are dropped.
 """
+import time
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numba import njit
 
-from workpiece_grasp.core.triangulation import undistort_pixels
+from workpiece_grasp.core.triangulation import triangulate_stripe_pixels, undistort_pixels
 
 __all__ = ['StripeOptions', 'StripePeaks', 'colour_feature', 'extract_stripes',
-           'identify_stripes', 'StripeLabels']
+           'identify_stripes', 'StripeLabels', 'StripeCloud', 'stripe_cloud']
 
 
 @dataclass(frozen=True)
 class StripeOptions:
     """Tuning of stripe extraction (pixels and grey levels) and identification (metres).
 
-    colour: projector colour (RGB, 0..1). min_contrast: least stripe intensity of a peak,
-    grey levels. noise_factor: a peak must also exceed this many robust noise sigmas.
-    half_window: h, the cross-profile window is 2 h + 1 pixels. min_sigma, max_sigma:
+    colour: projector colour (RGB, 0..1). gamma: the camera's encoding gamma (2.2 for the
+    sim's sRGB-like sensor, 1.0 for a linear one). min_contrast: least stripe intensity of a
+    peak, linear grey levels. noise_factor: a peak must also exceed this many robust noise sigmas.
+    half_window: h, the cross-profile window is 2 h + 1 pixels, widened by a saturated run
+    of at most max_clip pixels either side of the maximum. min_sigma, max_sigma:
     accepted fitted 1-sigma stripe width, pixels. link_px: largest deviation of a centre from
     its segment's prediction, pixels per row of gap. max_gap: rows a segment may skip.
     min_length: fewest rows in a kept segment. trim: rows dropped at each segment end.
@@ -61,9 +64,11 @@ class StripeOptions:
     """
 
     colour: tuple = (1.0, 0.12, 0.10)
+    gamma: float = 2.2
     min_contrast: float = 12.0
-    noise_factor: float = 6.0
+    noise_factor: float = 4.0
     half_window: int = 3
+    max_clip: int = 12
     min_sigma: float = 0.6
     max_sigma: float = 4.0
     link_px: float = 0.6
@@ -78,6 +83,8 @@ class StripeOptions:
         c = np.asarray(self.colour, dtype=float)
         if c.shape != (3,) or np.any(c < 0) or not np.any(c > 0):
             raise ValueError(f'colour must be 3 non-negative numbers, not all 0: {self.colour}')
+        if self.gamma <= 0 or self.max_clip < 0:
+            raise ValueError('need gamma > 0 and max_clip >= 0')
         if self.half_window < 1 or self.max_gap < 0 or self.min_length < 1 or self.trim < 0:
             raise ValueError('half_window >= 1, max_gap >= 0, min_length >= 1, trim >= 0')
         if not 0 < self.min_sigma < self.max_sigma or self.link_px <= 0:
@@ -137,33 +144,54 @@ def _check_images(stripes, ambient, mask):
 
 
 @njit(cache=True)
-def _feature(stripes, ambient, w, r0, r1, c0, c1):
+def _feature(stripes, ambient, lut, colour, r0, r1, c0, c1):
+    # Linear stripe intensity from the channels that did not saturate, and the weight its
+    # sample deserves in the fit (1 when the colour's main channel is intact).
     out = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
-    clipped = np.zeros((r1 - r0, c1 - c0), dtype=np.bool_)
-    main = np.argmax(w)
+    weight = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+    total = 0.0
+    for k in range(3):
+        total += colour[k] * colour[k]
+    main = np.argmax(colour)
     for r in range(r0, r1):
         for c in range(c0, c1):
-            acc = 0.0
+            num = 0.0
+            den = 0.0
+            bound = 0.0
             for k in range(3):
-                acc += w[k] * (np.float32(stripes[r, c, k]) - np.float32(ambient[r, c, k]))
-            out[r - r0, c - c0] = acc
-            clipped[r - r0, c - c0] = stripes[r, c, main] == 255
-    return out, clipped
+                if colour[k] <= 0.0:
+                    continue
+                if stripes[r, c, k] == 255:
+                    # Saturated: the stripe added at least what was left to full scale.
+                    bound = max(bound, (lut[255] - lut[ambient[r, c, k]]) / colour[k])
+                else:
+                    num += colour[k] * (lut[stripes[r, c, k]] - lut[ambient[r, c, k]])
+                    den += colour[k] * colour[k]
+            if stripes[r, c, main] != 255:
+                out[r - r0, c - c0] = num / den
+                weight[r - r0, c - c0] = 1.0
+            elif den > 0.0:
+                out[r - r0, c - c0] = max(num / den, bound)
+                weight[r - r0, c - c0] = den / total
+            else:
+                out[r - r0, c - c0] = bound
+                weight[r - r0, c - c0] = 0.01
+    return out, weight
 
 
 @njit(cache=True)
-def _gauss_fit(f, clipped, r, c, half):
-    # Weighted least squares of ln f = a + b x + q x^2 with weights f^2 (Guo), x = u - c;
-    # saturated samples carry no shape and are left out, so a clipped top is fitted from
-    # its flanks. Returns (ok, offset, sigma, amplitude).
+def _gauss_fit(f, weight, r, lo, hi, centre):
+    # Weighted least squares of ln f = a + b x + q x^2 over columns lo..hi, x = u - centre,
+    # weights f^2 (Guo) times the sample's weight: saturated samples carry little shape, so
+    # a clipped top is fitted mostly from its flanks. Returns (ok, offset, sigma, amplitude).
     s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
-    for k in range(-half, half + 1):
-        y = f[r, c + k]
-        if y <= 0.0 or clipped[r, c + k]:
+    for u in range(lo, hi + 1):
+        y = f[r, u]
+        if y <= 0.0:
             continue
-        wgt = y * y
+        wgt = y * y * weight[r, u]
         ly = np.log(y)
-        x = float(k)
+        x = float(u - centre)
         s0 += wgt
         s1 += wgt * x
         s2 += wgt * x * x
@@ -173,7 +201,7 @@ def _gauss_fit(f, clipped, r, c, half):
         t1 += wgt * x * ly
         t2 += wgt * x * x * ly
     det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s2 * s3) + s2 * (s1 * s3 - s2 * s2)
-    if det <= 1e-12 * s0 * s0 * s0:
+    if s0 <= 0.0 or det <= 1e-12 * s0 * s0 * s0:
         return False, 0.0, 0.0, 0.0
     a = (t0 * (s2 * s4 - s3 * s3) - s1 * (t1 * s4 - s3 * t2) + s2 * (t1 * s3 - s2 * t2)) / det
     b = (s0 * (t1 * s4 - s3 * t2) - t0 * (s1 * s4 - s2 * s3) + s2 * (s1 * t2 - t1 * s2)) / det
@@ -184,7 +212,7 @@ def _gauss_fit(f, clipped, r, c, half):
 
 
 @njit(cache=True)
-def _row_peaks(f, clipped, roi, threshold, half, min_sigma, max_sigma):
+def _row_peaks(f, weight, roi, threshold, half, min_sigma, max_sigma, max_clip):
     rows, cols = f.shape
     cap = rows * (cols // (half + 1) + 1)
     pu = np.empty(cap, dtype=np.float64)
@@ -207,16 +235,28 @@ def _row_peaks(f, clipped, roi, threshold, half, min_sigma, max_sigma):
             if not is_max:
                 c += 1
                 continue
-            # On a flat (saturated) top the maximum sample may sit off centre: re-centre the
-            # window on the fitted centre, twice at most.
-            centre = c
-            ok, offset, sigma, peak = _gauss_fit(f, clipped, r, centre, half)
-            for _ in range(2):
+            # A saturated run around the maximum widens the window to both of its flanks.
+            left, right = c, c
+            while left > 0 and weight[r, left - 1] < 1.0 and c - left < max_clip:
+                left -= 1
+            while right < cols - 1 and weight[r, right + 1] < 1.0 and right - c < max_clip:
+                right += 1
+            if weight[r, c] == 1.0:
+                left, right = c, c
+            centre = (left + right) // 2
+            extent = (right - left + 1) // 2 + half
+            ok, offset, sigma, peak = False, 0.0, 0.0, 0.0
+            # The maximum sample may sit off the centre: re-centre on the fit, twice at most.
+            for _ in range(3):
+                if centre - extent < 0 or centre + extent >= cols:
+                    ok = False
+                    break
+                ok, offset, sigma, peak = _gauss_fit(f, weight, r, centre - extent,
+                                                     centre + extent, centre)
                 step = int(np.round(offset)) if ok else 0
-                if step == 0 or not half <= centre + step < cols - half:
+                if step == 0 or abs(step) > extent:
                     break
                 centre += step
-                ok, offset, sigma, peak = _gauss_fit(f, clipped, r, centre, half)
             if ok and abs(offset) <= 0.5 and min_sigma <= sigma <= max_sigma \
                     and roi[r, centre]:
                 pu[n] = centre + offset
@@ -224,7 +264,7 @@ def _row_peaks(f, clipped, roi, threshold, half, min_sigma, max_sigma):
                 amp[n] = peak
                 sig[n] = sigma
                 n += 1
-            c = max(c, centre) + half + 1
+            c = max(c, right, centre) + half + 1
     return pu[:n], pv[:n], amp[:n], sig[:n]
 
 
@@ -302,18 +342,27 @@ def _link(pu, pv, link_px, max_gap, min_length, trim):
     return out
 
 
-def colour_feature(stripes, ambient, colour=(1.0, 0.12, 0.10), rows=None, cols=None):
-    """Stripe intensity ``(S - A) . c / |c|^2`` as H x W float32 (grey levels).
+def _linear_lut(gamma) -> np.ndarray:
+    return (255.0 * (np.arange(256) / 255.0) ** float(gamma)).astype(np.float32)
+
+
+def colour_feature(stripes, ambient, colour=(1.0, 0.12, 0.10), gamma=2.2, rows=None,
+                   cols=None):
+    """Linear stripe intensity per pixel and the weight of each sample.
 
     stripes, ambient: H x W x 3 uint8 RGB. colour: the projector's RGB colour (0..1).
-    rows, cols: optional ``(start, stop)`` to compute a crop only (then the crop's shape).
+    gamma: the camera's encoding gamma (8-bit value = 255 (linear / 255)^(1 / gamma); 1.0 for
+    a linear sensor). rows, cols: optional ``(start, stop)`` to compute a crop only.
+    Returns ``(f, weight)``, both float32 of the (cropped) image's shape: ``f`` is
+    ``(S - A) . c / |c|^2`` in linear grey levels over the channels that did not saturate
+    (on a saturated main channel, at least what was left to full scale), ``weight`` 1 where
+    the colour's main channel is intact and less where ``f`` rests on weaker channels.
     """
     stripes, ambient, _ = _check_images(stripes, ambient, np.ones(np.shape(stripes)[:2]))
-    c = np.asarray(colour, dtype=np.float32)
-    w = (c / float(c @ c)).astype(np.float32)
     r0, r1 = rows or (0, stripes.shape[0])
     c0, c1 = cols or (0, stripes.shape[1])
-    return _feature(stripes, ambient, w, int(r0), int(r1), int(c0), int(c1))[0]
+    return _feature(stripes, ambient, _linear_lut(gamma), np.asarray(colour, np.float32),
+                    int(r0), int(r1), int(c0), int(c1))
 
 
 def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptions()
@@ -335,17 +384,17 @@ def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptio
         return empty
     cols = np.flatnonzero(roi.any(axis=0))
     h = options.half_window
+    margin = h + options.max_clip
     r0, r1 = int(rows[0]), int(rows[-1]) + 1
-    c0, c1 = max(int(cols[0]) - h, 0), min(int(cols[-1]) + 1 + h, stripes.shape[1])
-    c = np.asarray(options.colour, dtype=np.float32)
-    f, clipped = _feature(stripes, ambient, (c / float(c @ c)).astype(np.float32), r0, r1, c0,
-                          c1)
+    c0, c1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, stripes.shape[1])
+    f, weight = colour_feature(stripes, ambient, options.colour, options.gamma, (r0, r1),
+                               (c0, c1))
     sub = f[::3, ::3]
     noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else 0.0
     threshold = max(float(options.min_contrast), options.noise_factor * noise)
-    pu, pv, amp, sig = _row_peaks(f, clipped, np.ascontiguousarray(roi[r0:r1, c0:c1]),
+    pu, pv, amp, sig = _row_peaks(f, weight, np.ascontiguousarray(roi[r0:r1, c0:c1]),
                                   np.float32(threshold), h, options.min_sigma,
-                                  options.max_sigma)
+                                  options.max_sigma, options.max_clip)
     seg = _link(pu, pv, float(options.link_px), options.max_gap, options.min_length,
                 options.trim)
     keep = seg >= 0
@@ -399,3 +448,52 @@ def identify_stripes(peaks: StripePeaks, light_planes, K, D,
     segment_stripe = choice.astype(np.int32)
     return StripeLabels(stripe=segment_stripe[peaks.segment], segment_stripe=segment_stripe,
                         reference_depth=reference)
+
+
+@dataclass
+class StripeCloud:
+    """The target's cloud from one stripe/ambient pair.
+
+    points_world: N x 3 float64, metres, `world` (camera frame if no transform was given).
+    points_camera: N x 3 float64, metres, camera optical frame. stripe: N int32 light-plane
+    index. pixels: N x 2 float64 sub-pixel centres (u, v). mask_pixels: pixels in the mask.
+    segments: stripe segments kept. stripes: distinct light planes seen. reference_depth:
+    identification's reference (metres). seconds: {'extract', 'identify', 'triangulate'}.
+    """
+
+    points_world: np.ndarray
+    points_camera: np.ndarray
+    stripe: np.ndarray
+    pixels: np.ndarray
+    mask_pixels: int
+    segments: int
+    stripes: int
+    reference_depth: float
+    seconds: dict
+
+
+def stripe_cloud(stripes, ambient, mask, K, D, light_planes, T_world_camera=None,
+                 options: StripeOptions = StripeOptions()) -> StripeCloud:
+    """Stripe image, ambient image and target mask to the target's points (METHOD.md 2).
+
+    stripes, ambient: H x W x 3 uint8 RGB; mask: H x W, nonzero on the target. K: 3 x 3,
+    D: plumb_bob (5,), light_planes: P x 4 (camera frame, metres) from the calibration file.
+    T_world_camera: 4 x 4, `world` <- camera optical frame at capture time. Peaks whose
+    segment matched no plane are dropped. Raises ValueError on inputs that do not fit.
+    """
+    t0 = time.perf_counter()
+    peaks = extract_stripes(stripes, ambient, mask, options)
+    t1 = time.perf_counter()
+    labels = identify_stripes(peaks, light_planes, K, D, options)
+    keep = labels.stripe >= 0
+    t2 = time.perf_counter()
+    tri = triangulate_stripe_pixels(peaks.pixels[keep], labels.stripe[keep], light_planes, K,
+                                    D, T_world_camera)
+    t3 = time.perf_counter()
+    return StripeCloud(points_world=tri.points_world, points_camera=tri.points_camera,
+                       stripe=tri.stripe, pixels=tri.pixels,
+                       mask_pixels=int(np.count_nonzero(mask)),
+                       segments=int(np.count_nonzero(labels.segment_stripe >= 0)),
+                       stripes=int(np.unique(tri.stripe).size),
+                       reference_depth=labels.reference_depth,
+                       seconds={'extract': t1 - t0, 'identify': t2 - t1, 'triangulate': t3 - t2})
