@@ -1,0 +1,109 @@
+"""grasp_node at topic level: the node in a subprocess, clouds published from the test."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from stripe_clouds import plate, posed, stripe_cloud  # noqa: E402
+
+DEADLINE = 60.0  # s: start-up of the node process included
+
+
+def _spin_until(node, executor, done, deadline):
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.1)
+    return True
+
+
+def _cloud_msg(points, stripe, stamp_sec, frame='world'):
+    from std_msgs.msg import Header
+    from workpiece_grasp.conversions import numpy_to_cloud
+    header = Header(frame_id=frame)
+    header.stamp.sec = stamp_sec
+    return numpy_to_cloud(points, stripe, header)
+
+
+@pytest.fixture
+def grasp_node_process(ros_domain):
+    proc = subprocess.Popen([sys.executable, '-m', 'workpiece_grasp.nodes.grasp_node'],
+                            env=os.environ.copy(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    yield proc
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
+def test_cloud_to_pose_and_failure_cases(rclpy_context, grasp_node_process):
+    import rclpy
+    from geometry_msgs.msg import PoseArray, PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import PointCloud2
+    from visualization_msgs.msg import Marker, MarkerArray
+    from workpiece_grasp.nodes.common import RELIABLE_QOS
+
+    node = rclpy.create_node('grasp_node_test', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    got = {'pose': [], 'candidates': [], 'markers': []}
+    node.create_subscription(PoseStamped, 'grasp/pose', got['pose'].append, RELIABLE_QOS)
+    node.create_subscription(PoseArray, 'grasp/candidates', got['candidates'].append,
+                             RELIABLE_QOS)
+    node.create_subscription(MarkerArray, 'grasp/markers', got['markers'].append, RELIABLE_QOS)
+    pub = node.create_publisher(PointCloud2, 'workpiece/points', RELIABLE_QOS)
+    deadline = time.monotonic() + DEADLINE
+    assert _spin_until(node, executor, lambda: pub.get_subscription_count() > 0 and
+                       node.count_publishers('grasp/pose') > 0, deadline), \
+        'grasp_node did not come up'
+
+    faces = posed(plate(holes=[(0.05, 0.06, 0.012)]), yaw=0.3)
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4)
+    nan_points = np.full((50, 3), np.nan)
+    tiny, tiny_stripe, _ = stripe_cloud(posed(plate(size=(0.05, 0.025))), noise=1e-4)
+    bad = [(np.zeros((0, 3)), None), (nan_points, np.zeros(50, np.int32)),
+           (np.random.default_rng(0).normal(0, 0.05, (300, 3)), None), (tiny, tiny_stripe)]
+    for sec, (p, s) in enumerate(bad, start=1):
+        pub.publish(_cloud_msg(p, s, sec))
+    pub.publish(_cloud_msg(points, stripe, 10))
+    assert _spin_until(node, executor, lambda: any(m.header.stamp.sec == 10 for m in
+                                                   got['pose']), deadline), \
+        'no grasp/pose for the good cloud'
+    assert _spin_until(node, executor, lambda: len(got['candidates']) >= 5 and
+                       len(got['markers']) >= 5, deadline)
+    node.destroy_node()
+
+    # Nothing on grasp/pose for the four bad clouds; the node kept running after them.
+    assert [m.header.stamp.sec for m in got['pose']] == [10]
+    pose = got['pose'][0]
+    assert pose.header.frame_id == 'world'
+    q = pose.pose.orientation
+    assert abs(np.linalg.norm([q.x, q.y, q.z, q.w]) - 1.0) < 1e-6
+    z_axis_z = 1 - 2 * (q.x ** 2 + q.y ** 2)  # +z of the grasp frame, world z component
+    assert z_axis_z > 0.99  # the plate faces up
+    by_stamp = {m.header.stamp.sec: m for m in got['candidates']}
+    assert all(len(by_stamp[sec].poses) == 0 for sec in (1, 2, 3, 4))
+    assert 1 <= len(by_stamp[10].poses) <= 5
+    first = by_stamp[10].poses[0].position
+    assert np.allclose([first.x, first.y, first.z],
+                       [pose.pose.position.x, pose.pose.position.y, pose.pose.position.z])
+    markers = {m.markers[0].header.stamp.sec: m for m in got['markers']}
+    assert markers[10].markers[0].action == Marker.DELETEALL
+    assert {'planes', 'candidates', 'grasp', 'cup'} <= {m.ns for m in markers[10].markers}
+
+    proc = grasp_node_process
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert 'no grasp' in out and 'finite' in out

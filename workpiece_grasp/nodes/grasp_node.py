@@ -1,0 +1,168 @@
+"""grasp_node: the workpiece cloud to its planes and the optimal suction grasp.
+
+Subscribes ``workpiece/points`` (PointCloud2 in ``world``: float32 x, y, z and optionally
+int32 ``stripe``); publishes ``grasp/pose`` (PoseStamped, +z the outward surface normal; only
+when a grasp passes every check), ``grasp/candidates`` (PoseArray, best first; empty when
+there is none) and ``grasp/markers`` (MarkerArray: DELETEALL, then the planes coloured, the
+candidates, the chosen point with its approach arrow and the cup), all with the cloud's
+stamp and frame. Parameters: config/grasp.yaml (the names of PlaneParams and GraspParams).
+"""
+import dataclasses
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import Point, PoseArray, PoseStamped, Vector3
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from workpiece_grasp.commands.grasp import params_from_mapping
+from workpiece_grasp.conversions import cloud_to_numpy, matrix_to_pose, matrix_to_pose_stamped
+from workpiece_grasp.core.grasp import GraspParams, plan_grasp
+from workpiece_grasp.core.planes import PlaneParams, segment_planes
+from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+
+# name: (description with units, low, high); defaults come from the dataclasses.
+_PARAMETERS = {
+    'inner_radius': ('suction cup inner radius, m', 0.001, 0.2),
+    'outer_radius': ('suction cup outer radius, m', 0.002, 0.25),
+    'vacuum_pressure': ('vacuum below ambient, Pa', 1000.0, 101325.0),
+    'areal_density': ('mass per area of the sheet, kg/m^2', 0.1, 500.0),
+    'friction': ('cup-to-part friction coefficient', 0.0, 2.0),
+    'safety_factor': ('factor on the loads of the wrench check', 1.0, 10.0),
+    'alpha': ('lambda = alpha * clearance of the initial point', 0.0, 10.0),
+    'max_shift': ('largest distance of the grasp from the initial point, m', 0.001, 1.0),
+    'score_unit': ('length unit inside the score logarithms, m', 1e-5, 0.01),
+    'candidates': ('number of candidates (Algorithm 1 step 5)', 1, 50),
+    'candidate_spacing': ('least distance between candidates, m', 0.0001, 0.1),
+    'pixel': ('plane image resolution, m', 0.0002, 0.01),
+    'gap_fill': ('closing across stripes, times the stripe spacing', 1.0, 1.99),
+    'seal_tolerance': ('cloud points under the cup off the plane, m', 0.0001, 0.01),
+    'line_threshold': ('S1: distance of a point from its stripe line, m', 0.0001, 0.01),
+    'split_threshold': ('S1: bend that splits a stripe line, m', 0.0001, 0.02),
+    'gap': ('S1: gap that cuts a stripe line, m', 0.0005, 0.1),
+    'seed_neighbours': ('S2: M, nearest points of the seed', 3, 1000),
+    'distance_threshold': ('S6: th, distance of a point from the plane, m', 0.0001, 0.01),
+    'normal_angle_deg': ('S5, S6: angle between normals of one plane, deg', 0.5, 45.0),
+    'min_points': ('points of the smallest plane', 3, 100000),
+    'max_planes': ('most planes per cloud', 1, 50),
+}
+_COLOURS = [(0.9, 0.2, 0.2), (0.2, 0.4, 0.9), (0.2, 0.8, 0.3), (0.9, 0.7, 0.1),
+            (0.7, 0.3, 0.8), (0.1, 0.8, 0.8)]
+_MAX_MARKER_POINTS = 4000  # per plane, so that the marker stays small
+
+
+class GraspNode(Node):
+    """Thin glue: PointCloud2 -> segment_planes -> plan_grasp -> pose, candidates, markers."""
+
+    def __init__(self):
+        super().__init__('grasp_node')
+        defaults = {**dataclasses.asdict(PlaneParams()), **dataclasses.asdict(GraspParams())}
+        for name, (text, low, high) in _PARAMETERS.items():
+            declare(self, name, defaults[name], text, low, high)
+        declare(self, 'up', [0.0, 0.0, 1.0],
+                'direction the outward normals point to (world, towards the camera)')
+        self._log = ThrottledLog(self.get_logger())
+        self._pose_pub = self.create_publisher(PoseStamped, 'grasp/pose', RELIABLE_QOS)
+        self._cand_pub = self.create_publisher(PoseArray, 'grasp/candidates', RELIABLE_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, 'grasp/markers', RELIABLE_QOS)
+        self.create_subscription(PointCloud2, 'workpiece/points', self._on_cloud, RELIABLE_QOS)
+
+    def _params(self):
+        values = {name: self.get_parameter(name).value for name in [*_PARAMETERS, 'up']}
+        return params_from_mapping(values)
+
+    def _on_cloud(self, msg):
+        try:
+            points, stripe = cloud_to_numpy(msg)
+            plane_params, grasp_params, up = self._params()
+        except ValueError as exc:  # ConversionError or inconsistent parameters
+            self._log.warn('input', f'grasp: cloud skipped: {exc}')
+            return
+        header = msg.header
+        header.frame_id = header.frame_id or 'world'
+        finite = int(np.isfinite(points).all(axis=1).sum())
+        if finite < 3:
+            self._log.warn('empty', f'grasp: cloud of {points.shape[0]} points has {finite} '
+                                    'finite ones: no planes, no grasp')
+            self._publish(header, points, None, None, grasp_params)
+            return
+        t0 = time.perf_counter()
+        seg = segment_planes(points, stripe, plane_params, up=up)
+        t1 = time.perf_counter()
+        result = plan_grasp(points, seg, stripe, grasp_params)
+        t2 = time.perf_counter()
+        self._publish(header, points, seg, result, grasp_params)
+        stats = (f'{points.shape[0]} pts ({points.shape[0] - finite} not finite), '
+                 f'{len(seg.planes)} planes, planes {(t1 - t0) * 1e3:.0f} ms, '
+                 f'grasp {(t2 - t1) * 1e3:.0f} ms')
+        if result.grasp is None:
+            self._log.warn('noplane' if not seg.planes else 'nograsp',
+                           f'grasp: no grasp: {result.reason} ({stats})')
+            return
+        g = result.grasp
+        self.get_logger().info(
+            f'grasp: {stats}; largest {seg.planes[0].size} pts, rms '
+            f'{seg.planes[0].rms * 1e3:.2f} mm; {len(result.candidates)} candidates, '
+            f'{len(result.rejected)} rejected; clearance {g.clearance * 1e3:.1f} mm')
+
+    def _publish(self, header, points, seg, result, params):
+        grasp = None if result is None else result.grasp
+        candidates = PoseArray(header=header)
+        if result is not None:
+            candidates.poses = [matrix_to_pose(c.matrix()) for c in result.candidates]
+        self._cand_pub.publish(candidates)
+        self._marker_pub.publish(_markers(header, points, seg, result, params))
+        if grasp is not None:
+            self._pose_pub.publish(matrix_to_pose_stamped(grasp.matrix(), header))
+
+
+def _marker(header, ns, mid, kind, rgb, scale, alpha=1.0):
+    m = Marker(header=header, ns=ns, id=mid, type=kind, action=Marker.ADD)
+    m.pose.orientation.w = 1.0
+    m.scale = Vector3(x=float(scale[0]), y=float(scale[1]), z=float(scale[2]))
+    m.color = ColorRGBA(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=float(alpha))
+    return m
+
+
+def _points(xyz):
+    return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in xyz]
+
+
+def _markers(header, points, seg, result, params):
+    """DELETEALL, then one namespace per layer: planes, candidates, grasp, cup."""
+    out = [Marker(header=header, action=Marker.DELETEALL)]
+    for i, plane in enumerate(seg.planes if seg is not None else []):
+        m = _marker(header, 'planes', i, Marker.POINTS, _COLOURS[i % len(_COLOURS)],
+                    (0.002, 0.002, 0.0))
+        step = max(1, plane.size // _MAX_MARKER_POINTS)
+        m.points = _points(points[plane.indices[::step]])
+        out.append(m)
+    if result is not None and result.candidates:
+        m = _marker(header, 'candidates', 0, Marker.SPHERE_LIST, (0.1, 0.3, 1.0),
+                    (0.006, 0.006, 0.006))
+        m.points = _points([c.position for c in result.candidates])
+        out.append(m)
+    if result is not None and result.grasp is not None:
+        g = result.grasp
+        arrow = _marker(header, 'grasp', 0, Marker.ARROW, (0.1, 0.9, 0.1), (0.004, 0.008, 0.01))
+        arrow.points = _points([g.position + 0.08 * g.normal, g.position])
+        out.append(arrow)
+        cup = _marker(header, 'cup', 0, Marker.CYLINDER, (0.9, 0.9, 0.9),
+                      (2 * params.outer_radius, 2 * params.outer_radius, 0.004), 0.6)
+        T = g.matrix()
+        T[:3, 3] += 0.002 * g.normal
+        cup.pose = matrix_to_pose(T)
+        out.append(cup)
+    return MarkerArray(markers=out)
+
+
+def main(args=None):
+    """Entry point of the ``grasp_node`` console script."""
+    return run_node(GraspNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
