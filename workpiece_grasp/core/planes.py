@@ -59,11 +59,13 @@ class PlaneParams:
     knn: int = 16                     # S5 for unorganised clouds: neighbours of a local normal
     min_points: int = 40              # a plane needs this many points
     min_lines: int = 2                # ... and, in a stripe cloud, lines of two stripes
+    min_width: float = 0.004          # m: ... and this RMS spread across its longest axis
     max_planes: int = 8
 
     def validate(self):
         """Raise ValueError when a threshold is out of range."""
-        for name in ('line_threshold', 'split_threshold', 'gap', 'distance_threshold'):
+        for name in ('line_threshold', 'split_threshold', 'gap', 'distance_threshold',
+                     'min_width'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'PlaneParams.{name} must be > 0')
         if not 0 < self.normal_angle_deg < 90:
@@ -324,7 +326,7 @@ class _Grower:
         self.starts = np.searchsorted(elem_of[self.perm], np.arange(n_elem))
         self.stripe = stripe
         self.cos_th = np.cos(np.radians(params.normal_angle_deg))
-        self.members = []  # (point indices, element indices) of each plane found
+        self.members = []  # (point indices, element indices, normal, centroid) per plane
 
     def available_points(self):
         """Kept points whose element is not on a plane yet."""
@@ -377,7 +379,8 @@ class _Grower:
         good = idx.size >= max(3, self.p.min_points)
         if good:
             sig = fit_plane(self.points[idx])[2]
-            good = sig[1] > 3 * max(sig[2], 1e-5)  # a plane, not one line
+            # A plane, not one line nor a sliver along a bend.
+            good = sig[1] > max(3 * sig[2], self.p.min_width)
         if good and self.stripe is not None:
             good = np.unique(self.stripe[idx]).size >= self.p.min_lines
         if not good:
@@ -386,7 +389,17 @@ class _Grower:
                 self.tried[seed_elems] = True
             return False
         self.avail[ok] = False
-        self.members.append((idx, np.flatnonzero(ok)))
+        normal, centre, _ = fit_plane(self.points[idx])
+        for k, (other, elems, n_k, c_k) in enumerate(self.members):
+            # A plane that coincides with an earlier one (its leftovers, whose local normals
+            # were blurred at an edge) joins it rather than counting twice.
+            if abs(normal @ n_k) >= self.cos_th and \
+                    abs((centre - c_k) @ n_k) <= self.p.distance_threshold:
+                both = np.concatenate([other, idx])
+                self.members[k] = (both, np.concatenate([elems, np.flatnonzero(ok)]),
+                                   *fit_plane(self.points[both])[:2])
+                return True
+        self.members.append((idx, np.flatnonzero(ok), normal, centre))
         return True
 
 
@@ -455,7 +468,7 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
     planes = _finish(points, grower.members, labels, stripe, viewpoint, up)
     if stripe is None and planes:
         _absorb_leftovers(points, valid, labels, planes, params)
-        planes = _finish(points, [(np.flatnonzero(labels == i), None)
+        planes = _finish(points, [(np.flatnonzero(labels == i), None, None, None)
                                   for i in range(len(planes))], labels, stripe, viewpoint, up)
     return PlaneSegmentation(planes, labels, dropped, mode, t_dirs)
 
@@ -478,7 +491,7 @@ def _finish(points, members, labels, stripe, viewpoint, up):
     members = sorted(members, key=lambda m: (-m[0].size, int(m[0].min())))
     labels[:] = -1
     planes = []
-    for i, (idx, elems) in enumerate(members):
+    for i, (idx, elems, _, _) in enumerate(members):
         idx = np.sort(idx)
         normal, centroid, _ = fit_plane(points[idx])
         normal = _orient(normal, centroid, viewpoint, up)
