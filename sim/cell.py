@@ -43,6 +43,7 @@ class Cell:
         self.camera_model = CameraModel.from_config(self.cfg['carry_arm']['camera'])
         self.static_bodies = self._build_static_world()
         self.arms, self.kinematics, self._joints, self._links = {}, {}, {}, {}
+        self._commanded = {}
         for arm, prefix in ARM_PREFIXES.items():
             T_base = _base_transform(self.cfg[arm]['base'])
             body = p.loadURDF(str(urdfs[arm]), basePosition=T_base[:3, 3],
@@ -98,20 +99,16 @@ class Cell:
         """The arm's joint names as published on joint_states (with the arm's prefix)."""
         return self.kinematics[arm].joint_names
 
-    def set_joints(self, arm, q) -> None:
-        """Teleport the arm to joint positions q (6,), rad, and hold them there."""
+    def set_joints(self, arm, q, velocities=None) -> None:
+        """Put the arm at joint positions q (6,), rad. The arms are kinematic: like a real
+        arm's servo loop they are exactly where commanded (no sag under gravity), and they
+        push the parts they touch."""
         q = np.asarray(q, dtype=float)
-        for j, value in zip(self._joints[arm], q):
-            p.resetJointState(self.arms[arm], j, float(value), 0.0, physicsClientId=self.client)
-        p.setJointMotorControlArray(self.arms[arm], self._joints[arm], p.POSITION_CONTROL,
-                                    targetPositions=list(q), forces=[300.0] * 6,
-                                    physicsClientId=self.client)
-
-    def command_joints(self, arm, q) -> None:
-        """Position-control set point for the arm (reached by stepping the simulation)."""
-        p.setJointMotorControlArray(self.arms[arm], self._joints[arm], p.POSITION_CONTROL,
-                                    targetPositions=[float(v) for v in q], forces=[300.0] * 6,
-                                    physicsClientId=self.client)
+        qd = np.zeros(6) if velocities is None else np.asarray(velocities, dtype=float)
+        self._commanded[arm] = (q, qd)
+        for j, value, rate in zip(self._joints[arm], q, qd):
+            p.resetJointState(self.arms[arm], j, float(value), float(rate),
+                              physicsClientId=self.client)
 
     def joints(self, arm) -> np.ndarray:
         """Current joint positions (6,), rad."""
@@ -138,6 +135,10 @@ class Cell:
         """Advance the physics by n time steps."""
         for _ in range(n):
             p.stepSimulation(physicsClientId=self.client)
+            for arm, (q, qd) in self._commanded.items():  # kinematic arms stay put
+                for j, value, rate in zip(self._joints[arm], q, qd):
+                    p.resetJointState(self.arms[arm], j, float(value), float(rate),
+                                      physicsClientId=self.client)
 
     def close(self) -> None:
         """Disconnect the physics client and remove the generated URDFs."""

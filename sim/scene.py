@@ -137,9 +137,10 @@ class SimCell:
         self._version += 1
         return placed
 
-    def new_scene(self, seed: int, distractors=None, kind=None) -> SceneInfo:
+    def new_scene(self, seed: int, distractors=None, kind=None, settle=1.0) -> SceneInfo:
         """A seeded scene: a target, 0 to 4 distractors around it (sometimes touching its
-        neighbourhood), new light and glare, and the carry arm at a view pose above it."""
+        neighbourhood), new light and glare, ``settle`` seconds of physics for the parts to
+        come to rest, and the carry arm at a view pose above the target."""
         rng = np.random.default_rng(seed)
         self.clear_parts()
         self.lighting = random_lighting(rng)
@@ -167,6 +168,9 @@ class SimCell:
             placed.append((centre, r))
             T = wpl.resting_transform(part, centre[0], centre[1], rng.uniform(-np.pi, np.pi))
             others.append(self.add_part(part, T, rng))
+        self.cell.step(int(round(settle / self.cell.time_step)))  # let physics settle them
+        for part in self.parts:
+            part.T_world_part = wpl.part_pose(self.cell.client, part.body)
         view = self.view_pose(target, rng)
         self.scene = SceneInfo(seed, target, others, view)
         return self.scene

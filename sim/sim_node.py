@@ -151,7 +151,7 @@ class SimNode(Node):
             self.sim_time += self.sim.cell.time_step
             for arm, plan in list(self.plans.items()):
                 t = self.sim_time - plan.start
-                self.sim.cell.command_joints(arm, _interpolate(plan, t))
+                self.sim.cell.set_joints(arm, _interpolate(plan, t))
                 if t > plan.times[-1]:
                     del self.plans[arm]
             self.sim.cell.step()

@@ -58,13 +58,14 @@ class ThrottledLog:
         self._logger.warning(text + (f' (+{extra} similar suppressed)' if extra else ''))
 
 
-def run_node(node_factory, args=None):
-    """Jazzy's main(): init, build the node, spin until Ctrl-C or shutdown, clean up; exit 0."""
+def run_node(node_factory, args=None, executor_factory=None):
+    """Jazzy's main(): init, build the node, spin until Ctrl-C or shutdown, clean up; exit 0.
+    ``executor_factory`` gives another executor (for example a MultiThreadedExecutor)."""
     rclpy.init(args=args)
     node = None
     try:
         node = node_factory()
-        rclpy.spin(node)
+        rclpy.spin(node, executor=executor_factory() if executor_factory else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,0 +1,186 @@
+"""`capture_node`: one `capture` call gives an ambient and a stripe image of the same view.
+
+The ``capture`` service (std_srvs/Trigger) switches the projector off, triggers the camera,
+waits for the frame, switches the projector on, triggers again, waits, switches it off, and
+publishes ``capture/ambient``, ``capture/stripes``, ``capture/camera_info`` and
+``capture/camera_pose`` (PoseStamped, ``world`` <- camera optical frame: the carry arm's FK at
+capture time times the hand-eye transform of the calibration file), all with the ambient
+frame's stamp. The service waits on other callbacks, so the node spins a multi-threaded
+executor and the waits run in a reentrant group.
+"""
+import sys
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_srvs.srv import SetBool, Trigger
+
+from workpiece_grasp.conversions import matrix_to_pose_stamped
+from workpiece_grasp.core.calibration import CalibrationError, load_calibration
+from workpiece_grasp.core.geometry import make_transform
+from workpiece_grasp.core.kinematics import ArmKinematics
+from workpiece_grasp.nodes.common import RELIABLE_QOS, declare, run_node
+
+__all__ = ['CaptureNode', 'main']
+
+
+class CaptureError(RuntimeError):
+    """A capture step failed; the text says which."""
+
+
+class CaptureNode(Node):
+    """Sequences projector and camera; publishes the stamped image pair and camera pose."""
+
+    def __init__(self):
+        super().__init__('capture_node')
+        prefix = declare(self, 'joint_prefix', 'carry_',
+                         'prefix of the carry arm joints in joint_states', read_only=True)
+        xyz = declare(self, 'arm_base_xyz', [0.0, 0.32, 0.0],
+                      'carry arm base position in world, m', read_only=True)
+        yaw = declare(self, 'arm_base_yaw', 0.0, 'carry arm base yaw about world z, rad',
+                      -3.1416, 3.1416, read_only=True)
+        path = declare(self, 'calibration_file', '',
+                       'calibration YAML (DESIGN.md); its hand_eye places the camera on tool0',
+                       read_only=True)
+        self.timeout = declare(self, 'image_timeout', 10.0,
+                               'seconds to wait for each frame and service reply', 0.1, 120.0)
+        self.world_frame = declare(self, 'world_frame', 'world', 'frame of capture/camera_pose',
+                                   read_only=True)
+        c, s = np.cos(yaw), np.sin(yaw)
+        T_world_base = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), xyz)
+        self.kin = ArmKinematics(T_world_base, prefix=prefix)
+        self.T_tool0_camera = None
+        if path:
+            try:
+                self.T_tool0_camera = load_calibration(path).T_tool0_camera
+            except CalibrationError as exc:
+                self.get_logger().error(f'{exc}: capture/camera_pose will not be published')
+        else:
+            self.get_logger().warning('no calibration_file: capture/camera_pose will not be '
+                                      'published (run `workpiece-grasp calibrate`)')
+        waits = ReentrantCallbackGroup()
+        data = MutuallyExclusiveCallbackGroup()
+        q = RELIABLE_QOS
+        self._lock = threading.Lock()
+        self._frame_event = threading.Event()
+        self._frame = None
+        self._info = None
+        self._joints = None
+        self.create_subscription(Image, 'camera/image_raw', self._on_image, q,
+                                 callback_group=data)
+        self.create_subscription(CameraInfo, 'camera/camera_info', self._on_info, q,
+                                 callback_group=data)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, q,
+                                 callback_group=data)
+        self.pub_ambient = self.create_publisher(Image, 'capture/ambient', q)
+        self.pub_stripes = self.create_publisher(Image, 'capture/stripes', q)
+        self.pub_info = self.create_publisher(CameraInfo, 'capture/camera_info', q)
+        self.pub_pose = self.create_publisher(PoseStamped, 'capture/camera_pose', q)
+        self.cli_trigger = self.create_client(Trigger, 'camera/trigger', callback_group=waits)
+        self.cli_projector = self.create_client(SetBool, 'projector/enable',
+                                                callback_group=waits)
+        self.create_service(Trigger, 'capture', self._on_capture, callback_group=waits)
+        self._busy = threading.Lock()
+
+    # --- inputs ------------------------------------------------------------------------
+    def _on_image(self, msg: Image):
+        with self._lock:
+            self._frame = msg
+        self._frame_event.set()
+
+    def _on_info(self, msg: CameraInfo):
+        with self._lock:
+            self._info = msg
+
+    def _on_joints(self, msg: JointState):
+        try:
+            q = self.kin.joints_from_state(msg.name, msg.position)
+        except ValueError:
+            return  # another arm's or a partial state: not ours
+        with self._lock:
+            self._joints = q
+
+    # --- the sequence ------------------------------------------------------------------
+    def _call(self, client, request, what):
+        if not client.wait_for_service(timeout_sec=self.timeout):
+            raise CaptureError(f'{what}: service {client.srv_name} not available')
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(self.timeout):
+            raise CaptureError(f'{what}: no reply within {self.timeout:.1f} s')
+        result = future.result()
+        if result is None or not result.success:
+            raise CaptureError(f'{what} failed: {getattr(result, "message", "no result")}')
+        return result
+
+    def _grab(self, projector_on: bool) -> Image:
+        self._call(self.cli_projector, SetBool.Request(data=projector_on),
+                   f'projector {"on" if projector_on else "off"}')
+        self._frame_event.clear()
+        with self._lock:
+            self._frame = None
+        self._call(self.cli_trigger, Trigger.Request(), 'camera trigger')
+        if not self._frame_event.wait(self.timeout):
+            raise CaptureError(f'no camera/image_raw within {self.timeout:.1f} s of the trigger')
+        with self._lock:
+            return self._frame
+
+    def _on_capture(self, _request, response):
+        if not self._busy.acquire(blocking=False):
+            response.success = False
+            response.message = 'a capture is already running'
+            return response
+        t0 = time.perf_counter()
+        try:
+            ambient = self._grab(False)
+            with self._lock:
+                joints = self._joints  # the arm's pose when the first frame was taken
+            stripes = self._grab(True)
+            self._call(self.cli_projector, SetBool.Request(data=False), 'projector off')
+            with self._lock:
+                info = self._info
+            if info is None:
+                raise CaptureError('no camera/camera_info received')
+            header = ambient.header
+            stripes.header = header
+            info.header = header
+            self.pub_ambient.publish(ambient)
+            self.pub_stripes.publish(stripes)
+            self.pub_info.publish(info)
+            pose_note = 'no camera pose (no calibration)'
+            if self.T_tool0_camera is not None and joints is not None:
+                T = self.kin.fk(joints) @ self.T_tool0_camera
+                pose = matrix_to_pose_stamped(T, header)
+                pose.header.frame_id = self.world_frame
+                self.pub_pose.publish(pose)
+                pose_note = 'camera pose published'
+            elif joints is None:
+                pose_note = 'no camera pose (no joint_states received)'
+            stamp = f'{header.stamp.sec}.{header.stamp.nanosec:09d}'
+            ms = (time.perf_counter() - t0) * 1e3
+            response.success = True
+            response.message = f'capture {stamp}: {ambient.width} x {ambient.height}, ' \
+                               f'{pose_note}, {ms:.0f} ms'
+            self.get_logger().info(response.message)
+        except CaptureError as exc:
+            response.success = False
+            response.message = str(exc)
+            self.get_logger().warning(f'capture failed: {exc}')
+        finally:
+            self._busy.release()
+        return response
+
+
+def main(args=None) -> int:
+    """Console script `capture_node` (multi-threaded executor, see the module docstring)."""
+    from rclpy.executors import MultiThreadedExecutor
+    return run_node(CaptureNode, args, executor_factory=lambda: MultiThreadedExecutor(4))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
