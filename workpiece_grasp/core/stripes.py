@@ -74,10 +74,23 @@ class StripeOptions:
     link_px: float = 0.6
     max_gap: int = 2
     min_length: int = 12
-    trim: int = 2
+    trim: int = 1
     mask_dilation: int = 2
     working_distance: float = 0.40
     depth_window: float = 0.055
+
+    @classmethod
+    def from_mapping(cls, values) -> 'StripeOptions':
+        """Options from a flat mapping of field names (node parameters, a YAML file); other
+        names are ignored, missing ones keep their defaults. Raises ValueError."""
+        defaults = cls()
+        kwargs = {}
+        for name in cls.__dataclass_fields__:
+            if name in values:
+                kind = type(getattr(defaults, name))
+                kwargs[name] = tuple(float(v) for v in values[name]) if kind is tuple \
+                    else kind(values[name])
+        return cls(**kwargs)
 
     def __post_init__(self):
         c = np.asarray(self.colour, dtype=float)

@@ -1,0 +1,207 @@
+"""`cloud_node`: the target's point cloud in `world` from one capture (METHOD.md section 2).
+
+Subscribes ``capture/stripes`` and ``capture/ambient`` (rgb8 or bgr8: the colour feature is the
+stripe image against the ambient one), ``segmentation/mask`` (mono8), ``capture/camera_info``
+and ``capture/camera_pose`` (PoseStamped, `world` <- camera optical frame). Inputs are matched
+by stamp in a small stamp-keyed cache (no message_filters on PyPI); once all five of a stamp
+are in, the stripes are extracted, identified and triangulated and ``workpiece/points``
+(PointCloud2: float32 x, y, z, int32 stripe; frame `world`, the capture's stamp) is published.
+
+Expected failures are one throttled warning each and nothing is published: inputs of a stamp
+that never all arrive (``match_timeout``), a mask or camera_info of another size, an encoding
+that does not fit, no stripes found. The node keeps running.
+"""
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import Header
+
+from workpiece_grasp.conversions import (camera_info_to_numpy, image_to_numpy, numpy_to_cloud,
+                                         pose_to_matrix)
+from workpiece_grasp.core.calibration import CalibrationError, load_calibration
+from workpiece_grasp.core.stripes import StripeOptions, stripe_cloud
+from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+
+__all__ = ['CloudNode', 'StampCache', 'main']
+
+INPUTS = ('stripes', 'ambient', 'mask', 'camera_info', 'camera_pose')
+
+# name: (description, low, high) of the StripeOptions fields that are node parameters.
+_TUNING = {
+    'gamma': ('camera encoding gamma (1.0: linear sensor)', 0.2, 5.0),
+    'min_contrast': ('least stripe intensity of a peak, linear grey levels', 0.5, 255.0),
+    'noise_factor': ('peak contrast in robust noise sigmas', 0.0, 50.0),
+    'half_window': ('cross-profile window half-width h, px (window 2 h + 1)', 1, 20),
+    'max_clip': ('saturated run the window may widen by either side, px', 0, 64),
+    'min_sigma': ('least fitted stripe width (1 sigma), px', 0.1, 20.0),
+    'max_sigma': ('largest fitted stripe width (1 sigma), px', 0.2, 50.0),
+    'link_px': ('deviation of a centre from its segment prediction, px per row', 0.05, 10.0),
+    'max_gap': ('rows a stripe segment may skip', 0, 50),
+    'min_length': ('fewest rows of a kept stripe segment', 1, 10000),
+    'trim': ('rows dropped at each segment end', 0, 100),
+    'mask_dilation': ('pixels the segmentation mask grows by', 0, 100),
+    'working_distance': ('expected depth of the target, m', 0.05, 5.0),
+    'depth_window': ('largest depth of a segment from the reference depth, m', 0.001, 1.0),
+}
+
+
+def _stamp_key(stamp):
+    return (int(stamp.sec), int(stamp.nanosec))
+
+
+class StampCache:
+    """Messages of several inputs keyed by stamp, until one stamp has all of them.
+
+    ``add`` returns the complete dict (input name -> message) the moment the last input of a
+    stamp arrives; ``expire`` removes and returns ``(stamp_key, missing names)`` of stamps
+    older than ``timeout`` seconds (or beyond ``size`` stamps). Stamps already completed are
+    remembered for a while so that a late duplicate does not start a new entry.
+    """
+
+    def __init__(self, names, timeout, size, clock=time.monotonic):
+        self.names = tuple(names)
+        self.timeout = float(timeout)
+        self.size = int(size)
+        self._clock = clock
+        self._entries = {}   # key -> (first arrival, {name: msg})
+        self._done = {}      # key -> completion time
+
+    def add(self, key, name, msg):
+        """File ``msg`` as input ``name`` of stamp ``key``; the full dict once complete."""
+        if key in self._done:
+            return None
+        now = self._clock()
+        _, msgs = self._entries.setdefault(key, (now, {}))
+        msgs[name] = msg
+        if len(msgs) < len(self.names):
+            return None
+        del self._entries[key]
+        self._done[key] = now
+        return msgs
+
+    def expire(self):
+        """Drop and return ``[(key, missing names)]`` of stale or surplus incomplete stamps."""
+        now = self._clock()
+        self._done = {k: t for k, t in self._done.items() if now - t < 10 * self.timeout}
+        by_age = sorted(self._entries.items(), key=lambda kv: kv[1][0])
+        surplus = max(0, len(by_age) - self.size)
+        out = []
+        for i, (key, (first, msgs)) in enumerate(by_age):
+            if i < surplus or now - first > self.timeout:
+                del self._entries[key]
+                out.append((key, [n for n in self.names if n not in msgs]))
+        return out
+
+
+class CloudNode(Node):
+    """Thin glue: five stamped inputs -> stripe_cloud -> PointCloud2 in `world`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('cloud_node', **kwargs)
+        path = declare(self, 'calibration_file', '', 'calibration YAML (DESIGN.md format)',
+                       read_only=True)
+        self._intrinsics = declare(self, 'intrinsics', 'calibration',
+                                   "K and D from 'calibration' (the light planes were fitted "
+                                   "with them) or 'camera_info'", read_only=True)
+        timeout = declare(self, 'match_timeout', 2.0,
+                          'seconds to wait for all inputs of one stamp', 0.1, 600.0)
+        size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100)
+        defaults = asdict(StripeOptions())
+        for name, (text, low, high) in _TUNING.items():
+            declare(self, name, defaults[name], text, low, high)
+        self._log = ThrottledLog(self.get_logger())
+        self._calibration, self._calibration_error = None, None
+        try:
+            self._calibration = load_calibration(path)
+        except CalibrationError as exc:
+            self._calibration_error = str(exc)
+            self.get_logger().error(f'cloud: no usable calibration: {exc}')
+        self._cache = StampCache(INPUTS, timeout, size)
+        self._pub = self.create_publisher(PointCloud2, 'workpiece/points', RELIABLE_QOS)
+        for name, topic, kind in (('stripes', 'capture/stripes', Image),
+                                  ('ambient', 'capture/ambient', Image),
+                                  ('mask', 'segmentation/mask', Image),
+                                  ('camera_info', 'capture/camera_info', CameraInfo),
+                                  ('camera_pose', 'capture/camera_pose', PoseStamped)):
+            self.create_subscription(kind, topic, self._receiver(name), RELIABLE_QOS)
+        self.create_timer(min(0.5, timeout / 2), self._expire)
+
+    def _receiver(self, name):
+        def receive(msg):
+            complete = self._cache.add(_stamp_key(msg.header.stamp), name, msg)
+            if complete is not None:
+                self._process(complete)
+        return receive
+
+    def _expire(self):
+        for (sec, nsec), missing in self._cache.expire():
+            self._log.warn('unmatched', f'cloud: inputs of stamp {sec}.{nsec:09d} never all '
+                                        f'arrived (missing {", ".join(missing)}): dropped')
+
+    def _options(self) -> StripeOptions:
+        return StripeOptions.from_mapping(
+            {name: self.get_parameter(name).value for name in _TUNING})
+
+    def _process(self, msgs):
+        t0 = time.perf_counter()
+        stamp = msgs['stripes'].header.stamp
+        try:
+            result = self._cloud(msgs)
+        except ValueError as exc:   # conversions, sizes, options, calibration
+            self._log.warn('input', f'cloud: capture {stamp.sec}.{stamp.nanosec:09d} '
+                                    f'skipped: {exc}')
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        if result.stripe.size == 0:
+            self._log.warn('empty', f'cloud: no stripes found in the mask ({result.mask_pixels} '
+                                    f'px, {result.segments} segments): nothing published')
+            return
+        header = Header(stamp=stamp, frame_id='world')
+        self._pub.publish(numpy_to_cloud(result.points_world, result.stripe, header))
+        self.get_logger().info(
+            f'cloud: {result.mask_pixels} px -> {result.stripe.size} pts, {result.stripes} '
+            f'stripes, {result.segments} segments, {ms:.0f} ms (extract '
+            f'{result.seconds["extract"] * 1e3:.0f} ms)')
+
+    def _cloud(self, msgs):
+        if self._calibration is None:
+            raise ValueError(f'no usable calibration ({self._calibration_error})')
+        cal = self._calibration
+        stripes = _rgb(msgs['stripes'])
+        ambient = _rgb(msgs['ambient'])
+        mask = image_to_numpy(msgs['mask'], encodings=('mono8', '8UC1'))
+        K, D, width, height = camera_info_to_numpy(msgs['camera_info'])
+        h, w = stripes.shape[:2]
+        if mask.shape != (h, w):
+            raise ValueError(f'mask of {mask.shape[1]} x {mask.shape[0]} does not match the '
+                             f'stripe image of {w} x {h}')
+        if (width, height) != (w, h) or (cal.width, cal.height) != (w, h):
+            raise ValueError(f'image of {w} x {h}, camera_info of {width} x {height}, '
+                             f'calibration of {cal.width} x {cal.height}: sizes differ')
+        if self._intrinsics == 'calibration':
+            K, D = cal.K, cal.D
+        elif self._intrinsics != 'camera_info':
+            raise ValueError(f"intrinsics must be 'calibration' or 'camera_info', "
+                             f'not {self._intrinsics!r}')
+        T_world_camera = pose_to_matrix(msgs['camera_pose'].pose)
+        return stripe_cloud(stripes, ambient, mask, K, D, cal.light_planes, T_world_camera,
+                            self._options())
+
+
+def _rgb(msg) -> np.ndarray:
+    img = image_to_numpy(msg, encodings=('rgb8', 'bgr8'))
+    return np.ascontiguousarray(img[..., ::-1]) if msg.encoding == 'bgr8' else img
+
+
+def main(args=None):
+    """Entry point of the `cloud_node` console script."""
+    return run_node(CloudNode, args=args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
