@@ -1,0 +1,214 @@
+"""Algorithm 1, the plane image, the seal and wrench checks, the baselines and the command."""
+import json
+
+import numpy as np
+import pytest
+
+from stripe_clouds import bent_part, dense_cloud, plate, posed, stripe_cloud
+from workpiece_grasp.core.grasp import (GraspParams, plan_grasp, plane_image, score,
+                                        seal_check, sheet_mass, wrench_check)
+from workpiece_grasp.core.planes import segment_planes
+from workpiece_grasp.core.ply import write_ply
+
+
+def _true_clearance(face, position):
+    """Distance (m) from a point of a face to its true outline or nearest hole."""
+    uv = np.array([(position - face.origin) @ face.U, (position - face.origin) @ face.V])
+    angles = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    for r in np.arange(2.5e-4, 0.2, 2.5e-4):
+        if not face.inside(uv + r * ring).all():
+            return r
+    return 0.2
+
+
+def _plan(faces, params=GraspParams(), **cloud):
+    points, stripe, _ = stripe_cloud(faces, **cloud)
+    seg = segment_planes(points, stripe)
+    return points, stripe, seg, plan_grasp(points, seg, stripe, params)
+
+
+def test_score_matches_a_hand_computed_example():
+    # delta_1 = 20 mm, delta_2 = 10 mm, lambda = 5 mm: ln(20) / ln(15) = 2.995732 / 2.708050.
+    assert score([0.02], [0.01], 0.005)[0] == pytest.approx(1.1062322, rel=1e-6)
+    # Near c_0 the denominator's argument is floored at e: P = ln(delta_1 / unit).
+    assert score([0.02], [0.0], 0.001)[0] == pytest.approx(np.log(20.0))
+    p = score([0.03, 0.03, 0.04], [0.01, 0.03, 0.03], 0.0)
+    assert p[0] > p[1] and p[2] > p[1]  # larger clearance, smaller shift: larger P
+    with pytest.raises(ValueError):
+        score([0.0005], [0.01], 0.0)  # delta_1 below the unit: log <= 0
+    with pytest.raises(ValueError):
+        score([0.02], [0.01], -1.0)
+
+
+def test_plate_with_hole_grasp_criteria_and_pose():
+    yaw = 0.3
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.015)]), yaw=yaw)
+    params = GraspParams()
+    points, stripe, seg, result = _plan(faces, params, noise=1.5e-4)
+    g = result.grasp
+    assert g is not None and result.reason == ''
+    assert g.clearance > params.inner_radius
+    assert _true_clearance(faces[0], g.position) > params.inner_radius
+    assert g.shift <= params.max_shift
+    assert abs(g.position @ faces[0].normal - faces[0].offset) < 3e-4
+    R = g.matrix()[:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    assert R[:, 2] @ faces[0].normal > 0.9999            # +z the outward normal
+    assert abs(R[:, 0] @ [np.cos(yaw), np.sin(yaw), 0]) > 0.99  # x along the 160 mm side
+    assert 1 <= len(result.candidates) <= params.candidates
+    assert result.candidates[0] is g
+    assert all(c.clearance <= g.clearance for c in result.candidates)
+    for a in result.candidates:
+        for b in result.candidates:
+            if a is not b:
+                assert np.linalg.norm(a.position - b.position) >= params.candidate_spacing - 1e-9
+    # The centroid baseline lies over the hole; the distance-transform maximum does not.
+    assert result.baselines['centroid'][1] == 0.0
+    assert result.baselines['distance_max'][1] >= g.clearance
+    assert result.lam < params.alpha * 0.003  # c_0 (the image centre) at the hole's rim
+
+
+def test_plane_image_support_follows_the_stripes():
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.012)]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    p = seg.planes[0]
+    img = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices])
+    uv_of = img.uv
+    # The hole crosses a stripe: its centre is off the support.
+    hole = faces[0].to_world(np.array([[0.08, 0.06]]))
+    assert not img.lookup(img.support, uv_of(hole), outside=False)[0]
+    # Between two stripes away from the hole the support is filled ...
+    xs = np.unique(np.round(points[p.indices][:, 0], 2))
+    mid = np.array([[0.5 * (xs[0] + xs[1]), 0.04, 0.002]])
+    assert img.lookup(img.support, uv_of(mid), outside=False)[0]
+    # ... but nothing is filled past the outermost stripes (the plate goes on there).
+    lo = points[p.indices][:, 0].min()
+    assert not img.lookup(img.support, uv_of(np.array([[lo - 0.004, 0.0, 0.002]])),
+                          outside=False)[0]
+    # A lost stripe (twice the spacing) is not bridged.
+    keep = stripe[p.indices] != np.unique(stripe[p.indices])[2]
+    img2 = plane_image(points[p.indices][keep], p.normal, p.offset, stripe[p.indices][keep])
+    gone = points[p.indices][~keep].mean(0)[None] + np.array([[0.0, 0.035, 0.0]])
+    assert img.lookup(img.support, uv_of(gone), outside=False)[0]
+    assert not img2.lookup(img2.support, img2.uv(gone), outside=False)[0]
+
+
+def test_plane_image_of_a_dense_cloud_and_sheet_mass():
+    faces = posed(plate(size=(0.1, 0.08), holes=[(0.05, 0.04, 0.015)]))
+    points, _ = dense_cloud(faces, count=8000, noise=1e-4)
+    seg = segment_planes(points)
+    p = seg.planes[0]
+    img = plane_image(points[p.indices], p.normal, p.offset)
+    true_area = 0.1 * 0.08 - np.pi * 0.015 ** 2
+    assert img.area() == pytest.approx(true_area, rel=0.08)
+    hole = faces[0].to_world(np.array([[0.05, 0.04]]))
+    assert not img.lookup(img.support, img.uv(hole), outside=False)[0]
+    mass, com = sheet_mass([img], 10.0)
+    assert mass == pytest.approx(10.0 * img.area())
+    assert np.allclose(com[:2], [0.55, 0.0], atol=2e-3)
+    result = plan_grasp(points, seg)
+    assert result.grasp is not None
+    assert _true_clearance(faces[0], result.grasp.position) > 0.015
+
+
+def test_bent_part_grasps_the_larger_plane():
+    faces = posed(bent_part(base=(0.12, 0.12), flange=0.07, angle_deg=40.0), yaw=0.2)
+    points, stripe, seg, result = _plan(faces, noise=1.5e-4)
+    assert len(seg.planes) == 2 and result.grasp is not None
+    assert result.grasp.normal @ faces[0].normal > 0.9999
+    assert _true_clearance(faces[0], result.grasp.position) > 0.015
+    # The sheet spans both planes: its centre of mass lies towards the flange.
+    assert result.mass > 15.7 * result.image.area()
+
+
+def test_no_grasp_when_the_part_is_too_small():
+    faces = posed(plate(size=(0.07, 0.028)))
+    *_, result = _plan(faces, noise=1e-4)
+    assert result.grasp is None and result.candidates == []
+    assert 'clearance' in result.reason
+
+
+def test_no_grasp_within_the_shift_range():
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.03)]))
+    *_, result = _plan(faces, GraspParams(max_shift=0.01), noise=1e-4)
+    assert result.grasp is None and 'within 10 mm' in result.reason
+
+
+def test_no_plane_and_bad_input():
+    rng = np.random.default_rng(0)
+    points = rng.normal(0, 0.05, (200, 3))
+    seg = segment_planes(points)
+    result = plan_grasp(points, seg)
+    assert result.grasp is None and result.reason == 'no plane in the cloud'
+    with pytest.raises(ValueError):
+        plan_grasp(points[:10], seg)
+    with pytest.raises(ValueError):
+        plan_grasp(points, seg, params=GraspParams(inner_radius=0.03, outer_radius=0.02))
+    with pytest.raises(ValueError):
+        plan_grasp(points, seg, params=GraspParams(score_unit=0.02))
+
+
+def test_wrench_check_by_hand():
+    params = GraspParams()
+    force = 60000.0 * np.pi * 0.015 ** 2                  # 42.41 N
+    up = np.array([0.0, 0.0, 1.0])
+    ok = wrench_check(np.zeros(3), up, 1.0, np.zeros(3), params)
+    assert ok.ok and ok.force == pytest.approx(force) and ok.normal_load == pytest.approx(9.81)
+    # 50 mm off: 9.81 + 0.05 * 9.81 / 0.015 = 42.51 N, times 2 > 42.41 N.
+    off = wrench_check(np.zeros(3), up, 1.0, np.array([0.05, 0.0, 0.0]), params)
+    assert not off.ok and off.normal_load == pytest.approx(9.81 * (1 + 0.05 / 0.015))
+    assert 'wrench' in off.reason
+    # Grasped on a vertical face: no pull, all shear; friction 0.5 * 42.41 = 21.2 N.
+    side = wrench_check(np.zeros(3), np.array([1.0, 0, 0]), 1.0, np.zeros(3), params)
+    assert side.shear_load == pytest.approx(9.81) and side.normal_load == 0.0 and side.ok
+    heavy = wrench_check(np.zeros(3), np.array([1.0, 0, 0]), 1.2, np.zeros(3), params)
+    assert not heavy.ok and 'friction' in heavy.reason
+
+
+def test_heavy_part_fails_the_wrench_check_for_every_candidate():
+    faces = posed(plate(size=(0.16, 0.12)))
+    *_, result = _plan(faces, GraspParams(areal_density=400.0), noise=1e-4)
+    assert result.grasp is None and 'wrench' in result.reason
+    reasons = [why.split(':')[0] for _, why in result.rejected]
+    assert 'wrench' in reasons and set(reasons) <= {'wrench', 'seal'}
+
+
+def test_seal_check_edge_and_bump():
+    faces = posed(plate(size=(0.16, 0.12)))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    p = seg.planes[0]
+    img = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices])
+    params = GraspParams()
+    uvh = np.column_stack([img.uv(points), (points - img.origin) @ img.normal])
+    centre = img.uv(np.array([[0.55, 0.0, 0.002]]))[0]
+    assert seal_check(img, centre, uvh, params) == ''
+    last = points[p.indices][:, 0].max()
+    edge = img.uv(np.array([[last - 0.01, 0.0, 0.002]]))[0]   # rim past the last stripe
+    assert 'rim points off the support' in seal_check(img, edge, uvh, params)
+    bump = np.vstack([uvh, [[centre[0] + 0.005, centre[1], 0.003]]])   # 3 mm burr
+    assert 'off the plane' in seal_check(img, centre, bump, params)
+
+
+def test_grasp_command_writes_the_json(tmp_path, capsys):
+    from workpiece_grasp.cli import main
+    faces = posed(plate(holes=[(0.05, 0.06, 0.012)]), yaw=0.3)
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4)
+    write_ply(tmp_path / 'cloud.ply', points, stripe)
+    out = tmp_path / 'grasp.json'
+    assert main(['grasp', str(tmp_path / 'cloud.ply'), '--out', str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert len(doc['planes']) == 1 and doc['planes'][0]['points'] > 1000
+    g = doc['grasp']
+    assert g['clearance'] > 0.015 and len(g['orientation']) == 4 and len(g['position']) == 3
+    assert doc['candidates'][0]['position'] == g['position']
+    assert isinstance(doc['rejected'], list)
+    assert 'S9 error' in capsys.readouterr().out
+    small = posed(plate(size=(0.07, 0.028)))
+    points, stripe, _ = stripe_cloud(small, noise=1e-4)
+    write_ply(tmp_path / 'small.ply', points, stripe, binary=False)
+    assert main(['grasp', str(tmp_path / 'small.ply'), '--out', str(out)]) == 1
+    assert json.loads(out.read_text())['grasp'] is None
+    assert main(['grasp', str(tmp_path / 'missing.ply'), '--out', str(out)]) == 2
