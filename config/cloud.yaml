@@ -20,7 +20,7 @@ cloud_node:
     max_gap: 2                   # rows a segment may skip
     min_length: 12               # rows; shorter segments are noise
     trim: 1                      # rows dropped at each segment end
-    mask_dilation: 2             # px the segmentation mask grows by
+    mask_dilation: 0             # px the segmentation mask grows by (its edge band is table)
     # Identification
     working_distance: 0.40       # m; expected depth of the target
     depth_window: 0.055          # m; a segment this far from the reference depth is dropped

@@ -75,7 +75,7 @@ class StripeOptions:
     max_gap: int = 2
     min_length: int = 12
     trim: int = 1
-    mask_dilation: int = 2
+    mask_dilation: int = 0
     working_distance: float = 0.40
     depth_window: float = 0.055
 
@@ -330,7 +330,7 @@ def _link(pu, pv, link_px, max_gap, min_length, trim):
             label[j] = label[best]
             resid[j] = best_res
             step = (pu[j] - pu[best]) / best_gap
-            slope[j] = 0.5 * (slope[best] + step) if has_slope[best] else step
+            slope[j] = slope[best] + 0.25 * (step - slope[best]) if has_slope[best] else step
             has_slope[j] = True
         else:
             label[j] = next_label
