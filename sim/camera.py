@@ -66,10 +66,13 @@ def gl_projection_matrix(model: CameraModel) -> list:
     """PyBullet projection matrix (column-major) with the model's exact fx, fy, cx, cy."""
     w, h, n, f = model.width, model.height, model.near, model.far
     P = np.zeros((4, 4))
+    # TinyRenderer samples column j at x = j from the left edge and row j at y = j from the
+    # bottom edge (then flips the rows); these offsets put pixel (u, v) = (cx, cy) on the
+    # optical axis (measured: test_world_point_projects_to_predicted_pixel).
     P[0, 0] = 2 * model.fx / w
-    P[0, 2] = 1 - (2 * model.cx + 1) / w
+    P[0, 2] = 1 - 2 * model.cx / w
     P[1, 1] = 2 * model.fy / h
-    P[1, 2] = (2 * model.cy + 1) / h - 1
+    P[1, 2] = 2 * (model.cy + 1) / h - 1
     P[2, 2] = -(f + n) / (f - n)
     P[2, 3] = -2 * f * n / (f - n)
     P[3, 2] = -1.0
@@ -126,6 +129,10 @@ class DistortionMap:
         ideal = ideal.reshape(model.height, model.width, 2)
         self.map_x = ideal[..., 0].astype(np.float32)
         self.map_y = ideal[..., 1].astype(np.float32)
+        # Nearest neighbours by rounding (cv2.remap's INTER_NEAREST truncates, a bias of up
+        # to half a pixel).
+        self.near_x = np.clip(np.rint(self.map_x), 0, model.width - 1).astype(np.intp)
+        self.near_y = np.clip(np.rint(self.map_y), 0, model.height - 1).astype(np.intp)
 
     def image(self, img: np.ndarray) -> np.ndarray:
         """Bilinear resampling of a colour or grey image."""
@@ -138,8 +145,7 @@ class DistortionMap:
         """Nearest-neighbour resampling of a label image (int32)."""
         if self.identity:
             return seg
-        return cv2.remap(seg.astype(np.float32), self.map_x, self.map_y, cv2.INTER_NEAREST,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+        return np.asarray(seg)[self.near_y, self.near_x]
 
     def depth(self, depth: np.ndarray, seg: np.ndarray) -> np.ndarray:
         """Depth (m, NaN for nothing) at each sensor pixel. Inverse depth is affine in the
@@ -151,13 +157,11 @@ class DistortionMap:
         inv = inv.astype(np.float32)
         lin = cv2.remap(inv, self.map_x, self.map_y, cv2.INTER_LINEAR,
                         borderMode=cv2.BORDER_REPLICATE)
-        near = cv2.remap(inv, self.map_x, self.map_y, cv2.INTER_NEAREST,
-                         borderMode=cv2.BORDER_REPLICATE)
+        near = inv[self.near_y, self.near_x]
         segf = seg.astype(np.float32)
         lo = cv2.erode(segf, np.ones((3, 3), np.uint8))
         hi = cv2.dilate(segf, np.ones((3, 3), np.uint8))
-        uniform = cv2.remap((lo == hi).astype(np.uint8), self.map_x, self.map_y,
-                            cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE).astype(bool)
+        uniform = (lo == hi)[self.near_y, self.near_x]
         out = np.where(uniform, lin, near)
         with np.errstate(divide='ignore'):
             res = np.where(out > 0, 1.0 / out, np.nan).astype(np.float32)
