@@ -20,7 +20,9 @@ Algorithm 1 as implemented here:
    every hole); the distance of a point to I_B is read from a Euclidean distance transform
    of the support (minus half a pixel, so that it is measured to the support's edge).
 3. c_0 is the plane point nearest to the image's centre pixel;
-4. every plane point c_i gets ``P = log(delta_1 / u) / log(max((delta_2 + lambda) / u, e))``
+4. *(ours)* the plane points c_i are the centres of the support pixels (measured on the
+   stripes, interpolated between them: a stripe cloud's own points all lie on a few lines);
+   every c_i gets ``P = log(delta_1 / u) / log(max((delta_2 + lambda) / u, e))``
    with ``lambda = alpha * delta_1(c_0)``. **Units and guards (ours)**: distances enter
    the logs in ``score_unit`` (1 mm), and P is computed only for admissible points
    (delta_1 > inner radius > score_unit, so the numerator is positive and finite); the
@@ -36,7 +38,8 @@ Algorithm 1 as implemented here:
 
 Seal check *(ours)*: ``rim_samples`` points on the rim circle (the lip's centre line, radius
 (inner + outer) / 2) must all lie on the support, and every cloud point within the cup's
-footprint (outer radius) that S1 kept must be within ``seal_tolerance`` of the plane. Wrench check *(ours)*: the part is a uniform sheet of
+footprint (outer radius) that S1 kept must be within ``seal_tolerance`` of the plane.
+Wrench check *(ours)*: the part is a uniform sheet of
 ``areal_density`` over the supports of all its planes (mass and centre of mass); the vacuum
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
 the normal plus the tipping moment over r_inner, and friction (``friction`` times the force
@@ -163,7 +166,6 @@ class WrenchCheck:
 class Candidate:
     """A grasp point with its pose, distances (m) and score."""
 
-    index: int                 # the point's index in the cloud
     position: np.ndarray       # (3,) m, on the plane
     normal: np.ndarray         # (3,) outward; the cup approaches along -normal
     orientation: np.ndarray    # (4,) quaternion [x, y, z, w]: +z = normal
@@ -314,7 +316,8 @@ def seal_check(image, centre_uv, cloud_uvh, params):
 
     ``cloud_uvh`` (N x 3): every finite cloud point as (u, v, height above the plane), m.
     Returns '' when the rim circle (radius (inner + outer) / 2, ``rim_samples`` points) lies
-    wholly on the support and no cloud point under the cup is more than ``seal_tolerance`` off the plane;
+    wholly on the support and no cloud point under the cup is more than ``seal_tolerance``
+    off the plane;
     else the reason."""
     angles = np.linspace(0.0, 2 * np.pi, params.rim_samples, endpoint=False)
     radius = (params.inner_radius + params.outer_radius) / 2
@@ -408,8 +411,11 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     idx = plane.indices
-    uv = img.uv(points[idx])
-    delta1 = img.lookup(img.distance, uv, outside=0.0)                 # step 2
+    # The plane's points c_i are the support pixels' centres: measured on the stripes and
+    # interpolated between them, so that a grasp between two stripe lines can be found.
+    rows, cols = np.nonzero(img.support)
+    uv = img.lo + np.column_stack([cols, rows]) * img.pixel
+    delta1 = img.distance[rows, cols]                                  # step 2
     centre = img.lo + (np.array(img.support.shape[::-1]) - 1) / 2 * img.pixel
     i0 = int(np.argmin(((uv - centre) ** 2).sum(1)))                   # step 3
     delta2 = np.linalg.norm(uv - uv[i0], axis=1)
@@ -417,7 +423,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     flat = points[idx] - points[idx].mean(0)
     flat -= np.outer(flat @ img.normal, img.normal)
     x_axis = np.linalg.eigh(flat.T @ flat)[1][:, -1]                   # longest extent
-    baselines = _baselines(img, uv, x_axis)
+    baselines = _baselines(img, img.uv(points[idx]).mean(0), x_axis)
     result = GraspResult(None, '', plane=0, initial=img.to_world(uv[i0][None])[0], lam=lam,
                          baselines=baselines, image=img, mass=mass, com=com)
     admissible = (delta1 > params.inner_radius) & (delta2 <= params.max_shift)
@@ -435,7 +441,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     finite = ~segmentation.dropped  # S1's wrong data and non-finite points left out
     cloud_uvh = np.column_stack([img.uv(points[finite]),
                                  (points[finite] - img.origin) @ img.normal])
-    blocked = np.zeros(idx.size, bool)
+    blocked = np.zeros(uv.shape[0], bool)
     checked = 0
     while len(result.candidates) < params.candidates and checked < params.max_checks:
         free = order[~blocked[order]]                                  # step 5
@@ -453,7 +459,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
         if reason:
             result.rejected.append((position, reason))
             continue
-        result.candidates.append(Candidate(int(idx[i]), position, img.normal.copy(), quat,
+        result.candidates.append(Candidate(position, img.normal.copy(), quat,
                                            float(delta1[i]), float(delta2[i]), P_of[i],
                                            wrench))
     if not result.candidates:
@@ -465,10 +471,9 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     return result
 
 
-def _baselines(img, uv, x_axis):
-    """The two baselines: the plane's centroid and the distance transform's maximum, each
-    ``(position (3,), clearance m, quaternion (4,))``."""
-    centroid = uv.mean(0)
+def _baselines(img, centroid, x_axis):
+    """The two baselines: the plane's centroid (plane coordinates (2,)) and the distance
+    transform's maximum, each ``(position (3,), clearance m, quaternion (4,))``."""
     r, c = np.unravel_index(int(np.argmax(img.distance)), img.distance.shape)
     peak = img.lo + np.array([c, r]) * img.pixel
     out = {}

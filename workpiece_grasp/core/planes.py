@@ -358,7 +358,7 @@ class _Grower:
             self.tried[seed_elems] = True
             return False
         normal, centre, sig = fit_plane(self.points[in_seed])
-        if sig[1] < 3 * max(sig[2], 1e-5):  # one straight line: S3 from its local normal
+        if sig[1] < max(3 * sig[2], self.p.min_width):  # one line: S3 from its local normal
             normal = self.normals[self.elem_of[seed]]
         ok = np.zeros(self.avail.size, bool)
         ok[seed_elems] = True
