@@ -1,0 +1,53 @@
+"""Running nodes in their own processes for topic-level tests, with deadlines throughout."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+
+def start_node(module, *ros_args, log=None):
+    """Start ``python -m module --ros-args ros_args`` in its own process group with this
+    test's environment (its ROS_DOMAIN_ID); output goes to ``log`` (a path) or is dropped."""
+    cmd = [sys.executable, '-m', module]
+    if ros_args:
+        cmd += ['--ros-args', *ros_args]
+    out = open(log, 'w') if log else subprocess.DEVNULL
+    return subprocess.Popen(cmd, env=os.environ.copy(), stdout=out, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop_node(proc, timeout=20.0) -> int:
+    """SIGINT to the node's process group (as ros2 run users do); its exit code. A node that
+    does not stop in ``timeout`` seconds is killed and reported as -9."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+            return -9
+    return proc.returncode
+
+
+def spin_until(executor, done, timeout):
+    """Spin ``executor`` until ``done()`` is true or ``timeout`` seconds pass; returns done()."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.05)
+    return True
+
+
+def call(executor, client, request, timeout):
+    """Call a service (waiting for it first), spinning until the reply; None on timeout."""
+    deadline = time.monotonic() + timeout
+    while not client.service_is_ready():
+        if time.monotonic() > deadline:
+            return None
+        executor.spin_once(timeout_sec=0.1)
+    future = client.call_async(request)
+    spin_until(executor, future.done, max(0.0, deadline - time.monotonic()))
+    return future.result() if future.done() else None

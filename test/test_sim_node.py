@@ -1,0 +1,127 @@
+"""sim_node and capture_node at topic level, each in its own process."""
+import json
+
+import numpy as np
+import pytest
+
+from node_harness import call, spin_until, start_node, stop_node
+
+TIMEOUT = 90.0  # s: process start-up and 1280 x 1024 renders on a loaded 2-core machine
+
+
+@pytest.fixture
+def node(rclpy_context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    n = rclpy.create_node('sim_node_test', context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(n)
+    yield n, ex
+    ex.shutdown()
+    n.destroy_node()
+
+
+def _latest(node, topic, msg_type):
+    from workpiece_grasp.nodes.common import RELIABLE_QOS
+    box = []
+    node.create_subscription(msg_type, topic, box.append, RELIABLE_QOS)
+    return box
+
+
+def test_trigger_gives_image_and_info_with_one_stamp(node, tmp_path):
+    from sensor_msgs.msg import CameraInfo, Image, JointState
+    from std_srvs.srv import SetBool, Trigger
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from workpiece_grasp.nodes.common import RELIABLE_QOS
+    n, ex = node
+    proc = start_node('workpiece_grasp_sim.sim_node', '-p', 'width:=320', '-p', 'height:=256',
+                      log=tmp_path / 'sim.log')
+    try:
+        images, infos = _latest(n, 'camera/image_raw', Image), _latest(n, 'camera/camera_info',
+                                                                       CameraInfo)
+        joints = _latest(n, 'joint_states', JointState)
+        trigger = n.create_client(Trigger, 'camera/trigger')
+        projector = n.create_client(SetBool, 'projector/enable')
+        reply = call(ex, trigger, Trigger.Request(), TIMEOUT)
+        assert reply is not None and reply.success, (tmp_path / 'sim.log').read_text()
+        assert spin_until(ex, lambda: images and infos, TIMEOUT)
+        img, info = images[-1], infos[-1]
+        assert img.header.stamp == info.header.stamp
+        assert img.header.frame_id == info.header.frame_id == 'camera_optical_frame'
+        assert (img.width, img.height, img.encoding) == (320, 256, 'rgb8')
+        assert info.k[0] == pytest.approx(1400.0 / 4) and info.distortion_model == 'plumb_bob'
+        # Projector on: the next frame is redder where the stripes are.
+        assert call(ex, projector, SetBool.Request(data=True), TIMEOUT).success
+        call(ex, trigger, Trigger.Request(), TIMEOUT)
+        assert spin_until(ex, lambda: len(images) >= 2, TIMEOUT)
+        a = np.frombuffer(images[0].data, np.uint8).reshape(256, 320, 3).astype(float)
+        b = np.frombuffer(images[1].data, np.uint8).reshape(256, 320, 3).astype(float)
+        assert (b[..., 0] - a[..., 0]).max() > 40
+
+        # Joint states: both arms, prefixed names.
+        assert spin_until(ex, lambda: joints, TIMEOUT)
+        names = list(joints[-1].name)
+        assert 'carry_shoulder_pan_joint' in names and 'weld_wrist_3_joint' in names
+        before = dict(zip(names, joints[-1].position))
+        pub = n.create_publisher(JointTrajectory, 'carry_arm/joint_trajectory', RELIABLE_QOS)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, TIMEOUT)
+        # A bad request (unknown joint) changes nothing.
+        bad = JointTrajectory(joint_names=['carry_shoulder_pan_joint', 'nope'])
+        bad.points = [JointTrajectoryPoint(positions=[0.1, 0.2])]
+        bad.points[0].time_from_start.sec = 1
+        pub.publish(bad)
+        # A good one moves the pan joint by 0.2 rad within 0.5 s.
+        good = JointTrajectory(joint_names=[f'carry_{j}' for j in (
+            'shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
+            'wrist_2_joint', 'wrist_3_joint')])
+        target = [before[j] for j in good.joint_names]
+        target[0] += 0.2
+        good.points = [JointTrajectoryPoint(positions=target)]
+        good.points[0].time_from_start.nanosec = 500_000_000
+        spin_until(ex, lambda: False, 1.0)
+        moved = dict(zip(joints[-1].name, joints[-1].position))
+        assert moved['carry_shoulder_pan_joint'] == pytest.approx(
+            before['carry_shoulder_pan_joint'], abs=1e-9)
+        pub.publish(good)
+        assert spin_until(ex, lambda: abs(dict(zip(joints[-1].name, joints[-1].position))[
+            'carry_shoulder_pan_joint'] - target[0]) < 1e-6, TIMEOUT)
+    finally:
+        assert stop_node(proc) == 0
+
+
+def test_capture_sequence_one_stamp_and_true_camera_pose(node, tmp_path):
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import CameraInfo, Image
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+    from workpiece_grasp.conversions import pose_to_matrix
+    from workpiece_grasp.core.calibration import save_calibration
+    from workpiece_grasp_sim.dataset import truth_calibration
+    from workpiece_grasp_sim.scene import SimCell
+    n, ex = node
+    sim = SimCell(width=320, height=256)
+    cal = tmp_path / 'cal.yaml'
+    save_calibration(truth_calibration(sim), cal)
+    sim.close()
+    procs = [start_node('workpiece_grasp_sim.sim_node', '-p', 'width:=320', '-p',
+                        'height:=256', log=tmp_path / 'sim.log'),
+             start_node('workpiece_grasp.nodes.capture_node', '-p', f'calibration_file:={cal}',
+                        log=tmp_path / 'capture.log')]
+    try:
+        got = {t: _latest(n, t, ty) for t, ty in [
+            ('capture/ambient', Image), ('capture/stripes', Image),
+            ('capture/camera_info', CameraInfo), ('capture/camera_pose', PoseStamped)]}
+        truth = _latest(n, 'sim/ground_truth', String)
+        reply = call(ex, n.create_client(Trigger, 'capture'), Trigger.Request(), TIMEOUT)
+        assert reply is not None and reply.success, (tmp_path / 'capture.log').read_text()
+        assert spin_until(ex, lambda: all(got.values()) and len(truth) >= 2, TIMEOUT)
+        stamps = {(m[-1].header.stamp.sec, m[-1].header.stamp.nanosec) for m in got.values()}
+        assert len(stamps) == 1
+        assert got['capture/camera_pose'][-1].header.frame_id == 'world'
+        records = [json.loads(m.data) for m in truth]
+        assert [r['projector_on'] for r in records[:2]] == [False, True]
+        T_true = np.asarray(records[0]['T_world_camera']).reshape(4, 4)
+        T_pub = pose_to_matrix(got['capture/camera_pose'][-1].pose)
+        assert np.allclose(T_pub, T_true, atol=1e-6)
+    finally:
+        assert [stop_node(p) for p in procs] == [0, 0]
