@@ -42,7 +42,7 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, affinity_
                                                       neighbour_sq_differences)
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
-           'MAX_IMAGE_PIXELS', 'segment', 'polygon_mask', 'object_seeds', 'image_features',
+           'MAX_IMAGE_PIXELS', 'segment', 'check_polygon', 'polygon_mask', 'object_seeds', 'image_features',
            'potts_weights', 'min_cut', 'cut_energy', 'error_rate', 'mask_boundary']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
@@ -153,6 +153,23 @@ def _check_image(image) -> np.ndarray:
     return img
 
 
+def check_polygon(polygon) -> np.ndarray:
+    """The polygon as an N x 2 float array (pixels); ValueError for fewer than 3 points,
+    another shape, non-finite coordinates or zero area."""
+    try:
+        poly = np.asarray(polygon, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'polygon is not an N x 2 array of numbers: {exc}') from None
+    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+        raise ValueError(f'polygon must be N x 2 with N >= 3, got shape {poly.shape}')
+    if not np.isfinite(poly).all():
+        raise ValueError('polygon has non-finite coordinates')
+    x, y = poly[:, 0], poly[:, 1]
+    if 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) < 1e-9:
+        raise ValueError('polygon has zero area')
+    return poly
+
+
 def polygon_mask(polygon, shape) -> np.ndarray:
     """Rasterise a polygon (N x 2, pixels, x right, y down) into an H x W bool mask.
 
@@ -161,15 +178,7 @@ def polygon_mask(polygon, shape) -> np.ndarray:
     points, non-finite coordinates, zero area, no pixel inside the image, or no pixel of the
     image left outside it.
     """
-    poly = np.asarray(polygon, dtype=float)
-    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-        raise ValueError(f'polygon must be N x 2 with N >= 3, got shape {poly.shape}')
-    if not np.isfinite(poly).all():
-        raise ValueError('polygon has non-finite coordinates')
-    x, y = poly[:, 0], poly[:, 1]
-    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-    if area < 1e-9:
-        raise ValueError('polygon has zero area')
+    poly = check_polygon(polygon)
     h, w = int(shape[0]), int(shape[1])
     # fillPoly with 8 fractional bits: sub-pixel vertices, clipped by OpenCV.
     pts = np.clip(np.rint(poly * 256.0), -2 ** 26, 2 ** 26).astype(np.int32)

@@ -1,0 +1,160 @@
+"""segmentation_node: the target's mask from the ambient image and the operator's polygon.
+
+Subscribes ``capture/ambient`` (sensor_msgs/Image, rgb8, bgr8 or mono8) and ``workpiece/roi``
+(geometry_msgs/PolygonStamped, pixels, x right, y down). Publishes ``segmentation/mask``
+(mono8, 255 target, 0 elsewhere, the image's header) and ``segmentation/overlay`` (rgb8: the
+image with the polygon in yellow and the mask's boundary in red, as the paper's Fig. 3 (d)).
+
+Pairing rule: an image is segmented with the latest polygon that arrived before it; a
+polygon that arrives after an image is used for that image only when both carry the same
+stamp. Until a usable polygon has arrived, the latest image waits (a throttled warning).
+Bad input (encoding, sizes, image too large, a polygon with fewer than 3 points, zero area,
+or outside the image) is logged and nothing is published; a rejected polygon is dropped, so
+the following images wait for the next one.
+"""
+import time
+
+import cv2
+import numpy as np
+from geometry_msgs.msg import PolygonStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from workpiece_grasp.conversions import ConversionError, image_to_numpy, numpy_to_image
+from workpiece_grasp.core.segmentation import (FEATURES, METHODS, SegmentationParams,
+                                               check_polygon, mask_boundary, segment)
+from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+
+# name: (description with units, low, high); the defaults are SegmentationParams'.
+PARAMETERS = {
+    'method': (f'segmentation method: one of {", ".join(METHODS)}', None, None),
+    'feature': (f'pixel feature: one of {", ".join(FEATURES)} (CIELAB distances)', None, None),
+    'lightness_weight': ('CIELAB only: weight of L* against a*, b* (1)', 0.05, 4.0),
+    'connectivity': ('pixel neighbourhood: 4 or 8', 4, 8),
+    'sigma_psi': ('affinity width (eq. 5), in RMS neighbour differences of the ROI', 0.05,
+                  20.0),
+    'affinity_threshold': ('affinities below this (0 to 1) are set to 0', 0.0, 0.99),
+    'data_weight': ('lambda of the data term (eq. 2)', 0.001, 1000.0),
+    'k': ('Potts parameter K of the first cut (eq. 6)', 0.001, 1000.0),
+    'k_ratio': ('factor between successive K of the stopping rule', 0.05, 0.95),
+    'k_steps': ('most cuts per image (1: K fixed)', 1, 20),
+    'k_tolerance': ('stop when the mask changes by at most this fraction of its area', 0.0,
+                    0.5),
+    'seed_core': ('object seeds: inner fraction of the polygon (distance to its edge)', 0.05,
+                  0.95),
+    'seed_spread': ('object seeds: within this many robust deviations of the median', 0.5,
+                    20.0),
+    'background_seed_margin': ('log-likelihood margin for background seeds inside the '
+                               'polygon (holes); 0 turns them off', 0.0, 50.0),
+    'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
+    'grabcut_iterations': ('GrabCut iterations', 1, 50),
+}
+ENCODINGS = ('rgb8', 'bgr8', 'mono8')
+
+
+class SegmentationNode(Node):
+    """Pairs images with polygons, runs ``core.segmentation.segment``, publishes the mask."""
+
+    def __init__(self):
+        super().__init__('segmentation_node')
+        defaults = SegmentationParams()
+        values = {name: declare(self, name, getattr(defaults, name), text, low, high)
+                  for name, (text, low, high) in PARAMETERS.items()}
+        self.params = SegmentationParams.from_dict(values)
+        self.max_pixels = declare(self, 'max_image_pixels', 16_000_000,
+                                  'images with more pixels are refused', 1, 64_000_000,
+                                  read_only=True)
+        self.add_on_set_parameters_callback(self._on_parameters)
+        self.warn = ThrottledLog(self.get_logger())
+        self.polygon = None          # (stamp, N x 2 float array)
+        self.pending = None          # the latest image not yet segmented: (msg, rgb array)
+        self.mask_pub = self.create_publisher(Image, 'segmentation/mask', RELIABLE_QOS)
+        self.overlay_pub = self.create_publisher(Image, 'segmentation/overlay', RELIABLE_QOS)
+        self.create_subscription(Image, 'capture/ambient', self._on_image, RELIABLE_QOS)
+        self.create_subscription(PolygonStamped, 'workpiece/roi', self._on_polygon,
+                                 RELIABLE_QOS)
+
+    def _on_parameters(self, params):
+        changes = {p.name: p.value for p in params if p.name in PARAMETERS}
+        try:
+            new = self.params.with_(**changes)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.params = new
+        return SetParametersResult(successful=True)
+
+    def _on_polygon(self, msg: PolygonStamped):
+        points = np.array([[p.x, p.y] for p in msg.polygon.points], dtype=float).reshape(-1, 2)
+        try:
+            self.polygon = (_stamp(msg.header), check_polygon(points))
+        except ValueError as exc:
+            self.polygon = None  # images wait for a usable polygon
+            self.warn.warn(str(exc)[:24], f'bad polygon on workpiece/roi: {exc}')
+            return
+        if self.pending is not None and _stamp(self.pending[0].header) == self.polygon[0]:
+            self._process(*self.pending)
+
+    def _on_image(self, msg: Image):
+        if int(msg.width) * int(msg.height) > self.max_pixels:
+            self.warn.warn('size', f'image of {msg.width} x {msg.height} is larger than '
+                                   f'max_image_pixels = {self.max_pixels}: dropped')
+            return
+        try:
+            image = image_to_numpy(msg, encodings=ENCODINGS)
+        except ConversionError as exc:
+            self.warn.warn(str(exc)[:24], f'bad image: {exc}')
+            return
+        if msg.encoding == 'bgr8':
+            image = np.ascontiguousarray(image[:, :, ::-1])
+        if self.polygon is None:
+            self.pending = (msg, image)
+            self.warn.warn('polygon', 'no polygon on workpiece/roi yet: image waits')
+            return
+        self._process(msg, image)
+
+    def _process(self, msg, image):
+        self.pending = None
+        start = time.perf_counter()
+        try:
+            result = segment(image, self.polygon[1], self.params)
+        except ValueError as exc:
+            # The polygon does not fit this image (outside it, or all of it): later images
+            # wait for a new polygon rather than fail the same way.
+            self.polygon = None
+            self.warn.warn(str(exc)[:24], f'cannot segment: {exc}')
+            return
+        mask = result.mask.astype(np.uint8) * 255
+        self.mask_pub.publish(numpy_to_image(mask, 'mono8', msg.header))
+        self.overlay_pub.publish(numpy_to_image(overlay(image, self.polygon[1], result.mask),
+                                                'rgb8', msg.header))
+        k = 'K -' if result.k is None else f'K={result.k:g} ({len(result.ks)} cuts)'
+        self.get_logger().info(
+            f'segmentation: {msg.width} x {msg.height} {result.method}, '
+            f'{int(result.mask.sum())} px, {k}, '
+            f'{1e3 * result.timings["total"]:.0f} ms '
+            f'({1e3 * (time.perf_counter() - start):.0f} ms with overlay)')
+
+
+def _stamp(header):
+    return (int(header.stamp.sec), int(header.stamp.nanosec))
+
+
+def overlay(image, polygon, mask) -> np.ndarray:
+    """The image (H x W x 3 RGB or H x W grey uint8) with the polygon (yellow) and the mask's
+    boundary (red, thickened to 3 pixels) drawn: H x W x 3 uint8 RGB."""
+    out = np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image.copy()
+    pts = np.rint(np.asarray(polygon) * 16.0).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(out, [pts], True, (255, 220, 0), 2, cv2.LINE_AA, shift=4)
+    edge = cv2.dilate(mask_boundary(mask).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out[edge] = (255, 0, 0)
+    return out
+
+
+def main(args=None):
+    """Console script ``segmentation_node``."""
+    return run_node(SegmentationNode, args)
+
+
+if __name__ == '__main__':
+    main()
