@@ -42,7 +42,8 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, affinity_
                                                       neighbour_sq_differences)
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
-           'MAX_IMAGE_PIXELS', 'segment', 'check_polygon', 'polygon_mask', 'object_seeds', 'image_features',
+           'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
+           'polygon_mask', 'object_seeds', 'image_features',
            'potts_weights', 'min_cut', 'cut_energy', 'error_rate', 'mask_boundary']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
@@ -61,7 +62,7 @@ class SegmentationParams:
     feature: str = 'lab'             # 'intensity' (the paper) or 'lab' (CIELAB distances)
     lightness_weight: float = 1.0    # CIELAB only: weight of L* against a*, b*
     connectivity: int = 8            # 4 or 8
-    sigma_psi: float = 1.0           # affinity width (eq. 5), relative
+    sigma_psi: float = 0.5           # affinity width (eq. 5), relative
     affinity_threshold: float = 0.1  # affinities below it are 0 (in [0, 1])
     data_weight: float = 1.0         # lambda of eq. 2
     k: float = 2.0                   # Potts K of the first cut (eq. 6)
