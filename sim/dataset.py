@@ -48,25 +48,28 @@ def ignore_band(mask: np.ndarray, width=1) -> np.ndarray:
 
 
 def operator_polygon(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A loose polygon around the target, as an operator would click it: the silhouette's
-    convex hull grown by 8 to 40 px, simplified to a few vertices, each pushed out by a random
-    amount; clipped to the image. Returns K x 2 float (x right, y down), K >= 3."""
+    """A loose polygon around the target, as an operator would click it: the convex hull of
+    the silhouette grown by 10 to 45 px, simplified to a few vertices (never cutting in by
+    more than the growth), each vertex pushed out from the centre by a random amount, clipped
+    to the image. It always encloses the whole silhouette. Returns K x 2 float (x right,
+    y down), K >= 3."""
     h, w = mask.shape
-    ys, xs = np.nonzero(mask)
-    if xs.size < 3:
+    if mask.sum() < 3:
         raise ValueError('target not visible: no polygon')
-    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.float32)).reshape(-1, 2)
-    centre = hull.mean(axis=0)
-    margin = rng.uniform(8, 40)
-    approx = cv2.approxPolyDP(hull.reshape(-1, 1, 2), rng.uniform(4, 15), True).reshape(-1, 2)
+    margin = float(rng.uniform(10, 45))
+    r = int(np.ceil(margin))
+    grown = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    ys, xs = np.nonzero(grown)
+    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.float32))
+    approx = cv2.approxPolyDP(hull, rng.uniform(0.2, 0.8) * margin, True).reshape(-1, 2)
     if len(approx) < 3:
-        approx = hull
-    out = []
-    for v in approx:
-        d = v - centre
-        n = np.linalg.norm(d) + 1e-9
-        out.append(v + d / n * (margin + rng.uniform(0, 25)))
-    poly = np.asarray(out)
+        approx = hull.reshape(-1, 2)
+    # Pushing a vertex outward along its ray from an inner point only grows the polygon.
+    centre = np.column_stack(np.nonzero(mask)[::-1]).mean(axis=0)
+    d = approx - centre
+    n = np.linalg.norm(d, axis=1, keepdims=True) + 1e-9
+    poly = approx + d / n * rng.uniform(0, 25, (len(approx), 1))
     poly[:, 0] = np.clip(poly[:, 0], 0, w - 1)
     poly[:, 1] = np.clip(poly[:, 1], 0, h - 1)
     return np.round(poly, 1)
