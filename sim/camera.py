@@ -50,10 +50,10 @@ class CameraModel:
         """Build from the ``camera`` block of ``cell.yaml`` (principal point centred unless
         ``cx``/``cy`` are given)."""
         w, h = int(cam['width']), int(cam['height'])
+        D = np.asarray(cam.get('distortion', [0] * 5), float)
         return cls(w, h, float(cam['fx']), float(cam['fy']), float(cam.get('cx', (w - 1) / 2)),
-                   float(cam.get('cy', (h - 1) / 2)), np.asarray(cam.get('distortion', [0] * 5),
-                                                                  float),
-                   float(cam.get('near', 0.05)), float(cam.get('far', 3.0)))
+                   float(cam.get('cy', (h - 1) / 2)), D, float(cam.get('near', 0.05)),
+                   float(cam.get('far', 3.0)))
 
 
 def gl_view_matrix(T_world_optical) -> list:
@@ -111,7 +111,8 @@ class DistortionMap:
     """Resampling of an ideal render into the distorted sensor image of the same model.
 
     For each sensor pixel the ideal pixel it sees is found by undistorting its coordinate
-    (cv2.undistortPoints, iterated to convergence), once per model; images are then remapped with cv2.remap.
+    (cv2.undistortPoints, iterated to convergence), once per model; images are then
+    remapped with cv2.remap.
     """
 
     def __init__(self, model: CameraModel):

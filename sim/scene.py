@@ -221,9 +221,10 @@ class SimCell:
         stripes, intensity, index = self.projector.radiance(self.cell.client, frame, T,
                                                             reflectance)
         d = self.distortion
-        self._ideal = _Ideal(key, radiance, stripes, d.labels(index.astype(np.int32)).astype(
-            np.int16), d.depth(depth, seg), d.labels(seg), auto_exposure(radiance,
-                                                                          self.lighting))
+        self._ideal = _Ideal(key, radiance, stripes,
+                             d.labels(index.astype(np.int32)).astype(np.int16),
+                             d.depth(depth, seg), d.labels(seg),
+                             auto_exposure(radiance, self.lighting))
         return self._ideal
 
     def _view_key(self, T_world_cam) -> tuple:

@@ -79,6 +79,7 @@ def render_scene(part=None, half_size=(0.15, 0.09), hole=(0.0, 0.0, 0.0), table_
     base = np.repeat(texture[..., None], 3, axis=2) * [1.0, 0.9, 0.8]
     ambient = base + rng.normal(0, noise, base.shape)
     lit = base + COLOUR * intensity[..., None] + rng.normal(0, noise, base.shape)
+
     def to_u8(linear):   # the sensor's gamma 2.2 encoding, as the sim's
         return np.round(255 * (np.clip(linear, 0, 255) / 255) ** (1 / 2.2)).astype(np.uint8)
 

@@ -41,7 +41,7 @@ def quat_from_matrix(R) -> np.ndarray:
 
 
 def make_transform(R=None, t=None) -> np.ndarray:
-    """Build a 4 x 4 transform from a 3 x 3 rotation (or quaternion [x, y, z, w]) and a 3-vector."""
+    """4 x 4 transform from a 3 x 3 rotation (or a quaternion [x, y, z, w]) and a 3-vector."""
     T = np.eye(4)
     if R is not None:
         R = np.asarray(R, dtype=float)
