@@ -1,0 +1,303 @@
+"""`workpiece-grasp demo`: the whole cell at work, as a new user first sees it.
+
+Starts ``sim_node`` and the four pipeline nodes as separate processes (local-only discovery, a
+domain id of their own), waits until each is up, and runs ``--cycles`` cycles on seeded
+scenes: new scene, capture, segmentation, cloud, planes and grasp, then the grasp is checked
+against the sim's true part. Prints a per-stage table, writes the report folder (pictures like
+the paper's figures and ``metrics.json``), and stops every process with SIGINT at the end or
+on Ctrl-C. A node that dies is restarted and the cycle it broke is tried again.
+"""
+import json
+import os
+from pathlib import Path
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from workpiece_grasp.conversions import cloud_to_numpy, image_to_numpy, pose_to_matrix
+from workpiece_grasp.core.calibration import load_calibration, save_calibration
+from workpiece_grasp.core.geometry import invert_transform, transform_points
+from workpiece_grasp.orchestration.commander import CellCommander
+from workpiece_grasp.orchestration.processes import NodeSpec, NodeStartError, ProcessGroup
+
+__all__ = ['add_arguments', 'run', 'node_specs']
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+STAGES = ('capture', 'segmentation', 'cloud', 'planes_grasp')
+
+
+def add_arguments(parser) -> None:
+    """Command-line options of `workpiece-grasp demo`."""
+    parser.add_argument('--cycles', type=int, default=3, help='pick cycles (default 3)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the first scene')
+    parser.add_argument('--report', default='report', help='report folder (default report/)')
+    parser.add_argument('--calibration', default=None,
+                        help='calibration file (default config/calibration.yaml, else the '
+                             "sim's truth)")
+    parser.add_argument('--timeout', type=float, default=60.0,
+                        help='seconds each stage may take before the cycle fails')
+    parser.add_argument('--width', type=int, default=1280, help='camera width')
+    parser.add_argument('--height', type=int, default=1024, help='camera height')
+
+
+def _config_file(name) -> Path:
+    """A config file from the source tree or, installed, from the package's share folder."""
+    path = CONFIG / name
+    if path.exists():
+        return path
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory('workpiece_grasp')) / 'config' / name
+
+
+def node_specs(seed, calibration, width, height, match_timeout=60.0) -> list:
+    """The five nodes of the cell with their parameters. ``match_timeout``: how long the
+    cloud node holds a capture's inputs while the mask is being computed."""
+    cal = f'calibration_file:={calibration}'
+    return [
+        NodeSpec('sim_node', 'workpiece_grasp_sim.sim_node',
+                 ['-p', f'seed:={seed}', '-p', f'scene_seed:={seed}', '-p', f'width:={width}',
+                  '-p', f'height:={height}']),
+        NodeSpec('capture_node', 'workpiece_grasp.nodes.capture_node',
+                 ['--params-file', str(_config_file('robot.yaml')), '-p', cal]),
+        NodeSpec('segmentation_node', 'workpiece_grasp.nodes.segmentation_node',
+                 ['--params-file', str(_config_file('segmentation.yaml'))]),
+        NodeSpec('cloud_node', 'workpiece_grasp.nodes.cloud_node',
+                 ['--params-file', str(_config_file('cloud.yaml')), '-p', cal,
+                  '-p', f'match_timeout:={float(match_timeout)}']),
+        NodeSpec('grasp_node', 'workpiece_grasp.nodes.grasp_node',
+                 ['--params-file', str(_config_file('grasp.yaml'))]),
+    ]
+
+
+def _calibration(args, report: Path, width, height) -> Path:
+    if args.calibration:
+        return Path(args.calibration)
+    default = CONFIG / 'calibration.yaml'
+    if default.exists() and load_calibration(default).width == width:
+        return default
+    from .dataset import truth_calibration
+    from .scene import SimCell
+    sim = SimCell(width=width, height=height)
+    path = report / 'calibration_truth.yaml'
+    save_calibration(truth_calibration(sim), path)
+    sim.close()
+    print(f'note: no config/calibration.yaml for {width} x {height}; using the sim\'s true '
+          f'calibration ({path})')
+    return path
+
+
+def _set_scene_seed(cmd, seed, timeout) -> bool:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(cmd.node, 'sim_node')
+    if not client.wait_for_services(timeout_sec=timeout):
+        return False
+    future = client.set_parameters([Parameter('scene_seed', value=int(seed))])
+    return cmd.spin_until(future.done, timeout) and all(
+        r.successful for r in future.result().results)
+
+
+def _true_clearance(twin, seed, grasp_T) -> dict:
+    """Distance of the grasp point to the true part's nearest edge (outline, hole or bend),
+    on the face it lies on; whether it is on material and on the largest face."""
+    from . import workpieces as wpl
+    twin.new_scene(seed)
+    target = twin.scene.target
+    best = None
+    for i, face in enumerate(target.part.faces):
+        T_wf = target.T_world_part @ face.T_part_face
+        local = transform_points(invert_transform(T_wf), grasp_T[:3, 3][None])[0]
+        if best is None or abs(local[2]) < abs(best[1][2]):
+            best = (i, local)
+    i, local = best
+    on = bool(wpl.on_material(target.part, i, local[None, :2])[0])
+    dist = float(wpl.edge_distance(target.part, i, local[None, :2])[0])
+    normal_true = (target.T_world_part @ target.part.faces[i].T_part_face)[:3, 2]
+    angle = float(np.degrees(np.arccos(np.clip(normal_true @ grasp_T[:3, 2], -1, 1))))
+    return {'face': i, 'on_material': on, 'clearance': dist if on else -dist,
+            'height_off_surface': float(local[2]), 'normal_error_deg': angle}
+
+
+def _pictures(folder: Path, k: int, got: dict, calibration) -> list:
+    """The cycle's pictures; returns their file names."""
+    names = []
+    amb = image_to_numpy(got['capture/ambient'].msg)
+    stripes = image_to_numpy(got['capture/stripes'].msg)
+    pair = np.hstack([amb, stripes])[::2, ::2, ::-1]
+    cv2.imwrite(str(folder / f'cycle{k}_capture.png'), pair)
+    names.append(f'cycle{k}_capture.png')
+    if got.get('segmentation/overlay'):
+        ov = image_to_numpy(got['segmentation/overlay'].msg)
+        cv2.imwrite(str(folder / f'cycle{k}_segmentation.png'), ov[..., ::-1])
+        names.append(f'cycle{k}_segmentation.png')
+    if got.get('workpiece/points') and got.get('capture/camera_pose'):
+        pts, stripe = cloud_to_numpy(got['workpiece/points'].msg)
+        T_wc = pose_to_matrix(got['capture/camera_pose'].msg.pose)
+        pc = transform_points(invert_transform(T_wc), pts)
+        uv, _ = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), calibration.K, calibration.D)
+        img = stripes[..., ::-1].copy() // 2
+        colours = [(255, 80, 80), (80, 255, 80), (80, 160, 255), (255, 255, 80),
+                   (255, 80, 255), (80, 255, 255)]
+        s = stripe if stripe is not None else np.zeros(len(pts), int)
+        for (u, v), si in zip(uv.reshape(-1, 2), s):
+            if 0 <= u < img.shape[1] and 0 <= v < img.shape[0]:
+                img[int(v), int(u)] = colours[int(si) % len(colours)]
+        cv2.imwrite(str(folder / f'cycle{k}_stripe_points.png'), img)
+        names.append(f'cycle{k}_stripe_points.png')
+    if got.get('grasp/markers'):
+        names.append(_plane_picture(folder / f'cycle{k}_planes_grasp.png',
+                                    got['grasp/markers'].msg, got.get('grasp/pose')))
+    return names
+
+
+def _plane_picture(path: Path, markers, pose, size=640) -> str:
+    """The cloud seen along the grasp normal, planes coloured (grasp/markers), candidates in
+    blue, the chosen point in green with the cup's rim."""
+    layers = {m.ns: m for m in markers.markers if m.ns}
+    pts = [np.array([[p.x, p.y, p.z] for p in m.points]) for m in markers.markers
+           if m.ns == 'planes' and m.points]
+    if not pts:
+        return path.name
+    allp = np.vstack(pts)
+    if pose is not None:
+        T = pose_to_matrix(pose.msg.pose)
+    else:
+        T = np.eye(4)
+        T[:3, 3] = allp.mean(axis=0)
+    local = [transform_points(invert_transform(T), p)[:, :2] for p in pts]
+    lo = np.min(np.vstack(local), axis=0) - 0.01
+    span = float(np.max(np.max(np.vstack(local), axis=0) + 0.01 - lo))
+    scale = (size - 1) / span
+    img = np.full((size, size, 3), 255, np.uint8)
+
+    def px(xy):
+        return (int((xy[0] - lo[0]) * scale), int(size - 1 - (xy[1] - lo[1]) * scale))
+    for m, loc in zip([m for m in markers.markers if m.ns == 'planes' and m.points], local):
+        colour = tuple(int(255 * c) for c in (m.color.b, m.color.g, m.color.r))
+        for xy in loc:
+            cv2.circle(img, px(xy), 1, colour, -1)
+    if 'candidates' in layers:
+        cand = np.array([[p.x, p.y, p.z] for p in layers['candidates'].points])
+        for xy in transform_points(invert_transform(T), cand)[:, :2]:
+            cv2.circle(img, px(xy), 5, (255, 80, 20), 2)
+    if pose is not None:
+        cv2.circle(img, px((0, 0)), 6, (0, 170, 0), -1)
+        if 'cup' in layers:
+            r = layers['cup'].scale.x / 2
+            cv2.circle(img, px((0, 0)), max(1, int(r * scale)), (0, 170, 0), 2)
+    cv2.imwrite(str(path), img)
+    return path.name
+
+
+def _cycle(cmd, twin, seed, args, folder, k, calibration) -> dict:
+    record = {'seed': seed, 'success': False, 'stage_seconds': {}, 'reason': ''}
+    t = args.timeout
+    if not _set_scene_seed(cmd, seed, t):
+        record['reason'] = 'could not set sim_node scene_seed'
+        return record
+    ok, message = cmd.reset(t)
+    if not ok:
+        record['reason'] = f'sim/reset: {message}'
+        return record
+    record['scene'] = message
+    stamp, seconds, reason = cmd.capture(t)
+    record['stage_seconds']['capture'] = round(seconds, 3)
+    if stamp is None:
+        record['reason'] = f'capture: {reason}'
+        return record
+    got = {'capture/ambient': cmd.wait_for('capture/ambient', stamp, t),
+           'capture/stripes': cmd.wait_for('capture/stripes', stamp, t),
+           'capture/camera_pose': cmd.wait_for('capture/camera_pose', stamp, t)}
+    chain = [('segmentation', 'segmentation/mask'), ('cloud', 'workpiece/points'),
+             ('planes_grasp', 'grasp/pose')]
+    previous = got['capture/ambient'].arrived if got['capture/ambient'] else time.monotonic()
+    for stage, topic in chain:
+        got[topic] = cmd.wait_for(topic, stamp, t)
+        if got[topic] is None:
+            record['reason'] = f'{stage}: no {topic} for the capture within {t:.0f} s'
+            break
+        record['stage_seconds'][stage] = round(got[topic].arrived - previous, 3)
+        previous = got[topic].arrived
+    for topic in ('segmentation/overlay', 'grasp/markers', 'grasp/candidates'):
+        got[topic] = cmd.wait_for(topic, stamp, 2.0 if got.get('grasp/pose') else 0.2)
+    record['pictures'] = _pictures(folder, k, got, calibration)
+    if got.get('grasp/pose') is None:
+        return record
+    T = pose_to_matrix(got['grasp/pose'].msg.pose)
+    record['grasp'] = {'position': T[:3, 3].round(6).tolist(),
+                       'normal': T[:3, 2].round(6).tolist()}
+    truth = _true_clearance(twin, seed, T)
+    record['truth'] = truth
+    inner = 0.015
+    record['success'] = bool(truth['on_material'] and truth['clearance'] > inner)
+    if not record['success']:
+        record['reason'] = (f'grasp off the part' if not truth['on_material'] else
+                            f'true clearance {truth["clearance"] * 1e3:.1f} mm <= cup inner '
+                            f'radius {inner * 1e3:.0f} mm')
+    return record
+
+
+def _print_row(record):
+    st = record['stage_seconds']
+    cells = ' '.join(f'{st[s] * 1e3:8.0f}' if s in st else f'{"-":>8}' for s in STAGES)
+    clear = record.get('truth', {}).get('clearance')
+    clear = f'{clear * 1e3:6.1f}' if clear is not None else f'{"-":>6}'
+    print(f'{record["seed"]:6d} {cells} {clear} {"yes" if record["success"] else "no ":>5}  '
+          f'{record["reason"]}', flush=True)
+
+
+def run(args) -> int:
+    """Run the demo; exit 0 when every process stopped cleanly."""
+    from .scene import SimCell
+    report = Path(args.report)
+    report.mkdir(parents=True, exist_ok=True)
+    domain = int(os.environ.get('ROS_DOMAIN_ID', str(10 + os.getpid() % 80)))
+    calibration_path = _calibration(args, report, args.width, args.height)
+    calibration = load_calibration(calibration_path)
+    group = ProcessGroup(node_specs(args.seed, calibration_path, args.width, args.height,
+                                    args.timeout),
+                         domain, report / 'logs')
+    cmd = CellCommander(domain)
+    twin = SimCell(seed=args.seed, width=320, height=256)
+    records = []
+    codes = {}
+    try:
+        print(f'starting sim_node and 4 nodes (ROS_DOMAIN_ID={domain}, logs in '
+              f'{report / "logs"}) ...', flush=True)
+        group.start_all()
+        up = group.wait_until_up(cmd.node, timeout=180, spin=cmd.spin)
+        print(f'all nodes up in {up:.1f} s; {args.cycles} cycles from seed {args.seed}')
+        print(f'{"seed":>6} ' + ' '.join(f'{s[:8]:>8}' for s in STAGES)
+              + '  clear  ok    reason        (ms, mm)')
+        for k in range(args.cycles):
+            seed = args.seed + k
+            for attempt in range(3):
+                record = _cycle(cmd, twin, seed, args, report, k, calibration)
+                restarted = group.restart_dead()
+                if not restarted:
+                    break
+                record['restarted'] = restarted
+                print(f'  {restarted} died during the cycle: restarted, trying again',
+                      flush=True)
+                group.wait_until_up(cmd.node, timeout=180, spin=cmd.spin)
+            records.append(record)
+            _print_row(record)
+    except KeyboardInterrupt:
+        print('interrupted: stopping the nodes', file=sys.stderr)
+    except NodeStartError as exc:
+        print(f'demo: {exc}', file=sys.stderr)
+    finally:
+        codes = group.stop_all()
+        cmd.close()
+        twin.close()
+    ok = sum(r['success'] for r in records)
+    metrics = {'cycles': records, 'successes': ok, 'exit_codes': codes,
+               'calibration': str(calibration_path)}
+    (report / 'metrics.json').write_text(json.dumps(metrics, indent=1))
+    print(f'{ok}/{len(records)} cycles found an admissible grasp; report in {report}/ '
+          f'(metrics.json, {sum(len(r.get("pictures", [])) for r in records)} pictures); '
+          f'node exit codes {codes}')
+    return 0 if codes and all(c == 0 for c in codes.values()) and len(records) == args.cycles \
+        else 1

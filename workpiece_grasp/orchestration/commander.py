@@ -1,0 +1,193 @@
+"""A blocking commander over the cell's ROS graph (after nav2_simple_commander): reset a scene,
+capture, wait for what the pipeline derives from that capture, move the arms, switch the
+vacuum. Every wait has a deadline; results carry the reason when something did not happen.
+
+It relays the polygon the cell offers on ``sim/operator_roi`` to ``workpiece/roi`` (in a real
+cell an operator or an upstream detector publishes it).
+"""
+from collections import OrderedDict
+from dataclasses import dataclass
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PolygonStamped, PoseArray, PoseStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import Image, JointState, PointCloud2
+from std_msgs.msg import Bool, String
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import MarkerArray
+
+from workpiece_grasp.nodes.common import RELIABLE_QOS
+
+__all__ = ['CellCommander', 'stamp_key', 'Timed']
+
+# What the commander listens to, by topic.
+TOPICS = {
+    'capture/ambient': Image, 'capture/stripes': Image, 'capture/camera_pose': PoseStamped,
+    'segmentation/mask': Image, 'segmentation/overlay': Image,
+    'workpiece/points': PointCloud2, 'grasp/pose': PoseStamped,
+    'grasp/candidates': PoseArray, 'grasp/markers': MarkerArray,
+}
+
+
+def stamp_key(header) -> tuple:
+    """(sec, nanosec) of a header: how messages of one capture are matched."""
+    return (int(header.stamp.sec), int(header.stamp.nanosec))
+
+
+@dataclass
+class Timed:
+    """A message and the monotonic time it arrived."""
+
+    msg: object
+    arrived: float
+
+
+class CellCommander:
+    """Blocking calls on the cell. Owns an rclpy context on ``domain_id``."""
+
+    def __init__(self, domain_id: int, name='orchestrator', keep=8):
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.keep = keep
+        self.by_stamp = {topic: OrderedDict() for topic in TOPICS}
+        for topic, msg_type in TOPICS.items():
+            self.node.create_subscription(msg_type, topic,
+                                          lambda m, t=topic: self._store(t, m), RELIABLE_QOS)
+        self.truth = OrderedDict()
+        self.joints = {}
+        self.suction_state = None
+        self.suction_changes = []
+        self.node.create_subscription(String, 'sim/ground_truth', self._on_truth, RELIABLE_QOS)
+        self.node.create_subscription(JointState, 'joint_states', self._on_joints, RELIABLE_QOS)
+        self.node.create_subscription(Bool, 'suction/state', self._on_suction, RELIABLE_QOS)
+        self.roi_pub = self.node.create_publisher(PolygonStamped, 'workpiece/roi', RELIABLE_QOS)
+        self.node.create_subscription(PolygonStamped, 'sim/operator_roi', self.roi_pub.publish,
+                                      RELIABLE_QOS)
+        self.traj_pub = {arm: self.node.create_publisher(JointTrajectory,
+                                                         f'{arm}/joint_trajectory',
+                                                         RELIABLE_QOS)
+                         for arm in ('carry_arm', 'welding_arm')}
+        self.clients = {
+            'capture': self.node.create_client(Trigger, 'capture'),
+            'reset': self.node.create_client(Trigger, 'sim/reset'),
+            'suction': self.node.create_client(SetBool, 'suction/enable'),
+        }
+
+    # --- plumbing ----------------------------------------------------------------------
+    def _store(self, topic, msg):
+        box = self.by_stamp[topic]
+        box[stamp_key(msg.header)] = Timed(msg, time.monotonic())
+        while len(box) > self.keep:
+            box.popitem(last=False)
+
+    def _on_truth(self, msg):
+        import json
+        data = json.loads(msg.data)
+        self.truth[(data['stamp']['sec'], data['stamp']['nanosec'])] = data
+        while len(self.truth) > 4 * self.keep:
+            self.truth.popitem(last=False)
+
+    def _on_joints(self, msg):
+        self.joints = dict(zip(msg.name, msg.position))
+
+    def _on_suction(self, msg):
+        if self.suction_state is not None and msg.data != self.suction_state:
+            self.suction_changes.append((time.monotonic(), bool(msg.data)))
+        self.suction_state = bool(msg.data)
+
+    def spin(self, seconds=0.05):
+        """Process callbacks for up to ``seconds``."""
+        self.executor.spin_once(timeout_sec=seconds)
+
+    def spin_until(self, done, timeout) -> bool:
+        """Spin until ``done()`` or ``timeout`` seconds; returns done()."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def call(self, client_name, request, timeout):
+        """Call a service (waiting for it); returns ``(response or None, seconds, reason)``."""
+        client = self.clients[client_name]
+        t0 = time.monotonic()
+        if not self.spin_until(client.service_is_ready, timeout):
+            return None, time.monotonic() - t0, f'service {client.srv_name} not available'
+        future = client.call_async(request)
+        if not self.spin_until(future.done, max(0.0, timeout - (time.monotonic() - t0))):
+            return None, time.monotonic() - t0, f'{client.srv_name}: no reply in {timeout} s'
+        result = future.result()
+        reason = '' if result.success else result.message
+        return result, time.monotonic() - t0, reason
+
+    # --- high-level calls ----------------------------------------------------------------
+    def reset(self, timeout=60.0):
+        """A new scene (sim/reset); returns (ok, message)."""
+        result, _, reason = self.call('reset', Trigger.Request(), timeout)
+        return bool(result and result.success), (result.message if result else reason)
+
+    def capture(self, timeout=60.0):
+        """Call ``capture``; returns ``(stamp or None, seconds, reason)``. The stamp is that
+        of the capture's ambient frame (parsed from the reply, confirmed by the topic)."""
+        result, seconds, reason = self.call('capture', Trigger.Request(), timeout)
+        if not result or not result.success:
+            return None, seconds, reason or 'capture failed'
+        # "capture SEC.NANOSEC: ..." (capture_node's reply)
+        text = result.message.split()[1].rstrip(':')
+        sec, nsec = text.split('.')
+        return (int(sec), int(nsec)), seconds, ''
+
+    def wait_for(self, topic, stamp, timeout) -> Timed:
+        """The message on ``topic`` with ``stamp`` (waiting up to ``timeout`` s), or None."""
+        box = self.by_stamp[topic]
+        self.spin_until(lambda: stamp in box, timeout)
+        return box.get(stamp)
+
+    def truth_for(self, stamp, timeout=5.0):
+        """The sim's ground truth record of a frame (the sim only), or None."""
+        self.spin_until(lambda: stamp in self.truth, timeout)
+        return self.truth.get(stamp)
+
+    def move(self, arm, joint_names, times, positions, timeout=30.0, tolerance=1e-4):
+        """Send a joint trajectory and wait until the arm reports its last point; returns
+        (ok, seconds, reason)."""
+        msg = JointTrajectory(joint_names=list(joint_names))
+        for t, q in zip(times, positions):
+            pt = JointTrajectoryPoint(positions=[float(v) for v in q])
+            pt.time_from_start.sec = int(t)
+            pt.time_from_start.nanosec = int(round((t - int(t)) * 1e9))
+            msg.points.append(pt)
+        t0 = time.monotonic()
+        pub = self.traj_pub[arm]
+        if not self.spin_until(lambda: pub.get_subscription_count() > 0, timeout):
+            return False, 0.0, f'nobody subscribes {arm}/joint_trajectory'
+        pub.publish(msg)
+        goal = np.asarray(positions[-1], float)
+
+        def reached():
+            try:
+                q = np.array([self.joints[n] for n in joint_names])
+            except KeyError:
+                return False
+            return bool(np.all(np.abs(q - goal) < tolerance))
+        ok = self.spin_until(reached, timeout)
+        return ok, time.monotonic() - t0, '' if ok else f'{arm} did not reach its goal'
+
+    def suction(self, on: bool, timeout=10.0):
+        """Switch the vacuum; returns (ok, reason)."""
+        result, _, reason = self.call('suction', SetBool.Request(data=on), timeout)
+        return bool(result and result.success), reason
+
+    def close(self):
+        """Destroy the node and shut the context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,136 @@
+"""Node processes for the orchestration script: start, wait until up, restart, stop.
+
+Each node runs as ``python -m MODULE --ros-args ...`` in its own process group, with local-only
+DDS discovery and the group's own ROS_DOMAIN_ID; it is stopped with SIGINT to its group (what
+`ros2 run` users do) and must exit 0. A node that died is started again by ``restart_dead``.
+"""
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+__all__ = ['NodeSpec', 'ProcessGroup', 'NodeStartError']
+
+
+class NodeStartError(RuntimeError):
+    """A node did not come up (or died while starting); the text has its last log lines."""
+
+
+@dataclass
+class NodeSpec:
+    """A node to run: its ROS node name, Python module and ``--ros-args`` arguments."""
+
+    name: str
+    module: str
+    ros_args: list = field(default_factory=list)
+
+
+@dataclass
+class _Running:
+    spec: NodeSpec
+    proc: subprocess.Popen
+    log: Path
+    starts: int = 1
+
+
+class ProcessGroup:
+    """The cell's node processes. ``domain_id``: their ROS_DOMAIN_ID; logs go to ``log_dir``."""
+
+    def __init__(self, specs, domain_id: int, log_dir):
+        self.specs = list(specs)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = os.environ.copy()
+        self.env['ROS_DOMAIN_ID'] = str(domain_id)
+        self.env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.env.setdefault('PYTHONUNBUFFERED', '1')
+        self.running = {}
+
+    def _spawn(self, spec: NodeSpec, starts=1) -> _Running:
+        log = self.log_dir / f'{spec.name}.log'
+        stream = open(log, 'a')
+        cmd = [sys.executable, '-m', spec.module]
+        if spec.ros_args:
+            cmd += ['--ros-args', *spec.ros_args]
+        proc = subprocess.Popen(cmd, env=self.env, stdout=stream, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        stream.close()
+        return _Running(spec, proc, log, starts)
+
+    def start_all(self) -> None:
+        """Start every node that is not running."""
+        for spec in self.specs:
+            if spec.name not in self.running:
+                self.running[spec.name] = self._spawn(spec)
+
+    def pid(self, name) -> int:
+        """Process id of a running node."""
+        return self.running[name].proc.pid
+
+    def dead(self) -> list:
+        """Names of nodes whose process has exited."""
+        return [n for n, r in self.running.items() if r.proc.poll() is not None]
+
+    def restart_dead(self) -> list:
+        """Start again every node whose process exited; returns their names."""
+        names = self.dead()
+        for name in names:
+            old = self.running[name]
+            with open(old.log, 'a') as f:
+                f.write(f'\n--- exited with {old.proc.returncode}; restarting ---\n')
+            self.running[name] = self._spawn(old.spec, old.starts + 1)
+        return names
+
+    def tail(self, name, lines=15) -> str:
+        """The last lines of a node's log."""
+        try:
+            return '\n'.join(self.running[name].log.read_text().splitlines()[-lines:])
+        except (KeyError, OSError):
+            return ''
+
+    def wait_until_up(self, graph_node, timeout=120.0, spin=None, names=None) -> float:
+        """Block until every node (or ``names``) is in the ROS graph; returns seconds taken.
+        ``spin()`` is called while waiting (to keep the caller's executor going). Raises
+        NodeStartError when a node exits or ``timeout`` passes."""
+        t0 = time.monotonic()
+        wanted = set(names or self.running)
+        while True:
+            dead = [n for n in self.dead() if n in wanted]
+            if dead:
+                raise NodeStartError(f'{dead[0]} exited with '
+                                     f'{self.running[dead[0]].proc.returncode}:\n'
+                                     + self.tail(dead[0]))
+            up = set(graph_node.get_node_names())
+            if wanted <= up:
+                return time.monotonic() - t0
+            if time.monotonic() - t0 > timeout:
+                missing = sorted(wanted - up)
+                raise NodeStartError(f'not up after {timeout:.0f} s: {missing}\n'
+                                     + '\n'.join(self.tail(n) for n in missing))
+            if spin:
+                spin()
+            else:
+                time.sleep(0.1)
+
+    def stop_all(self, timeout=20.0) -> dict:
+        """SIGINT to every node's process group, wait, SIGKILL what is left; exit codes."""
+        for r in self.running.values():
+            if r.proc.poll() is None:
+                try:
+                    os.killpg(r.proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        codes = {}
+        deadline = time.monotonic() + timeout
+        for name, r in self.running.items():
+            try:
+                codes[name] = r.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(r.proc.pid, signal.SIGKILL)
+                r.proc.wait(timeout=5)
+                codes[name] = -9
+        self.running = {}
+        return codes
