@@ -233,7 +233,7 @@ def _cycle(cmd, twin, seed, args, folder, k, calibration) -> dict:
     inner = 0.015
     record['success'] = bool(truth['on_material'] and truth['clearance'] > inner)
     if not record['success']:
-        record['reason'] = (f'grasp off the part' if not truth['on_material'] else
+        record['reason'] = ('grasp off the part' if not truth['on_material'] else
                             f'true clearance {truth["clearance"] * 1e3:.1f} mm <= cup inner '
                             f'radius {inner * 1e3:.0f} mm')
     return record
