@@ -39,6 +39,7 @@ result is deterministic (no random numbers; stable sorts).
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 __all__ = ['PlaneParams', 'Plane', 'PlaneSegmentation', 'segment_planes', 'fit_plane',
@@ -55,6 +56,7 @@ class PlaneParams:
     min_line_points: int = 8          # S1: shorter stripe lines are dropped
     seed_neighbours: int = 30         # S2: M
     distance_threshold: float = 0.001  # S6: th
+    line_outliers: float = 0.05       # S6: share of an element's points allowed beyond th
     normal_angle_deg: float = 8.0     # S5, S6: normals closer than this are the same direction
     knn: int = 16                     # S5 for unorganised clouds: neighbours of a local normal
     min_points: int = 40              # a plane needs this many points
@@ -68,6 +70,8 @@ class PlaneParams:
                      'min_width'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'PlaneParams.{name} must be > 0')
+        if not 0 <= self.line_outliers < 0.5:
+            raise ValueError('PlaneParams.line_outliers must be in [0, 0.5)')
         if not 0 < self.normal_angle_deg < 90:
             raise ValueError('PlaneParams.normal_angle_deg must be in (0, 90)')
         if self.seed_neighbours < 3 or self.knn < 3 or self.min_line_points < 3:
@@ -131,57 +135,216 @@ def _batch_normals(groups):
     return v[:, :, 0], np.sqrt(np.maximum(w[:, ::-1], 0.0))
 
 
-def _running_median(x, half):
-    """Median over a window of 2 * half + 1 rows (edge rows repeated) of x (n x 3)."""
-    padded = np.concatenate([np.repeat(x[:1], half, 0), x, np.repeat(x[-1:], half, 0)])
-    win = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
-    return np.partition(win, half, axis=2)[:, :, half]
+@njit(cache=True)
+def _dist(p, i, q, j):
+    """Euclidean distance of row i of p to row j of q (both n x 3)."""
+    return np.sqrt((p[i, 0] - q[j, 0]) ** 2 + (p[i, 1] - q[j, 1]) ** 2 +
+                   (p[i, 2] - q[j, 2]) ** 2)
 
 
+@njit(cache=True)
+def _off_axis(p, i, centre, axis):
+    """Distance of row i of p (n x 3) to the line through centre (3,) along unit axis (3,)."""
+    r0, r1, r2 = p[i, 0] - centre[0], p[i, 1] - centre[1], p[i, 2] - centre[2]
+    t = r0 * axis[0] + r1 * axis[1] + r2 * axis[2]
+    return np.sqrt(max(r0 * r0 + r1 * r1 + r2 * r2 - t * t, 0.0))
+
+
+@njit(cache=True)
+def _line_distances(q, a, b, c, d, along=False):
+    """Distances of rows c..d of q (n x 3) to the PCA line of rows a..b (with ``along``:
+    their signed positions along it instead)."""
+    centre = np.zeros(3)
+    for i in range(a, b):
+        for k in range(3):
+            centre[k] += q[i, k]
+    centre /= b - a
+    cov = np.zeros((3, 3))
+    for i in range(a, b):
+        for k in range(3):
+            for m in range(3):
+                cov[k, m] += (q[i, k] - centre[k]) * (q[i, m] - centre[m])
+    axis = np.ascontiguousarray(np.linalg.eigh(cov)[1][:, 2])
+    out = np.empty(d - c)
+    for i in range(c, d):
+        if along:
+            out[i - c] = ((q[i, 0] - centre[0]) * axis[0] + (q[i, 1] - centre[1]) * axis[1] +
+                          (q[i, 2] - centre[2]) * axis[2])
+        else:
+            out[i - c] = _off_axis(q, i, centre, axis)
+    return out
+
+
+@njit(cache=True)
 def _split_polyline(smooth, threshold, min_points):
-    """Split an ordered polyline (n x 3) where it leaves the chord by more than threshold;
-    returns [(start, stop)] ranges, in order."""
-    pieces, stack = [], [(0, smooth.shape[0])]
-    while stack:
-        a, b = stack.pop()
-        chord = smooth[b - 1] - smooth[a]
-        length = np.linalg.norm(chord)
-        if b - a >= 2 * min_points and length > 0:
-            rel = smooth[a:b] - smooth[a]
-            dist = np.linalg.norm(np.cross(rel, chord / length), axis=1)
-            k = int(np.argmax(dist))
-            if dist[k] > threshold and min_points <= k <= b - a - min_points:
-                stack += [(a + k, b), (a, a + k)]  # left piece popped first: order kept
-                continue
-        pieces.append((a, b))
-    return pieces
+    """Cut points (k,) of an ordered polyline (n x 3) split where it leaves the chord of a
+    piece by more than threshold (split-and-merge, recursively, in order)."""
+    n = smooth.shape[0]
+    cuts = np.zeros(n + 1, np.bool_)
+    stack = np.empty((n + 1, 2), np.int64)
+    stack[0, 0], stack[0, 1] = 0, n
+    top = 1
+    while top:
+        top -= 1
+        a, b = stack[top, 0], stack[top, 1]
+        length = _dist(smooth, b - 1, smooth, a)
+        if b - a < 2 * min_points or length == 0.0:
+            continue
+        chord = (smooth[b - 1] - smooth[a]) / length
+        best, k = -1.0, 0
+        for i in range(a, b):
+            dist = _off_axis(smooth, i, smooth[a], chord)
+            if dist > best:
+                best, k = dist, i - a
+        if best > threshold and min_points <= k <= b - a - min_points:
+            cuts[a + k] = True
+            stack[top, 0], stack[top, 1] = a, a + k
+            stack[top + 1, 0], stack[top + 1, 1] = a + k, b
+            top += 2
+    return np.flatnonzero(cuts)
 
 
-def _line_distances(q, line_pts):
-    """Distances of points q (n x 3) to the PCA line of line_pts (m x 3)."""
-    c = line_pts.mean(0)
-    _, v = np.linalg.eigh(np.cov((line_pts - c).T))
-    rel = q - c
-    return np.linalg.norm(rel - np.outer(rel @ v[:, -1], v[:, -1]), axis=1)
-
-
-def _refine_splits(q, pieces):
-    """Move each split of an ordered polyline q (n x 3) to where the two neighbouring pieces'
-    lines explain the points best (least squares over the two pieces), so that a bend's
-    points go to the face they lie on; returns the refined [(start, stop)] ranges."""
-    cuts = [a for a, _ in pieces[1:]]
-    for i, cut in enumerate(cuts):
-        a = cuts[i - 1] if i else 0
-        b = cuts[i + 1] if i + 1 < len(cuts) else q.shape[0]
-        d0 = _line_distances(q[a:b], q[a:cut]) ** 2
-        d1 = _line_distances(q[a:b], q[cut:b]) ** 2
-        cost = np.concatenate([[0.0], np.cumsum(d0)]) + \
-            np.concatenate([np.cumsum(d1[::-1])[::-1], [0.0]])
+@njit(cache=True)
+def _refine_splits(q, cuts):
+    """Move each cut of an ordered polyline q (n x 3) to where the lines of its two
+    neighbouring pieces explain their points best (least squares), left to right, so that
+    a bend's points go to the face they lie on; returns the refined cuts."""
+    n = q.shape[0]
+    out = cuts.copy()
+    for i in range(out.size):
+        cut = out[i]
+        a = out[i - 1] if i > 0 else 0
+        b = out[i + 1] if i + 1 < out.size else n
+        d0 = _line_distances(q, a, cut, a, b) ** 2
+        d1 = _line_distances(q, cut, b, a, b) ** 2
+        head = np.zeros(b - a + 1)
+        tail = np.zeros(b - a + 1)
+        for j in range(b - a):
+            head[j + 1] = head[j] + d0[j]
+            tail[b - a - 1 - j] = tail[b - a - j] + d1[b - a - 1 - j]
         lo = min(cut - a, 3)
-        cuts[i] = a + lo + int(np.argmin(cost[lo:b - a - lo + 1]))
-    bounds = [0] + cuts + [q.shape[0]]
-    return [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)
-            if bounds[i + 1] > bounds[i]]
+        best, at = np.inf, lo
+        for j in range(lo, b - a - lo + 1):
+            if head[j] + tail[j] < best:
+                best, at = head[j] + tail[j], j
+        out[i] = a + at
+    return out
+
+
+@njit(cache=True)
+def _running_median(p, half):
+    """Median per column over a window of 2 * half + 1 rows of p (m x 3), edge rows
+    repeated: a sorted window slides along (one removal and one insertion per row)."""
+    m = p.shape[0]
+    w = 2 * half + 1
+    med = np.empty((m, 3))
+    window = np.empty(w)
+    for k in range(3):
+        for j in range(w):
+            v = p[min(max(j - half, 0), m - 1), k]
+            t = j
+            while t > 0 and window[t - 1] > v:
+                window[t] = window[t - 1]
+                t -= 1
+            window[t] = v
+        med[0, k] = window[half]
+        for i in range(1, m):
+            out = p[max(i - 1 - half, 0), k]
+            v = p[min(i + half, m - 1), k]
+            t = 0
+            while window[t] != out:
+                t += 1
+            while t > 0 and window[t - 1] > v:   # the hole left by ``out`` moves to v's place
+                window[t] = window[t - 1]
+                t -= 1
+            while t < w - 1 and window[t + 1] < v:
+                window[t] = window[t + 1]
+                t += 1
+            window[t] = v
+            med[i, k] = window[half]
+    return med
+
+
+@njit(cache=True)
+def _chunk_lines(p, a, b, line_of, dropped, n_lines, line_threshold, split_threshold,
+                 min_points, half):
+    """S1 on rows a..b of p (one gap-free piece of one stripe, ordered along it): drop rows
+    far from a running median, split the rest into straight lines, drop rows far from their
+    line; writes line_of and dropped, returns the new number of lines."""
+    m = b - a
+    med = _running_median(p[a:b], half)
+    keep = np.empty(m, np.int64)
+    kept = 0
+    for i in range(m):
+        if _dist(p, a + i, med, i) > line_threshold:
+            dropped[a + i] = True
+        else:
+            keep[kept] = i
+            kept += 1
+    keep = keep[:kept]
+    if kept < min_points:
+        dropped[a + keep] = True
+        return n_lines
+    q = p[a + keep]
+    cuts = _refine_splits(q, _split_polyline(med[keep], split_threshold, min_points))
+    bounds = np.concatenate((np.zeros(1, np.int64), cuts, np.full(1, kept, np.int64)))
+    for s in range(bounds.size - 1):
+        lo, hi = bounds[s], bounds[s + 1]
+        if hi <= lo:
+            continue
+        far = _line_distances(q, lo, hi, lo, hi) > line_threshold
+        good = 0
+        for i in range(lo, hi):
+            if far[i - lo]:
+                dropped[a + keep[i]] = True
+            else:
+                good += 1
+        for i in range(lo, hi):
+            if not far[i - lo]:
+                if good < min_points:
+                    dropped[a + keep[i]] = True
+                else:
+                    line_of[a + keep[i]] = n_lines
+        if good >= min_points:
+            n_lines += 1
+    return n_lines
+
+
+@njit(cache=True)
+def _stripe_kernel(p, starts, gap, line_threshold, split_threshold, min_points, half):
+    """S1 over stripes: rows starts[s]..starts[s + 1] of p (n x 3) are stripe s. Each
+    stripe is ordered along its principal axis, cut at gaps, cleaned and split into lines.
+    Returns (order (n,): rows of p stripe by stripe along their axes; line index per
+    ordered row, -1 none; dropped per ordered row)."""
+    n = p.shape[0]
+    order = np.arange(n)
+    for s in range(starts.size):
+        a0 = starts[s]
+        b0 = starts[s + 1] if s + 1 < starts.size else n
+        if b0 - a0 >= 3:
+            along = _line_distances(p, a0, b0, a0, b0, True)
+            order[a0:b0] = a0 + np.argsort(along, kind='mergesort')
+    q = p[order]
+    line_of = np.full(n, -1, np.int64)
+    dropped = np.zeros(n, np.bool_)
+    n_lines = 0
+    for s in range(starts.size):
+        a0 = starts[s]
+        b0 = starts[s + 1] if s + 1 < starts.size else n
+        if b0 - a0 < min_points:
+            dropped[a0:b0] = True
+            continue
+        start = a0
+        for i in range(a0 + 1, b0 + 1):
+            if i < b0 and _dist(q, i, q, i - 1) <= gap:
+                continue
+            if i - start < min_points:
+                dropped[start:i] = True
+            else:
+                n_lines = _chunk_lines(q, start, i, line_of, dropped, n_lines, line_threshold,
+                                       split_threshold, min_points, half)
+            start = i
+    return order, line_of, dropped
 
 
 def _stripe_lines(points, stripe, valid, params):
@@ -192,43 +355,21 @@ def _stripe_lines(points, stripe, valid, params):
     n = points.shape[0]
     line_of = np.full(n, -1, np.int64)
     dropped = ~valid
-    lines = []
-    idx_valid = np.flatnonzero(valid)
-    order = idx_valid[np.argsort(stripe[idx_valid], kind='stable')]
-    bounds = np.flatnonzero(np.diff(stripe[order])) + 1
-    for members in np.split(order, bounds):
-        if members.size < params.min_line_points:
-            dropped[members] = True
-            continue
-        p = points[members]
-        _, v = np.linalg.eigh(np.cov((p - p.mean(0)).T))
-        srt = np.argsort((p - p.mean(0)) @ v[:, -1], kind='stable')
-        members, p = members[srt], p[srt]
-        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        for chunk in np.split(np.arange(members.size), np.flatnonzero(steps > params.gap) + 1):
-            if chunk.size < params.min_line_points:
-                dropped[members[chunk]] = True
-                continue
-            q = p[chunk]
-            med = _running_median(q, 4)
-            bad = np.linalg.norm(q - med, axis=1) > params.line_threshold
-            dropped[members[chunk[bad]]] = True
-            keep = chunk[~bad]
-            if keep.size < params.min_line_points:
-                dropped[members[keep]] = True
-                continue
-            pieces = _split_polyline(med[~bad], params.split_threshold, params.min_line_points)
-            for a, b in _refine_splits(points[members[keep]], pieces):
-                piece = members[keep[a:b]]
-                q = points[piece]
-                far = _line_distances(q, q) > params.line_threshold
-                dropped[piece[far]] = True
-                piece = piece[~far]
-                if piece.size < params.min_line_points:
-                    dropped[piece] = True
-                    continue
-                line_of[piece] = len(lines)
-                lines.append(piece)
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return line_of, dropped, []
+    idx = idx[np.argsort(stripe[idx], kind='stable')]
+    starts = np.flatnonzero(np.diff(stripe[idx], prepend=stripe[idx[0]] - 1))
+    order, lines_sorted, drop_sorted = _stripe_kernel(
+        points[idx], starts, params.gap, params.line_threshold, params.split_threshold,
+        params.min_line_points, 4)
+    idx = idx[order]
+    dropped[idx[drop_sorted]] = True
+    line_of[idx] = lines_sorted
+    on = lines_sorted >= 0
+    member = idx[on][np.argsort(lines_sorted[on], kind='stable')]
+    lines = np.split(member, np.flatnonzero(np.diff(np.sort(lines_sorted[on]))) + 1) \
+        if member.size else []
     return line_of, dropped, lines
 
 
@@ -311,84 +452,99 @@ def _orient(normal, centroid, viewpoint, up):
 
 
 class _Grower:
-    """S2 to S8 over elements (stripe lines or single points) of the kept points."""
+    """S2 to S8 over elements (stripe lines or single points) of the kept points.
+
+    The kept points are held ordered by element (each element a contiguous run), so that
+    per-element reductions are one ``reduceat``; a KD-tree over them answers S2's query."""
 
     def __init__(self, points, elem_of, normals, nvalid, params, stripe=None):
         self.p = params
         self.points = points
-        self.kept = np.flatnonzero(elem_of >= 0)
-        self.elem_of = elem_of
-        self.normals, self.nvalid = normals, nvalid
+        kept = np.flatnonzero(elem_of >= 0)
+        self.index = kept[np.argsort(elem_of[kept], kind='stable')]  # kept, by element
+        self.xyz = points[self.index]
+        self.elem = elem_of[self.index]
         n_elem = normals.shape[0]
+        self.starts = np.searchsorted(self.elem, np.arange(n_elem))
+        self.size = np.diff(np.append(self.starts, self.elem.size))
+        self.tree = cKDTree(self.xyz, balanced_tree=False, compact_nodes=False)
+        self.normals, self.nvalid = normals, nvalid
         self.avail = np.ones(n_elem, bool)
         self.tried = np.zeros(n_elem, bool)
-        self.perm = self.kept[np.argsort(elem_of[self.kept], kind='stable')]
-        self.starts = np.searchsorted(elem_of[self.perm], np.arange(n_elem))
-        self.stripe = stripe
+        self.stripe = None if stripe is None else stripe[self.index]
         self.cos_th = np.cos(np.radians(params.normal_angle_deg))
         self.members = []  # (point indices, element indices, normal, centroid) per plane
 
-    def available_points(self):
-        """Kept points whose element is not on a plane yet."""
-        return self.kept[self.avail[self.elem_of[self.kept]]]
-
     def seed_point(self, elem_mask):
-        """S2: the available point of a seedable element nearest the available centroid."""
-        pts = self.available_points()
-        if pts.size == 0:
+        """S2: the available point of a seedable element nearest the available centroid
+        (its position in the element order), or None."""
+        on = self.avail[self.elem]
+        if not on.any():
             return None
-        centre = self.points[pts].mean(0)
-        ok = elem_mask[self.elem_of[pts]] & self.avail[self.elem_of[pts]] & \
-            ~self.tried[self.elem_of[pts]] & self.nvalid[self.elem_of[pts]]
-        cand = pts[ok]
+        centre = self.xyz[on].mean(0)
+        cand = np.flatnonzero((elem_mask & self.avail & ~self.tried & self.nvalid)[self.elem])
         if cand.size == 0:
             return None
-        return int(cand[np.argmin(((self.points[cand] - centre) ** 2).sum(1))])
+        return int(cand[np.argmin(((self.xyz[cand] - centre) ** 2).sum(1))])
+
+    def _nearest_available(self, seed):
+        """S2: the seed's M + 1 nearest available points (KD-tree; the query widens until
+        enough of the nearest are available)."""
+        on = self.avail[self.elem]
+        m = min(self.p.seed_neighbours + 1, int(on.sum()))
+        k = min(2 * m, self.xyz.shape[0])
+        while True:
+            nn = np.atleast_1d(self.tree.query(self.xyz[seed], k=k)[1])
+            near = nn[on[nn]]
+            if near.size >= m or k == self.xyz.shape[0]:
+                return near[:m]
+            k = min(4 * k, self.xyz.shape[0])
+
+    def _fits(self, normal, centre):
+        """S6: elements whose points lie on the plane (all but ``line_outliers`` of them
+        within th) and whose local normal, if any, agrees with its normal."""
+        far = np.abs((self.xyz - centre) @ normal) > self.p.distance_threshold
+        outside = np.add.reduceat(far.astype(np.int64), self.starts)
+        agree = ~self.nvalid | (np.abs(self.normals @ normal) >= self.cos_th)
+        return self.avail & (outside <= self.p.line_outliers * self.size) & agree
 
     def grow(self, seed):
         """S3, S4, S6 from one seed point; True when a plane came out."""
-        # One query per seed: a vectorised partial sort beats building a KD-tree for it.
-        pool = self.available_points()
-        m = min(self.p.seed_neighbours + 1, pool.size)
-        d2 = ((self.points[pool] - self.points[seed]) ** 2).sum(1)
-        near = pool[np.argpartition(d2, m - 1)[:m]]
-        seed_elems = np.unique(self.elem_of[near])
-        in_seed = np.isin(self.elem_of, seed_elems)
+        seed_mask = np.zeros(self.avail.size, bool)
+        seed_mask[self.elem[self._nearest_available(seed)]] = True
+        in_seed = seed_mask[self.elem]
         if in_seed.sum() < 3:
-            self.tried[seed_elems] = True
+            self.tried[seed_mask] = True
             return False
-        normal, centre, sig = fit_plane(self.points[in_seed])
+        normal, centre, sig = fit_plane(self.xyz[in_seed])
         if sig[1] < max(3 * sig[2], self.p.min_width):  # one line: S3 from its local normal
-            normal = self.normals[self.elem_of[seed]]
-        ok = np.zeros(self.avail.size, bool)
-        ok[seed_elems] = True
+            normal = self.normals[self.elem[seed]]
+        ok = seed_mask
         for _ in range(4):
-            dist = np.abs((self.points[self.perm] - centre) @ normal)
-            emax = np.maximum.reduceat(dist, self.starts) if dist.size else dist
-            agree = ~self.nvalid | (np.abs(self.normals @ normal) >= self.cos_th)
-            new = self.avail & (emax <= self.p.distance_threshold) & agree
+            new = self._fits(normal, centre)
             if np.array_equal(new, ok) or not new.any():
                 ok = new
                 break
             ok = new
-            sel = ok[self.elem_of[self.kept]]
+            sel = ok[self.elem]
             if sel.sum() < 3:
                 break
-            normal, centre, sig = fit_plane(self.points[self.kept[sel]])
-        idx = self.kept[ok[self.elem_of[self.kept]]]
-        good = idx.size >= max(3, self.p.min_points)
+            normal, centre, sig = fit_plane(self.xyz[sel])
+        sel = ok[self.elem]
+        good = sel.sum() >= max(3, self.p.min_points)
         if good:
-            sig = fit_plane(self.points[idx])[2]
+            sig = fit_plane(self.xyz[sel])[2]
             # A plane, not one line nor a sliver along a bend.
             good = sig[1] > max(3 * sig[2], self.p.min_width)
         if good and self.stripe is not None:
-            good = np.unique(self.stripe[idx]).size >= self.p.min_lines
+            good = np.unique(self.stripe[sel]).size >= self.p.min_lines
         if not good:
-            self.tried[self.elem_of[seed]] = True
+            self.tried[self.elem[seed]] = True
             if self.stripe is None:
-                self.tried[seed_elems] = True
+                self.tried[seed_mask] = True
             return False
         self.avail[ok] = False
+        idx = self.index[sel]
         normal, centre, _ = fit_plane(self.points[idx])
         for k, (other, elems, n_k, c_k) in enumerate(self.members):
             # A plane that coincides with an earlier one (its leftovers, whose local normals
