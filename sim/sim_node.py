@@ -27,6 +27,7 @@ from workpiece_grasp.nodes.common import RELIABLE_QOS, declare, run_node
 
 from .dataset import operator_polygon
 from .scene import SimCell
+from .suction import SuctionCup
 
 __all__ = ['SimNode', 'TrajectoryError', 'validate_trajectory', 'main']
 
@@ -112,7 +113,12 @@ class SimNode(Node):
         self.sim = SimCell(seed=seed, width=width, height=height, planes=planes)
         self.sim.new_scene(self.scene_seed, distractors=self._distractor_count())
         self.rng = np.random.default_rng(seed + 7)
-        self.suction_enabled = False
+        pressure = declare(self, 'suction_pressure', 60e3, 'vacuum pressure of the cup, Pa',
+                           1e3, 95e3, read_only=True)
+        compliance = declare(self, 'suction_compliance', 0.003,
+                             "travel of the cup's bellows either way, m", 0.0005, 0.02,
+                             read_only=True)
+        self.cup = SuctionCup(self.sim, pressure=pressure, compliance=compliance)
         self.plans = {}
         self.sim_time = 0.0
         self._last_wall = time.monotonic()
@@ -155,12 +161,12 @@ class SimNode(Node):
                 if t > plan.times[-1]:
                     del self.plans[arm]
             self.sim.cell.step()
+            event = self.cup.update(self.sim_time)
+            if event:
+                log = self.get_logger()
+                (log.info if self.cup.state.sealed else log.warning)(f'suction: {event}')
         self._publish_joints()
-        self.pub_suction.publish(Bool(data=bool(self.suction_enabled and self._cup_contact())))
-
-    def _cup_contact(self) -> bool:
-        """Whether the cup's lip touches a workpiece (the seal model comes with issue 6)."""
-        return self.sim.cup_touching_part()
+        self.pub_suction.publish(Bool(data=self.cup.state.sealed))
 
     def _publish_joints(self):
         arms = ('carry_arm', 'welding_arm')
@@ -218,9 +224,9 @@ class SimNode(Node):
         return response
 
     def _on_suction(self, request, response):
-        self.suction_enabled = bool(request.data)
+        (self.cup.enable if request.data else self.cup.disable)()
         response.success = True
-        response.message = f'suction {"on" if request.data else "off"}'
+        response.message = f'suction {"on" if request.data else "off"}: {self.cup.state.reason}'
         return response
 
     def _on_reset(self, _request, response):
