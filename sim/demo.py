@@ -288,6 +288,11 @@ def run(args) -> int:
         print('interrupted: stopping the nodes', file=sys.stderr)
     except NodeStartError as exc:
         print(f'demo: {exc}', file=sys.stderr)
+    except Exception:  # report what was done so far, then the error
+        import traceback
+        traceback.print_exc()
+        records.append({'seed': None, 'success': False, 'stage_seconds': {},
+                        'reason': 'orchestrator error (traceback above)'})
     finally:
         codes = group.stop_all()
         cmd.close()

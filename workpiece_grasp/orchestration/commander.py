@@ -83,7 +83,12 @@ class CellCommander:
     # --- plumbing ----------------------------------------------------------------------
     def _store(self, topic, msg):
         box = self.by_stamp[topic]
-        box[stamp_key(msg.header)] = Timed(msg, time.monotonic())
+        # A MarkerArray has no header of its own: its markers carry the stamp.
+        header = msg.markers[0].header if isinstance(msg, MarkerArray) and msg.markers \
+            else getattr(msg, 'header', None)
+        if header is None:
+            return
+        box[stamp_key(header)] = Timed(msg, time.monotonic())
         while len(box) > self.keep:
             box.popitem(last=False)
 
