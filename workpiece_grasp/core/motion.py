@@ -201,14 +201,17 @@ def _seam_frames(seam, normal, travel_angle, work_angle):
     return frames
 
 
-def torch_waypoints(seam, T_tool0_tip, normal=(0.0, 0.0, 1.0), approach=0.03,
-                    travel_angle=0.0, work_angle=0.0) -> list:
-    """Tool0 waypoints of a weld along ``seam`` ((K >= 2, 3) world polyline, m): a joint move
-    to ``approach`` m out along ``normal`` (3,) above the first point, straight lines from
-    vertex to vertex with the torch tip (``T_tool0_tip``, 4 x 4) on the seam, turning in place
-    at each corner, and a straight retreat. The torch axis keeps its angles to the seam:
-    ``travel_angle`` (push/drag, rad) and ``work_angle`` (sideways, rad) from -normal.
-    Raises ValueError on a bad seam, normal or angle."""
+def torch_waypoints(seam, normal=(0.0, 0.0, 1.0), approach=0.03, travel_angle=0.0,
+                    work_angle=0.0) -> list:
+    """Torch-tip waypoints of a weld along ``seam`` ((K >= 2, 3) world polyline, m): a joint
+    move to ``approach`` m out along ``normal`` (3,) above the first point, straight lines
+    from vertex to vertex with the tip on the seam, turning about the tip at each corner, and
+    a straight retreat. The tip frame's z is the torch axis (into the work), its x the travel
+    direction; the axis keeps its angles to the seam: ``travel_angle`` (push/drag, rad) and
+    ``work_angle`` (sideways, rad) from -normal. The poses are of the torch tip: plan them
+    with an ``ArmKinematics`` whose TCP is the tip (``T_tip_tcp`` = tool0 to torch tip), so
+    that the straight lines, corners included, are the tip's. Raises ValueError on a bad
+    seam, normal or angle."""
     seam = np.asarray(seam, dtype=float)
     if seam.ndim != 2 or seam.shape[1] != 3 or len(seam) < 2 or not np.all(np.isfinite(seam)):
         raise ValueError(f'seam must be a finite (K >= 2, 3) polyline, got {seam.shape}')
@@ -218,22 +221,21 @@ def torch_waypoints(seam, T_tool0_tip, normal=(0.0, 0.0, 1.0), approach=0.03,
     normal = normal / np.linalg.norm(normal)
     if not (abs(travel_angle) < np.pi / 2 and abs(work_angle) < np.pi / 2):
         raise ValueError('travel_angle and work_angle must be within (-pi/2, pi/2)')
-    T_tip_tool0 = invert_transform(_checked_pose(T_tool0_tip, 'T_tool0_tip'))
+    if not (np.isfinite(approach) and approach > 0):
+        raise ValueError(f'approach must be positive, got {approach}')
     frames = _seam_frames(seam, normal, travel_angle, work_angle)
-
-    def tool(R, point):
-        return make_transform(R, point) @ T_tip_tool0
-
-    start = tool(frames[0], seam[0])
-    pre = tool(frames[0], seam[0] + approach * normal)
-    path = [Waypoint(pre, label='weld_approach'),
-            Waypoint(start, linear=True, contact=True, label='weld_start')]
+    path = [Waypoint(make_transform(frames[0], seam[0] + approach * normal),
+                     label='weld_approach'),
+            Waypoint(make_transform(frames[0], seam[0]), linear=True, contact=True,
+                     label='weld_start')]
     for k, R in enumerate(frames):
         if k > 0:  # a corner: turn the torch about its tip before the next segment
-            path.append(Waypoint(tool(R, seam[k]), linear=True, contact=True, label='weld'))
-        path.append(Waypoint(tool(R, seam[k + 1]), linear=True, contact=True, label='weld'))
-    path.append(Waypoint(tool(frames[-1], seam[-1] + approach * normal), linear=True,
-                         contact=True, label='weld_retreat'))
+            path.append(Waypoint(make_transform(R, seam[k]), linear=True, contact=True,
+                                 label='weld'))
+        path.append(Waypoint(make_transform(R, seam[k + 1]), linear=True, contact=True,
+                             label='weld'))
+    path.append(Waypoint(make_transform(frames[-1], seam[-1] + approach * normal),
+                         linear=True, contact=True, label='weld_retreat'))
     return path
 
 

@@ -1,0 +1,244 @@
+"""core/motion.py: pick, place, carry and weld targets and the timed joint paths through them,
+checked with the cell's own arm models (reach, straight approach, limits, obstacles, seam)."""
+import numpy as np
+import pytest
+
+from workpiece_grasp.core import motion as mo
+from workpiece_grasp.core.geometry import invert_transform, make_transform, transform_points
+from workpiece_grasp.core.kinematics import ArmKinematics
+from workpiece_grasp_sim.robot_model import carry_tool_transforms, load_cell_config, rpy_matrix
+
+CFG = load_cell_config()
+LIP = carry_tool_transforms(CFG)['cup_lip']
+HOME = np.asarray(CFG['carry_arm']['home'], float)
+
+
+def _arm(name, prefix):
+    base = CFG[name]['base']
+    return ArmKinematics(make_transform(rpy_matrix(0, 0, base['yaw']), base['position']),
+                         prefix=prefix)
+
+
+def _obstacles():
+    """The table, the jig and its two stops as boxes (cell.yaml, as sim/cell.py builds them)."""
+    w = CFG['world']
+    t, j = w['table'], w['jig']
+    (tx, ty), (sx, sy) = t['centre'], t['size']
+    table = [[tx - sx / 2, ty - sy / 2, -t['thickness']], [tx + sx / 2, ty + sy / 2, 0.0]]
+    (jx, jy, _), (lx, ly, lz) = j['position'], j['size']
+    x0, y0 = jx - lx / 2, jy - ly / 2
+    jig = [[x0, y0, 0.0], [jx + lx / 2, jy + ly / 2, lz]]
+    stop_x = [[x0, y0, lz], [x0 + 0.01, jy + ly / 2, lz + 0.02]]
+    stop_y = [[x0, y0, lz], [jx + lx / 2, y0 + 0.01, lz + 0.02]]
+    return np.array([table, jig, stop_x, stop_y])
+
+
+OBSTACLES = _obstacles()
+JIG_TOP = CFG['world']['jig']['size'][2]
+
+
+@pytest.fixture(scope='module')
+def carry():
+    return _arm('carry_arm', 'carry_')
+
+
+def _tilted_grasp(position, tilt_deg, azimuth_deg=0.0):
+    a, b = np.radians(tilt_deg), np.radians(azimuth_deg)
+    return make_transform(rpy_matrix(0.0, a, b), position)
+
+
+def _segment(path, label):
+    return np.array([k for k, name in enumerate(path.labels) if name == label])
+
+
+def _check_limits(kin, path, v_max):
+    assert np.all(np.diff(path.times) > 0)
+    assert np.all(path.positions >= kin.lower) and np.all(path.positions <= kin.upper)
+    assert np.all(np.abs(path.velocities()) <= v_max * (1 + 1e-9))
+
+
+def test_grasp_waypoints_put_the_lip_on_the_surface_along_the_normal():
+    g = _tilted_grasp([0.5, 0.2, 0.01], 25.0, 40.0)
+    w = mo.grasp_waypoints(g, LIP, approach=0.06, lift=0.10)
+    lip = w.grasp @ LIP
+    assert np.allclose(lip[:3, 3], g[:3, 3], atol=1e-12)
+    assert np.allclose(lip[:3, 2], -g[:3, 2], atol=1e-12)            # cup axis = -normal
+    pre = w.pre_grasp @ LIP
+    assert np.allclose(pre[:3, 3] - lip[:3, 3], 0.06 * g[:3, 2], atol=1e-12)
+    assert np.allclose(pre[:3, :3], lip[:3, :3])
+    up = w.lift @ LIP
+    assert np.allclose(up[:3, 3] - lip[:3, 3], [0.0, 0.0, 0.10], atol=1e-12)
+    assert np.allclose(w.T_world_lip, lip)
+
+
+def test_spin_towards_is_the_closest_turn_about_the_axis():
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        T = make_transform(rpy_matrix(*rng.uniform(-np.pi, np.pi, 3)), rng.normal(size=3))
+        R_ref = rpy_matrix(*rng.uniform(-np.pi, np.pi, 3))
+        best = mo.spin_towards(T, R_ref)
+        assert np.allclose(best[:3, 2], T[:3, 2]) and np.allclose(best[:3, 3], T[:3, 3])
+
+        def angle(R):
+            return np.arccos(np.clip((np.trace(R_ref.T @ R) - 1) / 2, -1, 1))
+        brute = min(angle(T[:3, :3] @ rpy_matrix(0, 0, a))
+                    for a in np.linspace(-np.pi, np.pi, 3601))
+        assert angle(best[:3, :3]) <= brute + 1e-6
+
+
+def test_pick_path_reaches_every_target_and_approaches_straight(carry):
+    g = _tilted_grasp([0.52, 0.22, 0.02], 20.0, -30.0)
+    w = mo.grasp_waypoints(g, LIP, R_reference=carry.fk(HOME)[:3, :3])
+    v_max = np.full(6, 1.2)
+    path = mo.plan_joint_path(carry, HOME, w.waypoints(), max_velocity=v_max,
+                              obstacles=OBSTACLES, tool_points=[LIP[:3, 3]])
+    assert np.allclose(path.positions[0], HOME) and path.times[0] == 0.0
+    for label, target in (('pre_grasp', w.pre_grasp), ('grasp', w.grasp), ('lift', w.lift)):
+        end = _segment(path, label)[-1]
+        T = carry.fk(path.positions[end])
+        assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < 1e-5, label
+        assert np.allclose(T[:3, :3], target[:3, :3], atol=1e-5), label
+    _check_limits(carry, path, v_max)
+    # The approach: every point's lip on the segment pre-grasp -> grasp, the cup's rotation
+    # fixed, moving monotonically towards the surface.
+    seg = np.r_[_segment(path, 'pre_grasp')[-1], _segment(path, 'grasp')]
+    lips = np.array([carry.fk(q) @ LIP for q in path.positions[seg]])
+    rel = lips[:, :3, 3] - g[:3, 3]
+    along = rel @ g[:3, 2]
+    off_line = np.linalg.norm(rel - along[:, None] * g[:3, 2], axis=1)
+    assert off_line.max() < 1e-5
+    assert along[0] == pytest.approx(0.06, abs=1e-5) and along[-1] == pytest.approx(0, abs=1e-5)
+    assert np.all(np.diff(along) < 1e-9)
+    assert np.allclose(lips[:, :3, 2], -g[:3, 2], atol=1e-5)
+    assert len(seg) > 10     # sampled, not a single joint-space jump
+
+
+def test_full_cycle_keeps_the_part_above_the_table_and_jig(carry):
+    """Pick a 120 x 80 mm plate, carry it at a safe height and place it on the jig: no corner
+    of the held part and no part of the cup enters the table, the jig or its stops, and
+    only the final approach and the retreat come close."""
+    T_world_part = make_transform(rpy_matrix(0, 0, 0.4), [0.50, 0.20, 0.0])
+    thickness = 0.003
+    g = T_world_part @ make_transform(t=[0.01, -0.005, thickness])
+    pick = mo.grasp_waypoints(g, LIP, R_reference=carry.fk(HOME)[:3, :3])
+    T_lip_part = invert_transform(pick.T_world_lip) @ T_world_part
+    jx, jy, _ = CFG['world']['jig']['position']
+    goal = make_transform(t=[jx + 0.02, jy + 0.01, JIG_TOP])
+    place = mo.place_pose(goal, T_lip_part, LIP)
+    assert np.allclose(place @ LIP @ T_lip_part, goal, atol=1e-12)
+    corners = np.array([[x, y, z] for x in (-0.06, 0.06) for y in (-0.04, 0.04)
+                        for z in (0.0, thickness)])
+    part_in_tool0 = transform_points(LIP @ T_lip_part, corners)
+    empty = mo.plan_joint_path(carry, HOME, pick.waypoints(), obstacles=OBSTACLES,
+                               tool_points=[LIP[:3, 3]])
+    wps = mo.carry_waypoints(pick.lift, place, safe_z=0.25) + mo.place_waypoints(place)
+    held = mo.plan_joint_path(carry, empty.positions[-1], wps, obstacles=OBSTACLES,
+                              tool_points=np.vstack([part_in_tool0, LIP[:3, 3]]))
+    end = carry.fk(held.positions[_segment(held, 'place')[-1]])
+    assert np.linalg.norm(end[:3, 3] - place[:3, 3]) < 1e-5
+    contact = {'grasp', 'lift', 'place', 'retreat'}
+    for path, points in ((empty, LIP[:3, 3][None]),
+                         (held, np.vstack([part_in_tool0, LIP[:3, 3]]))):
+        for k, T in enumerate(path.tool_poses):
+            clear = mo.obstacle_clearance(transform_points(T, points), OBSTACLES).min()
+            if path.labels[k] in contact:
+                assert clear >= -1e-4, (path.labels[k], clear)
+            else:
+                assert clear >= 0.01, (path.labels[k], clear)
+        assert np.allclose(path.tool_poses, [carry.fk(q) for q in path.positions])
+    for label in ('carry_up', 'carry_over'):   # the carry runs at the safe height
+        assert held.tool_poses[_segment(held, label)[-1]][2, 3] == pytest.approx(0.25, abs=1e-5)
+    # At the place pose the part's bottom lies on the jig top.
+    bottom = transform_points(end @ LIP @ T_lip_part, corners[corners[:, 2] == 0])
+    assert np.allclose(bottom[:, 2], JIG_TOP, atol=1e-5)
+
+
+def test_waypoint_inside_an_obstacle_is_refused(carry):
+    jx, jy, _ = CFG['world']['jig']['position']
+    inside = make_transform(np.diag([1.0, -1.0, -1.0]), [jx, jy, JIG_TOP / 2]) \
+        @ invert_transform(LIP)
+    with pytest.raises(mo.MotionError, match='obstacle'):
+        mo.plan_joint_path(carry, HOME, [mo.Waypoint(inside, label='into_jig')],
+                           obstacles=OBSTACLES, tool_points=[LIP[:3, 3]])
+
+
+def test_unreachable_target_and_joint_jumps_are_refused(carry):
+    far = make_transform(np.diag([1.0, -1.0, -1.0]), [2.0, 0.0, 0.3])
+    with pytest.raises(mo.MotionError, match='not reachable'):
+        mo.plan_joint_path(carry, HOME, [mo.Waypoint(far, label='far')])
+    w = mo.grasp_waypoints(make_transform(t=[0.5, 0.2, 0.0]), LIP)
+    with pytest.raises(mo.MotionError, match='jump'):
+        mo.plan_joint_path(carry, HOME, w.waypoints(), max_joint_step=1e-4)
+
+
+def test_torch_follows_the_seam_with_constant_angles():
+    torch = CFG['welding_arm']['torch']
+    R_tilt = rpy_matrix(0, torch['tilt'], 0)
+    T_tool0_tip = make_transform(R_tilt, R_tilt @ [0, 0, torch['length']])
+    base = CFG['welding_arm']['base']
+    welder = ArmKinematics(make_transform(rpy_matrix(0, 0, base['yaw']), base['position']),
+                           prefix='weld_', T_tip_tcp=T_tool0_tip)
+    jx, jy, _ = CFG['world']['jig']['position']
+    seam = np.array([[jx - 0.08, jy - 0.04, JIG_TOP], [jx + 0.02, jy - 0.04, JIG_TOP],
+                     [jx + 0.02, jy + 0.03, JIG_TOP]])
+    travel = np.radians(10.0)
+    wps = mo.torch_waypoints(seam, travel_angle=travel)
+    v_max = np.full(6, 1.0)
+    path = mo.plan_joint_path(welder, np.asarray(CFG['welding_arm']['home'], float), wps,
+                              max_velocity=v_max, obstacles=OBSTACLES, linear_speed=0.05)
+    _check_limits(welder, path, v_max)
+    weld = np.r_[_segment(path, 'weld_start')[-1], _segment(path, 'weld')]
+    tips = np.array([welder.fk(q) for q in path.positions[weld]])
+    # Distance of each tip to the polyline.
+    dist = np.full(len(tips), np.inf)
+    for a, b in zip(seam[:-1], seam[1:]):
+        s = np.clip((tips[:, :3, 3] - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+        dist = np.minimum(dist, np.linalg.norm(tips[:, :3, 3] - (a + s[:, None] * (b - a)),
+                                               axis=1))
+    assert dist.max() < 1e-5
+    for vertex in seam:
+        assert np.min(np.linalg.norm(tips[:, :3, 3] - vertex, axis=1)) < 1e-5
+    # The torch axis keeps its travel angle to the surface normal on every point, and the
+    # tool (tool0) carries the torch at its built-in tilt.
+    tilt = np.degrees(np.arccos(np.clip(-tips[:, :3, 2] @ [0.0, 0.0, 1.0], -1, 1)))
+    assert np.allclose(tilt, np.degrees(travel), atol=1e-3)
+    approach = welder.fk(path.positions[_segment(path, 'weld_approach')[-1]])
+    assert np.allclose(approach[:3, 3], seam[0] + [0, 0, 0.03], atol=1e-5)
+
+
+@pytest.mark.parametrize('call', [
+    lambda: mo.grasp_waypoints(np.eye(3), LIP),
+    lambda: mo.grasp_waypoints(np.diag([1.0, 1.0, -1.0, 1.0]), LIP),
+    lambda: mo.grasp_waypoints(np.eye(4), LIP, approach=-0.01),
+    lambda: mo.place_pose(np.eye(4), np.full((4, 4), np.nan), LIP),
+    lambda: mo.place_waypoints(np.eye(4), approach=0.0),
+    lambda: mo.torch_waypoints(np.zeros((1, 3))),
+    lambda: mo.torch_waypoints([[0, 0, 0], [0, 0, 0.1]]),
+    lambda: mo.torch_waypoints([[0, 0, 0], [0.1, 0, 0]], travel_angle=2.0),
+    lambda: mo.torch_waypoints([[0, 0, 0], [0.1, 0, 0]], approach=0.0),
+    lambda: mo.carry_waypoints(np.eye(4), np.eye(4), np.nan),
+])
+def test_bad_input_raises_value_error(call):
+    with pytest.raises(ValueError):
+        call()
+
+
+def test_bad_path_requests_raise_value_error(carry):
+    wps = [mo.Waypoint(carry.fk(HOME))]
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, HOME, [])
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, np.full(6, 7.0), wps)
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, HOME, wps, max_velocity=0.0)
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, HOME, wps, obstacles=[[[1, 1, 1], [0, 0, 0]]])
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, HOME, wps, tool_points=[1.0, 2.0])
+
+
+def test_obstacle_clearance_is_a_signed_box_distance():
+    boxes = [[[0, 0, 0], [1, 1, 1]]]
+    d = mo.obstacle_clearance([[0.5, 0.5, 1.5], [0.5, 0.5, 0.9], [2, 2, 1]], boxes)
+    assert np.allclose(d, [0.5, -0.1, np.sqrt(2)])
+    assert np.all(np.isinf(mo.obstacle_clearance([[0, 0, 0]], [])))
