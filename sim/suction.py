@@ -34,6 +34,7 @@ __all__ = ['SuctionCup', 'SuctionState', 'SealCheck']
 # four steps' travel (1.7 mm at 0.1 m/s), which the compliance check would take for a loss.
 _CONSTRAINT_ERP = 0.8
 _FACE_TOLERANCE = 5e-4     # m: how far off a face's top plane a ray hit may lie
+_LOOK_BEHIND = 0.03        # m: rays start this far behind the lip (inside the cup)
 
 
 @dataclass
@@ -134,7 +135,9 @@ class SuctionCup:
         rim = T[:3, :3] @ self._rim.T
         rim = rim.T + T[:3, 3]
         reach = self.compliance + 0.002
-        starts, ends = rim - reach * axis, rim + reach * axis
+        # Rays start well behind the lip, so that what rises into the cup (a flange past a
+        # bend, a neighbouring part) is seen as too close rather than missed.
+        starts, ends = rim - max(reach, _LOOK_BEHIND) * axis, rim + reach * axis
         hits = p.rayTestBatch(starts.tolist(), ends.tolist(), physicsClientId=self.client)
         bodies = np.array([h[0] for h in hits])
         points = np.array([h[3] for h in hits], dtype=float)
@@ -158,7 +161,8 @@ class SuctionCup:
             k = int(beyond[np.argmax(np.abs(gaps[beyond]))])
             return SealCheck(False, f'{self._point_name(k)} is {gaps[k] * 1e3:+.1f} mm from the '
                              f'lip, beyond the +-{self.compliance * 1e3:.1f} mm compliance '
-                             f'(tilted or not pressed on)', body, gaps=gaps)
+                             f'(tilted, off the surface, or something in the way)', body,
+                             gaps=gaps)
         return self._on_sheet(parts[body], points, T, gaps)
 
     def _on_sheet(self, placed, points, T_world_lip, gaps) -> SealCheck:
