@@ -16,6 +16,7 @@ done here, in linear radiance, per pixel:
 from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
 
 from workpiece_grasp.core.geometry import look_at_rotation, make_transform
@@ -82,13 +83,6 @@ def noise_field(seed: int, size=256) -> np.ndarray:
         out += weight * np.real(np.fft.ifft2(white * np.exp(-2 * (np.pi * sigma) ** 2 * f2)))
     out = (out - out.mean()).astype(np.float32)
     return out / out.std()
-
-
-def _sample(texture, u, v):
-    """Bilinear lookup of a tileable texture at texel coordinates (wrapping)."""
-    return cv2.remap(texture, np.mod(u, texture.shape[1]).astype(np.float32),
-                     np.mod(v, texture.shape[0]).astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_WRAP)
 
 
 @dataclass
@@ -177,70 +171,99 @@ def visibility_from(depth_src, model: CameraModel, T_world_src, points, bias,
 def shade(albedo_u8, frame: SurfaceFrame, lighting: Lighting, materials: dict,
           default: Material, lamp_visible, texture, glare_texture) -> np.ndarray:
     """Linear radiance image (H x W x 3 float32) of the ambient scene (projector off)."""
-    h, w = frame.seg.shape
-    albedo = albedo_u8.astype(np.float32) / 255.0
-    props = _material_maps(frame.seg, materials, default)
-    diffuse_k, ks, shin, mirror, rough, tex_k = props
-    # A world-fixed texture: stains and brushing that move with the table, not the image.
-    tex = (_sample(texture, frame.points[..., 0] * 300.0, frame.points[..., 1] * 300.0)
-           + 0.3 * _sample(texture, frame.points[..., 0] * 2500.0 + 50.0,
-                           frame.points[..., 1] * 150.0))  # stains, then brushing along x
-    albedo *= np.clip(1.0 + tex_k * 0.25 * tex, 0.2, 2.0)[..., None]
-    n = frame.normals
-    # Roughened normals for glare: a gentle, low-frequency tilt fixed to the world (warped
-    # sheet, uneven polish); the finer roughness blurs the reflection instead (below).
-    gx = _sample(glare_texture, frame.points[..., 0] * 120.0, frame.points[..., 1] * 120.0)
-    gy = _sample(glare_texture, frame.points[..., 1] * 120.0 + 97.0,
-                 frame.points[..., 0] * 120.0 + 31.0)
-    n_r = n.copy()
-    n_r[..., 0] += 0.25 * rough * gx
-    n_r[..., 1] += 0.25 * rough * gy
-    n_r /= np.linalg.norm(n_r, axis=-1, keepdims=True) + 1e-12
-    to_lamp = lighting.lamp.astype(np.float32) - frame.points
-    dist2 = np.sum(to_lamp * to_lamp, axis=-1)
-    L = to_lamp / np.sqrt(dist2)[..., None]
-    falloff = lighting.lamp_intensity / np.maximum(dist2, 0.05)
-    ndotl = np.clip(np.sum(n * L, axis=-1), 0.0, 1.0)
-    H = L - frame.view
-    H /= np.linalg.norm(H, axis=-1, keepdims=True) + 1e-12
-    ndoth = np.clip(np.sum(n_r * H, axis=-1), 0.0, 1.0)
-    spec = ks * ndoth ** shin * falloff * lamp_visible * (ndotl > 0)
-    direct = diffuse_k * ndotl * falloff * lamp_visible
-    radiance = albedo * (lighting.ambient + direct)[..., None] + spec[..., None]
-    # Mirror glare from the ceiling fixtures.
-    d = frame.view
-    r = d - 2 * np.sum(d * n_r, axis=-1, keepdims=True) * n_r
-    glare = np.zeros((h, w), np.float32)
-    for cx, cy, cz, hx, hy, power in lighting.panels:
-        with np.errstate(divide='ignore', invalid='ignore'):
-            s = (cz - frame.points[..., 2]) / r[..., 2]
-        hit_x = frame.points[..., 0] + s * r[..., 0] - cx
-        hit_y = frame.points[..., 1] + s * r[..., 1] - cy
-        soft = 0.02 + 2.0 * rough * np.abs(s)  # the reflection blurs with roughness and range
-        inside = (_smoothstep((hx - np.abs(hit_x)) / soft)
-                  * _smoothstep((hy - np.abs(hit_y)) / soft))
-        glare += np.where((s > 0) & np.isfinite(s), power * inside, 0.0).astype(np.float32)
-    radiance += (mirror * glare)[..., None] * np.array([1.0, 0.98, 0.95], np.float32)
-    radiance[~frame.valid] = lighting.ambient * 0.3
-    return radiance
+    ids, inverse = np.unique(frame.seg, return_inverse=True)
+    table = np.array([[getattr(materials.get(int(i), default), n) for n in _MATERIAL_FIELDS]
+                      for i in ids], np.float32)
+    out = np.empty(albedo_u8.shape, np.float32)
+    _shade_kernel(albedo_u8, frame.points, frame.normals, frame.view, frame.valid,
+                  lamp_visible.astype(np.float32), inverse.reshape(frame.seg.shape).astype(
+                      np.int32), table, texture, glare_texture,
+                  np.asarray(lighting.lamp, np.float32), np.float32(lighting.lamp_intensity),
+                  np.float32(lighting.ambient), np.asarray(lighting.panels, np.float32), out)
+    return out
 
 
-def _smoothstep(x):
-    x = np.clip(x + 0.5, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
+_MATERIAL_FIELDS = ('diffuse', 'ks', 'shininess', 'mirror', 'roughness', 'texture')
 
 
-def _material_maps(seg, materials: dict, default: Material):
-    """Per-pixel material parameters by body id (a lookup table over the ids present)."""
-    ids = np.unique(seg)
-    maps = []
-    for name in ('diffuse', 'ks', 'shininess', 'mirror', 'roughness', 'texture'):
-        lut = {int(i): getattr(materials.get(int(i), default), name) for i in ids}
-        out = np.full(seg.shape, getattr(default, name), np.float32)
-        for i, value in lut.items():
-            out[seg == i] = value
-        maps.append(out)
-    return maps
+@numba.njit(cache=True, fastmath=True)
+def _texel(tex, x, y):
+    """Bilinear lookup of a tileable texture at texel coordinates, wrapping."""
+    n, m = tex.shape
+    fx, fy = np.floor(x), np.floor(y)
+    ax, ay = x - fx, y - fy
+    i0, j0 = int(fy) % n, int(fx) % m
+    i1, j1 = (i0 + 1) % n, (j0 + 1) % m
+    return ((1 - ay) * ((1 - ax) * tex[i0, j0] + ax * tex[i0, j1])
+            + ay * ((1 - ax) * tex[i1, j0] + ax * tex[i1, j1]))
+
+
+@numba.njit(cache=True, fastmath=True)
+def _smooth(x):
+    x = min(max(x + 0.5, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@numba.njit(cache=True, fastmath=True)
+def _shade_kernel(albedo, points, normals, view, valid, lamp_visible, material, table,
+                  texture, glare_texture, lamp, power, ambient, panels, out):
+    """Per pixel: albedo with a world-fixed texture (stains, then brushing along x) x (ambient
+    + Lambert x lamp visibility / r^2), a Blinn-Phong highlight on the roughened normal (a
+    gentle low-frequency tilt fixed to the world: warped sheet, uneven polish), and mirror
+    glare of the ceiling fixtures (the view ray reflected on the roughened normal hitting a
+    fixture's rectangle, with soft edges that widen with roughness and range)."""
+    h, w = valid.shape
+    for v in range(h):
+        for u in range(w):
+            if not valid[v, u]:
+                for c in range(3):
+                    out[v, u, c] = ambient * 0.3
+                continue
+            kd, ks, shin, mirror, rough, tk = table[material[v, u]]
+            X, Y, Z = points[v, u, 0], points[v, u, 1], points[v, u, 2]
+            tex = (_texel(texture, X * 300.0, Y * 300.0)
+                   + 0.3 * _texel(texture, X * 2500.0 + 50.0, Y * 150.0))
+            gain = min(max(1.0 + tk * 0.25 * tex, 0.2), 2.0) / 255.0
+            gx = _texel(glare_texture, X * 120.0, Y * 120.0)
+            gy = _texel(glare_texture, Y * 120.0 + 97.0, X * 120.0 + 31.0)
+            nx, ny, nz = normals[v, u, 0], normals[v, u, 1], normals[v, u, 2]
+            rx, ry, rz = nx + 0.25 * rough * gx, ny + 0.25 * rough * gy, nz
+            inv = 1.0 / (np.sqrt(rx * rx + ry * ry + rz * rz) + 1e-12)
+            rx, ry, rz = rx * inv, ry * inv, rz * inv
+            lx, ly, lz = lamp[0] - X, lamp[1] - Y, lamp[2] - Z
+            d2 = lx * lx + ly * ly + lz * lz
+            inv = 1.0 / np.sqrt(d2)
+            lx, ly, lz = lx * inv, ly * inv, lz * inv
+            fall = power / max(d2, 0.05)
+            lit = lamp_visible[v, u]
+            ndotl = min(max(nx * lx + ny * ly + nz * lz, 0.0), 1.0)
+            vx, vy, vz = view[v, u, 0], view[v, u, 1], view[v, u, 2]
+            hx, hy, hz = lx - vx, ly - vy, lz - vz
+            inv = 1.0 / (np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12)
+            ndoth = min(max((rx * hx + ry * hy + rz * hz) * inv, 0.0), 1.0)
+            spec = 0.0
+            if ndotl > 0.0:
+                spec = ks * ndoth ** shin * fall
+            direct = kd * ndotl * fall
+            # Mirror glare.
+            dn = vx * rx + vy * ry + vz * rz
+            qx, qy, qz = vx - 2 * dn * rx, vy - 2 * dn * ry, vz - 2 * dn * rz
+            glare = 0.0
+            if qz > 1e-9:
+                for k in range(panels.shape[0]):
+                    cx, cy, cz, hx_, hy_, pw = panels[k]
+                    t = (cz - Z) / qz
+                    if t <= 0.0:
+                        continue
+                    soft = 0.02 + 2.0 * rough * t
+                    ex = hx_ - abs(X + t * qx - cx)
+                    ey = hy_ - abs(Y + t * qy - cy)
+                    glare += pw * _smooth(ex / soft) * _smooth(ey / soft)
+            light = ambient + direct * lit
+            spec *= lit
+            out[v, u, 0] = albedo[v, u, 0] * gain * light + spec + mirror * glare
+            out[v, u, 1] = albedo[v, u, 1] * gain * light + spec + mirror * glare * 0.98
+            out[v, u, 2] = albedo[v, u, 2] * gain * light + spec + mirror * glare * 0.95
 
 
 def auto_exposure(radiance, lighting: Lighting, target=0.22) -> float:
@@ -263,8 +286,10 @@ def sensor(radiance, model: CameraModel, distortion, lighting: Lighting, rng, ga
     img = distortion.image(img.astype(np.float32))
     img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
     electrons = np.clip(img, 0, 4.0) * full_well * 0.5
-    electrons = rng.poisson(electrons).astype(np.float32)
-    electrons += rng.normal(0.0, read_noise, electrons.shape).astype(np.float32)
+    # Shot noise (Poisson, in its Gaussian limit: counts are hundreds of electrons) and read
+    # noise, drawn together.
+    sigma = np.sqrt(electrons + read_noise ** 2)
+    electrons += sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
     linear = np.clip(electrons / (full_well * 0.5), 0.0, None)
     out = 255.0 * np.clip(linear / 1.0, 0.0, 1.0) ** (1 / 2.2)
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
