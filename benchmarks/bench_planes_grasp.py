@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from stripe_clouds import bent_part, plate, posed, stripe_cloud  # noqa: E402
 
-from workpiece_grasp.core.grasp import GraspParams, plan_grasp  # noqa: E402
+from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp  # noqa: E402
 from workpiece_grasp.core.planes import ransac_planes, segment_planes  # noqa: E402
 from workpiece_grasp.core.ply import read_ply  # noqa: E402
 
@@ -89,33 +89,148 @@ def synthetic(count, params):
     return rows
 
 
-def scenes(folder):
-    for scene in sorted(Path(folder).glob('*_scene.json')):
+def _part_of(record):
+    """The scene's target model, regenerated as SimCell.new_scene(seed) draws it (the same
+    generator calls in the same order), checked against the recorded name."""
+    from workpiece_grasp_sim import workpieces as wpl
+    from workpiece_grasp_sim.rendering import random_lighting
+    rng = np.random.default_rng(record['seed'])
+    random_lighting(rng)
+    part = wpl.random_workpiece(rng)
+    if part.name != record['target']['name']:
+        raise RuntimeError(f'regenerated {part.name}, scene has {record["target"]["name"]}')
+    return part
+
+
+def _sim_truth(points, part, T_world_part):
+    """Per point: the index of the true face whose top plane is nearest (within the sheet
+    thickness), else -1; and the faces' world transforms."""
+    T_faces = [np.asarray(T_world_part) @ f.T_part_face for f in part.faces]
+    dist = np.stack([np.abs((points - T[:3, 3]) @ T[:3, 2]) for T in T_faces], axis=1)
+    near = np.argmin(dist, axis=1)
+    ok = dist[np.arange(points.shape[0]), near] <= part.thickness
+    return np.where(ok, near, -1), T_faces
+
+
+def _face_clearance(part, T_face, face, position):
+    """True clearance (m) of a grasp at ``position`` (3,) on face ``face``: its distance to
+    the face's nearest edge or hole; 0 when it lies off the sheet."""
+    from workpiece_grasp_sim import workpieces as wpl
+    xy = (np.linalg.inv(T_face) @ np.append(position, 1.0))[:2][None]
+    if not wpl.on_material(part, face, xy)[0]:
+        return 0.0
+    return float(wpl.edge_distance(part, face, xy)[0])
+
+
+def _view(folder, name, record):
+    """CameraView of a scene: its mask (255 = target; the 128 band left out), the true
+    calibration's intrinsics and the recorded camera pose."""
+    import cv2
+    from workpiece_grasp.core.calibration import load_calibration
+    cal = load_calibration(Path(folder) / 'calibration_truth.yaml')
+    mask = cv2.imread(str(Path(folder) / f'{name}_mask.png'), cv2.IMREAD_GRAYSCALE) == 255
+    return CameraView(mask, cal.K, cal.D, np.reshape(record['T_world_camera'], (4, 4)))
+
+
+def sim_scenes(folder, limit, params, use_mask=True):
+    """Planes and grasps on sim-dataset scenes that have a NAME.ply cloud beside them."""
+    from workpiece_grasp_sim import workpieces as wpl
+    rows = []
+    for scene in sorted(Path(folder).glob('*_scene.json'))[:limit]:
         name = scene.name[:-len('_scene.json')]
         ply = scene.with_name(name + '.ply')
         if not ply.exists():
             continue
-        truth = json.loads(scene.read_text())['target']['planes']
+        record = json.loads(scene.read_text())
+        part = _part_of(record)
         points, props = read_ply(ply)
-        seg, t = _timed(lambda: segment_planes(points, props.get('stripe')))
-        res = plan_grasp(points, seg, props.get('stripe'))
-        errs = []
-        for tp in truth:
-            n = np.asarray(tp['normal'], float)
-            errs.append(min([np.degrees(np.arccos(min(1.0, abs(p.normal @ n))))
-                             for p in seg.planes] or [np.inf]))
-        grasp = f'clearance {res.grasp.clearance * 1e3:.1f} mm' if res.grasp else res.reason
-        print(f'{name}: {points.shape[0]} pts, {len(seg.planes)} planes for {len(truth)} true, '
-              f'normal errors {np.round(errs, 3).tolist()} deg, planes {t * 1e3:.1f} ms, '
-              f'grasp: {grasp}')
+        stripe = props.get('stripe')
+        truth, T_faces = _sim_truth(points, part, np.reshape(record['target']['T_world_part'],
+                                                             (4, 4)))
+        seg, t_planes = _timed(lambda: segment_planes(points, stripe))
+        view = _view(folder, name, record) if use_mask else None
+        res, t_grasp = _timed(lambda: plan_grasp(points, seg, stripe, params, view))
+        _, t_ransac = _timed(lambda: ransac_planes(points, 0.001, 200), repeat=1)
+        errs, prec, rec, found = [], [], [], 0
+        for k, T in enumerate(T_faces):
+            n_true = int((truth == k).sum())
+            if n_true < 40:   # a face the stripes barely touch: not a plane to find
+                continue
+            near = [np.degrees(np.arccos(min(1.0, abs(p.normal @ T[:3, 2])))) +
+                    1e3 * abs(p.offset - T[:3, 2] @ T[:3, 3]) for p in seg.planes]
+            if not near or min(near) > 5.0:
+                errs.append(np.inf)
+                prec.append(0.0)
+                rec.append(0.0)
+                continue
+            j = int(np.argmin(near))
+            found += 1
+            hits = ((seg.labels == j) & (truth == k)).sum()
+            errs.append(np.degrees(np.arccos(min(1.0, abs(seg.planes[j].normal @ T[:3, 2])))))
+            prec.append(hits / (seg.labels == j).sum())
+            rec.append(hits / n_true)
+        # The part admits a grasp where some face seats the cup's inner radius + margin.
+        need = params.inner_radius + params.clearance_margin
+        admits = any(len(wpl.cup_positions(part, k, radius=need)) for k in
+                     range(len(part.faces)))
+        clearance = None
+        if res.grasp is not None:
+            g = res.grasp.position
+            k = int(np.argmin([abs((g - T[:3, 3]) @ T[:3, 2]) for T in T_faces]))
+            clearance = _face_clearance(part, T_faces[k], k, g)
+        rows.append(dict(name=name, kind=part.kind, n=points.shape[0], faces=len(T_faces),
+                         seen=len(errs), found=found, err=max(errs or [0.0]),
+                         prec=min(prec or [1.0]), rec=min(rec or [1.0]), admits=admits,
+                         clearance=clearance, reason=res.reason, t_planes=t_planes,
+                         t_grasp=t_grasp, t_ransac=t_ransac))
+    return rows
+
+
+def report_sim(rows, params):
+    """Per-scene lines and the totals against the issue's targets."""
+    for x in rows:
+        grasp = (f'true clearance {x["clearance"] * 1e3:5.1f} mm' if x['clearance'] is not None
+                 else f'no grasp ({x["reason"]})')
+        print(f'{x["name"]} {x["kind"]:7s} {x["n"]:5d} pts, planes {x["found"]}/{x["seen"]} '
+              f'err {x["err"]:.3f} deg prec {x["prec"]:.4f} rec {x["rec"]:.4f}; {grasp}; '
+              f'{x["t_planes"] * 1e3:.1f} / {x["t_grasp"] * 1e3:.1f} ms')
+    errs = np.array([x['err'] for x in rows])
+    prec = np.array([x['prec'] for x in rows])
+    rec = np.array([x['rec'] for x in rows])
+    admit = [x for x in rows if x['admits']]
+    good = [x for x in admit if x['clearance'] is not None and
+            x['clearance'] > params.inner_radius]
+    print(f'sim scenes: {len(rows)}; normal error <= 0.3 deg in {(errs <= 0.3).sum()}, '
+          f'max {errs.max():.3f} deg, median {np.median(errs):.3f}; precision >= 0.99 in '
+          f'{(prec >= 0.99).sum()} (min {prec.min():.4f}); recall >= 0.99 in '
+          f'{(rec >= 0.99).sum()} (min {rec.min():.4f}); every seen face found in '
+          f'{sum(x["found"] == x["seen"] for x in rows)}; bent with both planes '
+          f'{sum(x["found"] >= 2 for x in rows if x["kind"] == "bent")} of '
+          f'{sum(x["kind"] == "bent" for x in rows)} '
+          f'({sum(x["seen"] >= 2 for x in rows if x["kind"] == "bent")} with both seen)')
+    print(f'grasp with true clearance > inner radius {params.inner_radius * 1e3:.0f} mm: '
+          f'{len(good)} of {len(admit)} scenes whose part admits one '
+          f'({sum(x["clearance"] is None for x in admit)} without a grasp); min true clearance '
+          f'{min([x["clearance"] for x in rows if x["clearance"] is not None] or [np.nan]) * 1e3:.1f}'
+          f' mm; median times: planes {np.median([x["t_planes"] for x in rows]) * 1e3:.1f} ms, '
+          f'grasp {np.median([x["t_grasp"] for x in rows]) * 1e3:.1f} ms, RANSAC '
+          f'{np.median([x["t_ransac"] for x in rows]) * 1e3:.1f} ms')
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--count', type=int, default=8, help='clouds per kind')
-    ap.add_argument('--scenes', help='a folder of NAME.ply + NAME_scene.json')
+    ap.add_argument('--scenes', help='a sim-dataset folder with NAME.ply clouds beside the '
+                    'scenes (workpiece-grasp cloud)')
+    ap.add_argument('--sim', type=int, default=0, metavar='N',
+                    help='evaluate the first N scenes of --scenes against the sim truth')
+    ap.add_argument('--no-mask', action='store_true',
+                    help='--sim: grasp from the cloud alone (no CameraView of the mask)')
     args = ap.parse_args()
     params = GraspParams()
+    if args.sim:
+        report_sim(sim_scenes(args.scenes, args.sim, params, not args.no_mask), params)
+        return
     rows = synthetic(args.count, params)
     print(f'{"kind":8s} {"clouds":>6s} {"points":>7s} {"max err deg":>11s} {"min prec":>8s} '
           f'{"min rec":>7s} {"all planes":>10s} {"grasps":>6s} {"min clear mm":>12s} '
@@ -139,8 +254,6 @@ def main():
            x['clearance'] <= params.inner_radius]
     print(f'grasps with true clearance <= inner radius {params.inner_radius * 1e3:.0f} mm: '
           f'{len(bad)} of {sum(x["clearance"] is not None for x in rows)}')
-    if args.scenes:
-        scenes(args.scenes)
 
 
 if __name__ == '__main__':

@@ -57,8 +57,8 @@ from scipy.spatial import cKDTree
 from workpiece_grasp.core.geometry import make_transform, quat_from_matrix
 from workpiece_grasp.core.planes import PlaneSegmentation
 
-__all__ = ['GraspParams', 'PlaneImage', 'WrenchCheck', 'Candidate', 'GraspResult',
-           'plane_image', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
+__all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
+           'plane_image', 'view_support', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
            'grasp_frame', 'plan_grasp']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
@@ -68,7 +68,8 @@ GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
 class GraspParams:
     """Cup, criteria and checks (metres, pascals, kilograms, degrees)."""
 
-    inner_radius: float = 0.015      # m: the criterion delta_1 > inner radius
+    inner_radius: float = 0.015      # m: the criterion delta_1 > inner radius + margin
+    clearance_margin: float = 0.002  # m: over the inner radius (plane image and cloud errors)
     outer_radius: float = 0.020      # m: with inner_radius, the lip of the seal check
     pixel: float = 0.001             # m: plane image resolution
     alpha: float = 0.5               # lambda = alpha * delta_1(c_0)
@@ -81,6 +82,7 @@ class GraspParams:
     rim_samples: int = 48
     seal_tolerance: float = 0.001    # m: cloud points under the cup off the plane
     seal_height: float = 0.01        # m: points this far above/below count as under the cup
+    hidden_hole_radius: float = 0.0  # m: smallest hole that must not hide under the cup; 0 off
     vacuum_pressure: float = 60000.0  # Pa below ambient
     areal_density: float = 15.7      # kg/m^2 (2 mm steel sheet)
     friction: float = 0.5
@@ -96,8 +98,10 @@ class GraspParams:
                      'seal_height', 'vacuum_pressure', 'areal_density', 'safety_factor'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'GraspParams.{name} must be > 0')
-        if self.alpha < 0 or self.friction < 0:
-            raise ValueError('GraspParams: alpha and friction must be >= 0')
+        if self.alpha < 0 or self.friction < 0 or self.clearance_margin < 0 or \
+                self.hidden_hole_radius < 0:
+            raise ValueError('GraspParams: alpha, friction, clearance_margin and '
+                             'hidden_hole_radius must be >= 0')
         if not 1.0 <= self.gap_fill < 2.0:
             raise ValueError('GraspParams.gap_fill must be in [1, 2) (2 bridges a lost stripe)')
         if self.candidates < 1 or self.max_checks < 1 or self.rim_samples < 8:
@@ -117,6 +121,7 @@ class PlaneImage:
     support: np.ndarray   # (H, W) bool
     distance: np.ndarray  # (H, W) float64 m: distance to the boundary (0 off the support)
     closing_px: int       # length (stripes) or diameter (unorganised) of the closing
+    unseen: np.ndarray = None  # (H, W) float64 m: distance to the nearest measured point
 
     def uv(self, points):
         """(N, 2) plane coordinates (m) of points (N x 3)."""
@@ -215,12 +220,14 @@ def _in_plane_axes(normal, direction):
     return np.stack([u, np.cross(normal, u)])
 
 
-def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25):
+def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25, view=None):
     """The support image of a plane from its points (Algorithm 1 step 2, module docstring).
 
     ``points`` (N x 3, m, N >= 3) of one plane ``normal . x = offset``; ``stripe`` (N,) their
-    stripe indices or None. Returns a PlaneImage whose u axis follows the stripes (stripe
-    clouds) or the points' principal axis. Raises ValueError for fewer than 3 points.
+    stripe indices or None; ``view`` an optional CameraView: the support is then also cut to
+    what the camera saw of the part (:func:`view_support`). Returns a PlaneImage whose u axis
+    follows the stripes (stripe clouds) or the points' principal axis. Raises ValueError for
+    fewer than 3 points.
     """
     points = np.asarray(points, float)
     if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
@@ -246,6 +253,7 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25)
     img = PlaneImage(origin, axes, normal, pixel, lo, support, None, 0)
     rc = img.pixels(uv)
     support[rc[:, 0], rc[:, 1]] = 1
+    measured = support.copy()
     if spacing is not None:
         length = max(3, int(np.ceil(gap_fill * spacing / pixel)) | 1)
         support = cv2.dilate(support, np.ones((1, 3), np.uint8))  # along-stripe pinholes
@@ -259,10 +267,51 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25)
         support = _close(support, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                             (length, length)))
     img.support = support.astype(bool)
+    if view is not None:
+        img.support &= view_support(img, view)
+        support = img.support.astype(np.uint8)
     img.closing_px = length
     dt = cv2.distanceTransform(np.pad(support, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     img.distance = np.where(img.support, np.maximum(dt - 0.5, 0.0) * pixel, 0.0)
+    img.unseen = cv2.distanceTransform(1 - measured, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * pixel
     return img
+
+
+@dataclass
+class CameraView:
+    """What the camera saw of the part: the segmentation ``mask`` (H x W bool, True on the
+    part; its holes and outline are where the table shows), the intrinsics ``K`` (3 x 3,
+    pixels), distortion ``D`` (5,) and ``T_world_camera`` (4 x 4, optical frame, m)."""
+
+    mask: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    T_world_camera: np.ndarray
+
+
+def view_support(image, view):
+    """(H, W) bool over a PlaneImage: pixels whose centre, projected into the camera, falls
+    on the mask. A hole between two stripe lines has no cloud point, but the camera sees the
+    table through it: this is what keeps the support from being filled across it *(ours)*.
+    Pixels behind the camera or outside the frame are False."""
+    rows, cols = np.nonzero(image.support)  # only support pixels can stay support
+    world = image.to_world(image.lo + np.column_stack([cols, rows]) * image.pixel)
+    T = np.linalg.inv(np.asarray(view.T_world_camera, float))
+    cam = world @ T[:3, :3].T + T[:3, 3]
+    front = cam[:, 2] > 1e-6
+    out = np.zeros(rows.size, bool)
+    if front.any():
+        px, _ = cv2.projectPoints(cam[front], np.zeros(3), np.zeros(3),
+                                  np.asarray(view.K, float), np.asarray(view.D, float))
+        xy = np.rint(px.reshape(-1, 2)).astype(np.int64)
+        mh, mw = view.mask.shape
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] < mw) & (xy[:, 1] >= 0) & (xy[:, 1] < mh)
+        hit = np.zeros(xy.shape[0], bool)
+        hit[inside] = view.mask[xy[inside, 1], xy[inside, 0]]
+        out[np.flatnonzero(front)] = hit
+    seen = np.zeros(image.support.shape, bool)
+    seen[rows, cols] = out
+    return seen
 
 
 def _close(mask, kernel):
@@ -276,22 +325,24 @@ def _close(mask, kernel):
 
 def _stripe_geometry(flat, stripe, axes):
     """Mean in-plane stripe direction (3,) and the regular stripe spacing (m) of one plane's
-    points; ``(None, None)`` when fewer than two stripes lie on it."""
-    ids = np.unique(stripe)
-    if ids.size < 2:
+    points; ``(None, None)`` when fewer than two stripes lie on it. Per-stripe principal
+    axes from grouped sums (one pass, no loop over stripes)."""
+    order = np.argsort(stripe, kind='stable')
+    ids = stripe[order]
+    starts = np.flatnonzero(np.diff(ids, prepend=ids[0] - 1))
+    if starts.size < 2:
         return None, None
-    dirs, means = [], []
-    for k in ids:
-        q = flat[stripe == k]
-        _, v = np.linalg.eigh(np.cov((q - q.mean(0)).T))
-        d = v[:, -1] if v[:, -1] @ axes[0] >= 0 else -v[:, -1]
-        dirs.append(d * q.shape[0])
-        means.append(q.mean(0))
-    direction = np.sum(dirs, axis=0)
+    q = flat[order] - flat.mean(0)  # centred: the sums keep their precision
+    count = np.diff(np.append(starts, q.shape[0]))
+    means = np.add.reduceat(q, starts, axis=0) / count[:, None]
+    outer = np.add.reduceat(np.einsum('ni,nj->nij', q, q), starts, axis=0)
+    cov = outer / count[:, None, None] - np.einsum('si,sj->sij', means, means)
+    dirs = np.linalg.eigh(cov)[1][:, :, -1]
+    dirs *= np.where(dirs @ axes[0] >= 0, 1.0, -1.0)[:, None] * count[:, None]
+    direction = dirs.sum(0)
     direction /= np.linalg.norm(direction)
     across = np.cross(np.cross(axes[0], axes[1]), direction)
-    positions = np.asarray(means) @ across
-    gaps = np.abs(np.diff(positions))
+    gaps = np.abs(np.diff(means @ across))
     regular = gaps[gaps <= 1.6 * np.median(gaps)]
     return direction, float(regular.max())
 
@@ -388,11 +439,12 @@ def _pose(img, uv, x_axis):
 
 
 def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
-               params=GraspParams()) -> GraspResult:
+               params=GraspParams(), view=None) -> GraspResult:
     """Algorithm 1 on the largest plane, with the seal and wrench checks (module docstring).
 
     ``points`` (N x 3, m) and ``stripe`` (N,) or None: the cloud that ``segmentation`` came
-    from. Returns a GraspResult; without an admissible grasp its ``grasp`` is None and
+    from; ``view`` (CameraView or None) what the camera saw, to cut the supports to it.
+    Returns a GraspResult; without an admissible grasp its ``grasp`` is None and
     ``reason`` says why (never a grasp that breaks the criteria). Raises ValueError for
     inconsistent inputs or parameters.
     """
@@ -407,7 +459,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     stripe = None if stripe is None else np.asarray(stripe).ravel()
     images = [plane_image(points[p.indices], p.normal, p.offset,
                           None if stripe is None else stripe[p.indices], params.pixel,
-                          params.gap_fill) for p in segmentation.planes]
+                          params.gap_fill, view) for p in segmentation.planes]
     mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     idx = plane.indices
@@ -426,12 +478,13 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     baselines = _baselines(img, img.uv(points[idx]).mean(0), x_axis)
     result = GraspResult(None, '', plane=0, initial=img.to_world(uv[i0][None])[0], lam=lam,
                          baselines=baselines, image=img, mass=mass, com=com)
-    admissible = (delta1 > params.inner_radius) & (delta2 <= params.max_shift)
+    needed = params.inner_radius + params.clearance_margin
+    admissible = (delta1 > needed) & (delta2 <= params.max_shift)
     if not admissible.any():
         reach = delta1[delta2 <= params.max_shift]
-        result.reason = (f'no point with boundary clearance > {params.inner_radius * 1e3:.1f} '
-                         f'mm within {params.max_shift * 1e3:.0f} mm of the initial point '
-                         f'(best clearance {reach.max() * 1e3:.1f} mm there, '
+        result.reason = (f'no point with boundary clearance > {needed * 1e3:.1f} mm (inner '
+                         f'radius + margin) within {params.max_shift * 1e3:.0f} mm of the '
+                         f'initial point (best clearance {reach.max() * 1e3:.1f} mm there, '
                          f'{delta1.max() * 1e3:.1f} mm on the whole plane)')
         return result
     cand = np.flatnonzero(admissible)
@@ -441,6 +494,8 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     finite = ~segmentation.dropped  # S1's wrong data and non-finite points left out
     cloud_uvh = np.column_stack([img.uv(points[finite]),
                                  (points[finite] - img.origin) @ img.normal])
+    cloud_uvh = cloud_uvh[np.argsort(cloud_uvh[:, 0], kind='stable')]  # by u: a window each
+    hidden = _hidden_hole_room(img, params)
     blocked = np.zeros(uv.shape[0], bool)
     checked = 0
     while len(result.candidates) < params.candidates and checked < params.max_checks:
@@ -451,7 +506,11 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
         blocked |= ((uv - uv[i]) ** 2).sum(1) < params.candidate_spacing ** 2
         checked += 1
         position, quat = _pose(img, uv[i], x_axis)
-        reason = seal_check(img, uv[i], cloud_uvh, params)
+        lo, hi = np.searchsorted(cloud_uvh[:, 0], uv[i, 0] + np.array(
+            [-params.outer_radius, params.outer_radius]))
+        reason = seal_check(img, uv[i], cloud_uvh[lo:hi], params)
+        if not reason and hidden is not None:
+            reason = _hidden_hole_reason(hidden[rows[i], cols[i]], params)
         wrench = None
         if not reason:
             wrench = wrench_check(position, img.normal, mass, com, params)
@@ -469,6 +528,27 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     result.candidates.sort(key=lambda c: (-c.clearance, -c.score))     # step 6
     result.grasp = result.candidates[0]
     return result
+
+
+def _hidden_hole_room(img, params):
+    """(H, W) float64 m: distance from each pixel to the nearest support pixel where a hole
+    of ``hidden_hole_radius`` could lie unseen (no measured point within that radius: between
+    two stripe lines, or in a sparse unorganised cloud); None when the check is off."""
+    if params.hidden_hole_radius <= 0:
+        return None
+    room = (img.support & (img.unseen >= params.hidden_hole_radius)).astype(np.uint8)
+    if not room.any():
+        return np.full(img.support.shape, np.inf)
+    return cv2.distanceTransform(1 - room, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * img.pixel
+
+
+def _hidden_hole_reason(room, params):
+    """'' when no hole of ``hidden_hole_radius`` could hide within the cup's outer radius
+    (``room`` m from the grasp to the nearest place it could lie), else the reason."""
+    if room >= params.outer_radius + params.hidden_hole_radius:
+        return ''
+    return (f'unseen: a hole of radius {params.hidden_hole_radius * 1e3:.1f} mm could lie '
+            f'unmeasured under the cup ({room * 1e3:.1f} mm from its centre)')
 
 
 def _baselines(img, centroid, x_axis):

@@ -56,7 +56,7 @@ class PlaneParams:
     min_line_points: int = 8          # S1: shorter stripe lines are dropped
     seed_neighbours: int = 30         # S2: M
     distance_threshold: float = 0.001  # S6: th
-    line_outliers: float = 0.05       # S6: share of an element's points allowed beyond th
+    line_outliers: float = 0.1        # S6: share of an element's points allowed beyond th
     normal_angle_deg: float = 8.0     # S5, S6: normals closer than this are the same direction
     knn: int = 16                     # S5 for unorganised clouds: neighbours of a local normal
     min_points: int = 40              # a plane needs this many points
@@ -502,10 +502,16 @@ class _Grower:
 
     def _fits(self, normal, centre):
         """S6: elements whose points lie on the plane (all but ``line_outliers`` of them
-        within th) and whose local normal, if any, agrees with its normal."""
-        far = np.abs((self.xyz - centre) @ normal) > self.p.distance_threshold
-        outside = np.add.reduceat(far.astype(np.int64), self.starts)
+        within th) and whose local normal, if any, agrees with its normal (for stripe lines,
+        or that lie wholly within th / 2 of it)."""
+        dist = np.abs((self.xyz - centre) @ normal)
+        outside = np.add.reduceat((dist > self.p.distance_threshold).astype(np.int64),
+                                  self.starts)
         agree = ~self.nvalid | (np.abs(self.normals @ normal) >= self.cos_th)
+        if self.stripe is not None:
+            # A straight line lying wholly within th / 2 of the plane lies in it, whatever the
+            # pairing of S5 gave it for a normal (a partner across a bend, say).
+            agree |= np.maximum.reduceat(dist, self.starts) <= self.p.distance_threshold / 2
         return self.avail & (outside <= self.p.line_outliers * self.size) & agree
 
     def grow(self, seed):
