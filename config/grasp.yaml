@@ -4,7 +4,8 @@
 grasp_node:
   ros__parameters:
     # Suction cup (robot geometry, sim/assets/cell.yaml: carry_arm.suction_cup)
-    inner_radius: 0.015          # m; criterion: boundary clearance > inner radius
+    inner_radius: 0.015          # m; criterion: boundary clearance > inner radius + margin
+    clearance_margin: 0.002      # m; over the inner radius (plane image and cloud errors)
     outer_radius: 0.020          # m; the seal check's rim is at (inner + outer) / 2
     vacuum_pressure: 60000.0     # Pa below ambient
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
@@ -20,12 +21,21 @@ grasp_node:
     pixel: 0.001                 # m; plane image resolution
     gap_fill: 1.25               # closing across stripes, times the stripe spacing
     seal_tolerance: 0.001        # m; cloud points under the cup off the plane
+    seal_height: 0.01            # m; cloud points this far off the plane count as under it
+    rim_samples: 48              # points on the seal check's rim circle
+    max_checks: 200              # candidates examined before giving up
+    hidden_hole_radius: 0.0      # m; > 0: no grasp where such a hole could hide unmeasured
     # Plane segmentation (S1 to S9)
     line_threshold: 0.001        # m; S1
     split_threshold: 0.0015      # m; S1
     gap: 0.006                   # m; S1
     seed_neighbours: 30          # S2: M
     distance_threshold: 0.001    # m; S6: th
+    line_outliers: 0.1           # S6: share of a stripe line allowed beyond th
+    min_line_points: 8           # S1: shortest stripe line
+    knn: 16                      # S5, unorganised clouds: neighbours of a local normal
+    min_lines: 2                 # stripes a plane needs
+    min_width: 0.004             # m; RMS spread a plane needs across its longest axis
     normal_angle_deg: 8.0        # deg; S5, S6
     min_points: 40
     max_planes: 8

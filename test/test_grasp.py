@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from stripe_clouds import bent_part, dense_cloud, plate, posed, stripe_cloud
-from workpiece_grasp.core.grasp import (GraspParams, plan_grasp, plane_image, score,
+from workpiece_grasp.core.grasp import (CameraView, GraspParams, plan_grasp, plane_image, score,
                                         seal_check, sheet_mass, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
@@ -212,3 +212,58 @@ def test_grasp_command_writes_the_json(tmp_path, capsys):
     assert main(['grasp', str(tmp_path / 'small.ply'), '--out', str(out)]) == 1
     assert json.loads(out.read_text())['grasp'] is None
     assert main(['grasp', str(tmp_path / 'missing.ply'), '--out', str(out)]) == 2
+
+
+def _camera_view(face, shape=(512, 640), f=600.0, height=0.4):
+    """A CameraView of one face seen straight down from ``height`` above its centre: the
+    mask is True where the pixel's ray meets the face's material."""
+    h, w = shape
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    centre = face.to_world(np.array([[face.size[0] / 2, face.size[1] / 2]]))[0]
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])           # optical z down onto the table
+    T[:3, 3] = centre + [0.0, 0.0, height]
+    v, u = np.mgrid[0:h, 0:w]
+    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1) @ T[:3, :3].T
+    world = T[:3, 3] + ray * ((face.offset - T[2, 3]) / ray[..., 2])[..., None]
+    q = world.reshape(-1, 3) - face.origin
+    mask = face.inside(np.column_stack([q @ face.U, q @ face.V])).reshape(h, w)
+    return CameraView(mask, K, np.zeros(5), T)
+
+
+def test_hole_between_two_stripes_cut_by_the_camera_view():
+    # A 10 mm hole midway between two stripe lines 33 mm apart: no cloud point shows it.
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.096, 0.06, 0.01)]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    params = GraspParams()
+    blind = plan_grasp(points, seg, stripe, params)
+    assert blind.grasp is not None       # the support is filled across the hole ...
+    assert _true_clearance(faces[0], blind.grasp.position) < params.inner_radius  # ... wrongly
+    # The hidden-hole check refuses every grasp such a hole could lie under, with the reason.
+    careful = plan_grasp(points, seg, stripe, GraspParams(hidden_hole_radius=0.005))
+    assert careful.grasp is None and 'unseen' in careful.reason
+    assert all(why.startswith('unseen') for _, why in careful.rejected)
+    # The camera sees the table through the hole: the support is cut there.
+    view = _camera_view(faces[0])
+    seen = plan_grasp(points, seg, stripe, params, view=view)
+    hole = faces[0].to_world(np.array([[0.096, 0.06]]))
+    assert not seen.image.lookup(seen.image.support, seen.image.uv(hole), outside=False)[0]
+    g = seen.grasp
+    assert g is not None and g.clearance > params.inner_radius + params.clearance_margin
+    assert _true_clearance(faces[0], g.position) > params.inner_radius + 0.001
+    assert abs(_true_clearance(faces[0], g.position) - g.clearance) < 0.0015
+
+
+def test_clearance_margin_over_the_inner_radius():
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.015)]), yaw=0.3)
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4)
+    seg = segment_planes(points, stripe)
+    for margin in (0.0, 0.002, 0.006):
+        g = plan_grasp(points, seg, stripe, GraspParams(clearance_margin=margin)).grasp
+        assert g is not None and g.clearance > 0.015 + margin
+    # A margin no point of the plate can meet: no grasp, and the reason gives the need.
+    none = plan_grasp(points, seg, stripe, GraspParams(clearance_margin=0.05))
+    assert none.grasp is None and '> 65.0 mm (inner radius + margin)' in none.reason
+    with pytest.raises(ValueError):
+        plan_grasp(points, seg, stripe, GraspParams(clearance_margin=-0.001))
