@@ -208,11 +208,12 @@ def report_sim(rows, params):
           f'{sum(x["found"] >= 2 for x in rows if x["kind"] == "bent")} of '
           f'{sum(x["kind"] == "bent" for x in rows)} '
           f'({sum(x["seen"] >= 2 for x in rows if x["kind"] == "bent")} with both seen)')
+    least = min([x['clearance'] for x in rows if x['clearance'] is not None] or [np.nan])
     print(f'grasp with true clearance > inner radius {params.inner_radius * 1e3:.0f} mm: '
           f'{len(good)} of {len(admit)} scenes whose part admits one '
           f'({sum(x["clearance"] is None for x in admit)} without a grasp); min true clearance '
-          f'{min([x["clearance"] for x in rows if x["clearance"] is not None] or [np.nan]) * 1e3:.1f}'
-          f' mm; median times: planes {np.median([x["t_planes"] for x in rows]) * 1e3:.1f} ms, '
+          f'{least * 1e3:.1f} mm; median times: planes '
+          f'{np.median([x["t_planes"] for x in rows]) * 1e3:.1f} ms, '
           f'grasp {np.median([x["t_grasp"] for x in rows]) * 1e3:.1f} ms, RANSAC '
           f'{np.median([x["t_ransac"] for x in rows]) * 1e3:.1f} ms')
 
