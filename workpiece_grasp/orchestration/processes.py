@@ -91,8 +91,11 @@ class ProcessGroup:
         except (KeyError, OSError):
             return ''
 
-    def wait_until_up(self, graph_node, timeout=120.0, spin=None, names=None) -> float:
-        """Block until every node (or ``names``) is in the ROS graph; returns seconds taken.
+    def wait_until_up(self, graph_node, timeout=120.0, spin=None, names=None,
+                      settle=1.0) -> float:
+        """Block until every node (or ``names``) is in the ROS graph with its subscriptions
+        discovered, then ``settle`` seconds more for the endpoints to match (a late-joining
+        subscriber misses messages published before that); returns seconds taken.
         ``spin()`` is called while waiting (to keep the caller's executor going). Raises
         NodeStartError when a node exits or ``timeout`` passes."""
         t0 = time.monotonic()
@@ -103,8 +106,12 @@ class ProcessGroup:
                 raise NodeStartError(f'{dead[0]} exited with '
                                      f'{self.running[dead[0]].proc.returncode}:\n'
                                      + self.tail(dead[0]))
-            up = set(graph_node.get_node_names())
+            up = {n for n in set(graph_node.get_node_names()) & wanted
+                  if _has_endpoints(graph_node, n)}
             if wanted <= up:
+                end = time.monotonic() + settle
+                while time.monotonic() < end:
+                    spin() if spin else time.sleep(0.05)
                 return time.monotonic() - t0
             if time.monotonic() - t0 > timeout:
                 missing = sorted(wanted - up)
@@ -134,3 +141,13 @@ class ProcessGroup:
                 codes[name] = -9
         self.running = {}
         return codes
+
+
+def _has_endpoints(graph_node, name) -> bool:
+    """Whether the graph shows the node's subscriptions or services (it is fully up)."""
+    try:
+        subs = graph_node.get_subscriber_names_and_types_by_node(name, '/')
+        services = graph_node.get_service_names_and_types_by_node(name, '/')
+    except Exception:  # the node left the graph between the two calls
+        return False
+    return bool(subs) or len(services) > 6  # every node has its 6 parameter services
