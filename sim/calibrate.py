@@ -57,7 +57,7 @@ MAX_ROLL_DEG = 50.0
 # Largest shift of the aim point from the board's centre along the image rows (m).
 AIM_OFFSET_M = 0.035
 # Edge angles that alias badly (see _edges_dither), degrees.
-EDGE_AXIS_DEG = 6.0
+EDGE_AXIS_DEG = 9.0
 EDGE_SLOPE_DEG = 2.5
 # A plane's stripe point is an outlier beyond this many RMS of its first fit.
 OUTLIER_RMS = 3.0
@@ -134,7 +134,7 @@ def _view_poses(sim, board: Board, T_world_board, count, rng):
     centre = tiles.mean(axis=0)
     margin = 0.04 * model.width
     poses = []
-    for _ in range(count * 20):
+    for _ in range(count * 60):
         if len(poses) == count:
             break
         dist = rng.uniform(*DISTANCE_RANGE)
@@ -161,7 +161,7 @@ def _view_poses(sim, board: Board, T_world_board, count, rng):
 
 def _edges_dither(uv) -> bool:
     """Whether the tiles' edges (from the image of the tile outline ``uv``, 4 x 2) run at
-    angles that the renderer's aliased edges average well over: not within 6 degrees of the
+    angles that the renderer's aliased edges average well over: not within 9 degrees of the
     pixel axes or of 45 degrees, nor within 2.5 of the slopes 1/2 and 1/3 **(ours)**; there
     a staircase edge repeats with a short period and its sub-pixel position is lost."""
     for a, b in ((uv[0], uv[1]), (uv[1], uv[2])):
