@@ -39,5 +39,11 @@ grasp_node:
     normal_angle_deg: 8.0        # deg; S5, S6
     min_points: 40
     max_planes: 8
-    # Normals point towards this direction (world +z: the camera looks down on the table)
+    # Normals point towards the camera when its pose came with the cloud, else along `up`
+    # (world +z: the camera looks down on the table)
     up: [0.0, 0.0, 1.0]
+    # Camera view: segmentation/mask, capture/camera_info and capture/camera_pose of the
+    # cloud's stamp cut the plane supports to what the camera saw (holes between stripes)
+    camera_view: true
+    match_timeout: 1.0           # s a cloud waits for its view; then planned without it
+    cache_size: 8                # stamps held while waiting

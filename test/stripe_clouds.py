@@ -4,10 +4,13 @@ A part is a list of planar faces (rectangles with round holes and rectangular no
 stripe cloud is what a fan of light planes from a projector 0.1 m beside a camera ~0.4 m
 above the part would give: each light plane cut with each face, sampled along the cut every
 ``step`` metres, with Gaussian noise and a few wrong points. A dense cloud samples the faces
-uniformly (another kind of 3-D camera). Metres; world z up.
+uniformly (another kind of 3-D camera). A camera view is the segmentation mask a camera
+straight above a face would give (with plumb_bob lens distortion if asked). Metres; world z
+up.
 """
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from workpiece_grasp.core.geometry import make_transform
@@ -132,3 +135,25 @@ def dense_cloud(faces, count=20000, noise=1e-4, seed=0):
         face_ids.append(np.full(uv.shape[0], i, np.int64))
     points = np.concatenate(pts)
     return points + rng.normal(0.0, noise, points.shape), np.concatenate(face_ids)
+
+
+def camera_view(face, shape=(512, 640), f=600.0, height=0.4, D=(0.0, 0.0, 0.0, 0.0, 0.0)):
+    """What a camera ``height`` m straight above the centre of ``face`` sees of it:
+    ``(mask (H x W) bool, True where the pixel's ray meets the face's material; K (3 x 3);
+    D (5,) plumb_bob; T_world_camera (4 x 4, optical frame))``. Each pixel's ray is found by
+    undoing the distortion ``D`` (cv2.undistortPoints), so the mask is the distorted image."""
+    h, w = shape
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    D = np.asarray(D, float)
+    centre = face.to_world(np.array([[face.size[0] / 2, face.size[1] / 2]]))[0]
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])           # optical z down onto the table
+    T[:3, 3] = centre + [0.0, 0.0, height]
+    v, u = np.mgrid[0:h, 0:w]
+    pix = np.column_stack([u.ravel(), v.ravel()]).astype(np.float64)
+    xy = cv2.undistortPoints(pix.reshape(-1, 1, 2), K, D).reshape(-1, 2)
+    ray = np.column_stack([xy, np.ones(xy.shape[0])]) @ T[:3, :3].T
+    world = T[:3, 3] + ray * ((face.offset - T[2, 3]) / ray[:, 2])[:, None]
+    q = world - face.origin
+    mask = face.inside(np.column_stack([q @ face.U, q @ face.V])).reshape(h, w)
+    return mask, K, D, T

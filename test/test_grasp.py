@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from stripe_clouds import bent_part, dense_cloud, plate, posed, stripe_cloud
+from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, plan_grasp, plane_image, score,
                                         seal_check, sheet_mass, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
@@ -214,23 +214,6 @@ def test_grasp_command_writes_the_json(tmp_path, capsys):
     assert main(['grasp', str(tmp_path / 'missing.ply'), '--out', str(out)]) == 2
 
 
-def _camera_view(face, shape=(512, 640), f=600.0, height=0.4):
-    """A CameraView of one face seen straight down from ``height`` above its centre: the
-    mask is True where the pixel's ray meets the face's material."""
-    h, w = shape
-    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
-    centre = face.to_world(np.array([[face.size[0] / 2, face.size[1] / 2]]))[0]
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])           # optical z down onto the table
-    T[:3, 3] = centre + [0.0, 0.0, height]
-    v, u = np.mgrid[0:h, 0:w]
-    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1) @ T[:3, :3].T
-    world = T[:3, 3] + ray * ((face.offset - T[2, 3]) / ray[..., 2])[..., None]
-    q = world.reshape(-1, 3) - face.origin
-    mask = face.inside(np.column_stack([q @ face.U, q @ face.V])).reshape(h, w)
-    return CameraView(mask, K, np.zeros(5), T)
-
-
 def test_hole_between_two_stripes_cut_by_the_camera_view():
     # A 10 mm hole midway between two stripe lines 33 mm apart: no cloud point shows it.
     faces = posed(plate(size=(0.16, 0.12), holes=[(0.096, 0.06, 0.01)]))
@@ -245,7 +228,7 @@ def test_hole_between_two_stripes_cut_by_the_camera_view():
     assert careful.grasp is None and 'unseen' in careful.reason
     assert all(why.startswith('unseen') for _, why in careful.rejected)
     # The camera sees the table through the hole: the support is cut there.
-    view = _camera_view(faces[0])
+    view = CameraView(*camera_view(faces[0]))
     seen = plan_grasp(points, seg, stripe, params, view=view)
     hole = faces[0].to_world(np.array([[0.096, 0.06]]))
     assert not seen.image.lookup(seen.image.support, seen.image.uv(hole), outside=False)[0]
@@ -267,3 +250,70 @@ def test_clearance_margin_over_the_inner_radius():
     assert none.grasp is None and '> 65.0 mm (inner radius + margin)' in none.reason
     with pytest.raises(ValueError):
         plan_grasp(points, seg, stripe, GraspParams(clearance_margin=-0.001))
+
+
+def test_camera_view_projects_with_the_lens_distortion():
+    # A hole between two stripe lines, 64 mm off the optical axis of a camera 0.25 m above
+    # with strong barrel distortion: projected through D its cut lands on the hole; without
+    # D the cut is shifted by about 2 mm and leaves a part of the hole as support.
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.13, 0.1, 0.008)]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    p = segment_planes(points, stripe).planes[0]
+    mask, K, D, T = camera_view(faces[0], height=0.25, D=(-0.5, 0.0, 0.0, 0.0, 0.0))
+    left = {}
+    for name, d in (('with D', D), ('without D', np.zeros(5))):
+        img = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices],
+                          view=CameraView(mask, K, d, T))
+        rows, cols = np.nonzero(img.support)
+        q = img.to_world(img.lo + np.column_stack([cols, rows]) * img.pixel) - faces[0].origin
+        uv = np.column_stack([q @ faces[0].U, q @ faces[0].V])
+        left[name] = int((((uv - [0.13, 0.1]) ** 2).sum(1) < 0.008 ** 2).sum())
+    assert left['with D'] <= 8 and left['without D'] >= 25, left   # of 201 hole pixels
+
+
+def test_camera_view_rejects_malformed_values():
+    mask, K, D, T = camera_view(posed(plate())[0])
+    assert CameraView(mask.astype(np.uint8) * 255, K, D[:4], T).D.shape == (5,)
+    for bad in (dict(mask=np.zeros(5)), dict(K=np.zeros((3, 3))), dict(D=np.zeros(8)),
+                dict(T_world_camera=np.zeros((4, 4)))):
+        args = {**dict(mask=mask, K=K, D=D, T_world_camera=T), **bad}
+        with pytest.raises(ValueError):
+            CameraView(**args)
+
+
+def test_grasp_command_with_the_camera_view(tmp_path, capsys):
+    import cv2
+    import yaml
+    from workpiece_grasp.cli import main
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.096, 0.06, 0.01)]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    write_ply(tmp_path / 'cloud.ply', points, stripe)
+    mask, K, D, T = camera_view(faces[0], D=(0.03, -0.02, 0.0, 0.0, 0.0))
+    cv2.imwrite(str(tmp_path / 'mask.png'), mask.astype(np.uint8) * 255)
+    (tmp_path / 'cal.yaml').write_text(yaml.safe_dump({
+        'camera': {'width': mask.shape[1], 'height': mask.shape[0],
+                   'K': K.ravel().tolist(), 'D': D.tolist()},
+        'projector': {'light_planes': [[1.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.1]]},
+        'hand_eye': {'T_tool0_camera': np.eye(4).ravel().tolist()}}))
+    (tmp_path / 'x_scene.json').write_text(json.dumps({'T_world_camera': T.ravel().tolist()}))
+    (tmp_path / 'pose.json').write_text(json.dumps(T.ravel().tolist()))
+    out = tmp_path / 'grasp.json'
+    assert main(['grasp', str(tmp_path / 'cloud.ply'), '--out', str(out)]) == 0
+    blind = json.loads(out.read_text())
+    assert not blind['camera_view']
+    assert _true_clearance(faces[0], np.array(blind['grasp']['position'])) < 0.015
+    for pose in ('x_scene.json', 'pose.json'):
+        assert main(['grasp', str(tmp_path / 'cloud.ply'), '--out', str(out), '--mask',
+                     str(tmp_path / 'mask.png'), '--calibration', str(tmp_path / 'cal.yaml'),
+                     '--camera-pose', str(tmp_path / pose)]) == 0
+        doc = json.loads(out.read_text())
+        assert doc['camera_view']
+        assert _true_clearance(faces[0], np.array(doc['grasp']['position'])) > 0.016
+    assert 'with camera view' in capsys.readouterr().out
+    # The view needs all three files, and each must be readable.
+    assert main(['grasp', str(tmp_path / 'cloud.ply'), '--out', str(out), '--mask',
+                 str(tmp_path / 'mask.png')]) == 2
+    assert main(['grasp', str(tmp_path / 'cloud.ply'), '--out', str(out), '--mask',
+                 str(tmp_path / 'mask.png'), '--calibration', str(tmp_path / 'cal.yaml'),
+                 '--camera-pose', str(tmp_path / 'cloud.ply')]) == 2
+    assert 'no camera pose' in capsys.readouterr().err

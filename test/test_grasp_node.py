@@ -1,4 +1,5 @@
-"""grasp_node at topic level: the node in a subprocess, clouds published from the test."""
+"""grasp_node at topic level: the node in a subprocess, clouds (and camera views) published
+from the test."""
 import os
 import signal
 import subprocess
@@ -10,7 +11,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from stripe_clouds import plate, posed, stripe_cloud  # noqa: E402
+from stripe_clouds import camera_view, plate, posed, stripe_cloud  # noqa: E402
 
 DEADLINE = 60.0  # s: start-up of the node process included
 
@@ -21,6 +22,16 @@ def _spin_until(node, executor, done, deadline):
             return False
         executor.spin_once(timeout_sec=0.1)
     return True
+
+
+def _true_clearance(face, position):
+    """Distance (m) from a point of a face to its true outline or nearest hole."""
+    q = position - face.origin
+    uv = np.array([q @ face.U, q @ face.V])
+    ring = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 360, endpoint=False)),
+                            np.sin(np.linspace(0, 2 * np.pi, 360, endpoint=False))])
+    radii = np.arange(2.5e-4, 0.2, 2.5e-4)
+    return next((r for r in radii if not face.inside(uv + r * ring).all()), 0.2)
 
 
 def _cloud_msg(points, stripe, stamp_sec, frame='world'):
@@ -107,3 +118,58 @@ def test_cloud_to_pose_and_failure_cases(rclpy_context, grasp_node_process):
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
     assert 'no grasp' in out and 'finite' in out
+    assert 'planning from the cloud alone' in out   # no view came for these clouds
+
+
+def test_camera_view_matched_by_stamp(rclpy_context, grasp_node_process):
+    """A hole between two stripe lines: with the view of the cloud's stamp (mask,
+    camera_info with plumb_bob D, camera_pose) the grasp keeps off it; a cloud whose view
+    never comes is planned from the cloud alone (over the hole), with a warning."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from std_msgs.msg import Header
+    from workpiece_grasp.conversions import (matrix_to_pose_stamped, numpy_to_camera_info,
+                                             numpy_to_image)
+    from workpiece_grasp.nodes.common import RELIABLE_QOS
+
+    node = rclpy.create_node('grasp_view_test', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    poses = []
+    node.create_subscription(PoseStamped, 'grasp/pose', poses.append, RELIABLE_QOS)
+    pubs = {'cloud': node.create_publisher(PointCloud2, 'workpiece/points', RELIABLE_QOS),
+            'mask': node.create_publisher(Image, 'segmentation/mask', RELIABLE_QOS),
+            'info': node.create_publisher(CameraInfo, 'capture/camera_info', RELIABLE_QOS),
+            'pose': node.create_publisher(PoseStamped, 'capture/camera_pose', RELIABLE_QOS)}
+    deadline = time.monotonic() + DEADLINE
+    assert _spin_until(node, executor, lambda: all(p.get_subscription_count() > 0 for p in
+                                                   pubs.values()), deadline), \
+        'grasp_node did not come up'
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.096, 0.06, 0.01)]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    mask, K, D, T = camera_view(faces[0], D=(0.03, -0.02, 0.0004, -0.0003, 0.0))
+    header = Header(frame_id='world')
+    header.stamp.sec = 30
+    # The view of stamp 30 in two orders around its cloud; stamp 31's view never comes.
+    pubs['mask'].publish(numpy_to_image(mask.astype(np.uint8) * 255, 'mono8', header))
+    pubs['info'].publish(numpy_to_camera_info(K, D, mask.shape[1], mask.shape[0], header))
+    pubs['cloud'].publish(_cloud_msg(points, stripe, 30))
+    pubs['pose'].publish(matrix_to_pose_stamped(T, header))
+    pubs['cloud'].publish(_cloud_msg(points, stripe, 31))
+    assert _spin_until(node, executor, lambda: {30, 31} <= {m.header.stamp.sec for m in poses},
+                       deadline), 'no grasp/pose for both clouds'
+    node.destroy_node()
+    by_stamp = {m.header.stamp.sec: m.pose.position for m in poses}
+    seen = np.array([by_stamp[30].x, by_stamp[30].y, by_stamp[30].z])
+    blind = np.array([by_stamp[31].x, by_stamp[31].y, by_stamp[31].z])
+    assert _true_clearance(faces[0], seen) > 0.016
+    assert _true_clearance(faces[0], blind) < 0.015
+    proc = grasp_node_process
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert 'with camera view' in out
+    assert 'camera view of stamp 31.000000000 incomplete' in out and \
+        'missing mask, camera_info, camera_pose' in out, out

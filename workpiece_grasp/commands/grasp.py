@@ -4,6 +4,12 @@ Reads any PLY cloud (metres, ``world``; the ``stripe`` property is optional), se
 planes (S1 to S9), runs Algorithm 1 with the seal and wrench checks, prints the planes like
 the paper's Table II and the grasp, and writes GRASP.json in DESIGN.md's format (plus the
 baselines, the initial point, lambda and the timings).
+
+With ``--mask MASK.png --calibration CAL.yaml --camera-pose POSE.json`` (all three) the
+plane supports are cut to the camera view as grasp_node does (core.grasp.CameraView): the
+mask (pixels > 128 the part), K and the plumb_bob D of the calibration, and the camera pose
+(world <- optical frame) as a 4 x 4 row-major JSON list or a scene's ``NAME_scene.json``
+(its ``T_world_camera``); normals then point towards the camera.
 """
 import dataclasses
 import json
@@ -11,14 +17,16 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
-from workpiece_grasp.core.grasp import GraspParams, plan_grasp
+from workpiece_grasp.core.calibration import CalibrationError, load_calibration
+from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp
 from workpiece_grasp.core.planes import PlaneParams, format_planes_table, segment_planes
 from workpiece_grasp.core.ply import read_ply
 
-__all__ = ['add_arguments', 'run', 'params_from_mapping', 'result_to_dict']
+__all__ = ['add_arguments', 'run', 'params_from_mapping', 'result_to_dict', 'read_view']
 
 
 def add_arguments(parser):
@@ -31,6 +39,37 @@ def add_arguments(parser):
                         help='camera position: normals point towards it (default: along +z)')
     parser.add_argument('--ignore-stripes', action='store_true',
                         help='treat the cloud as unorganised even if it has a stripe property')
+    parser.add_argument('--mask', metavar='MASK.png',
+                        help='camera view: the segmentation mask (with --calibration and '
+                        '--camera-pose)')
+    parser.add_argument('--calibration', metavar='CAL.yaml',
+                        help='camera view: K and D of this calibration file')
+    parser.add_argument('--camera-pose', metavar='POSE.json',
+                        help='camera view: world <- camera optical frame, a 4 x 4 row-major '
+                        "JSON list or a scene's NAME_scene.json (T_world_camera)")
+
+
+def read_view(mask_path, calibration_path, pose_path) -> CameraView:
+    """CameraView from a mask image, a calibration file and a camera pose file (module
+    docstring). Raises ValueError naming the file that is missing or malformed."""
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+    if mask is None:
+        raise ValueError(f'cannot read mask {mask_path}')
+    try:
+        cal = load_calibration(calibration_path)
+    except CalibrationError as exc:
+        raise ValueError(str(exc)) from exc
+    if mask.shape != (cal.height, cal.width):
+        raise ValueError(f'mask {mask_path} is {mask.shape[1]} x {mask.shape[0]}, the '
+                         f'calibration {cal.width} x {cal.height}')
+    try:
+        doc = json.loads(Path(pose_path).read_text())
+        T = np.asarray(doc['T_world_camera'] if isinstance(doc, dict) else doc, float)
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f'{pose_path}: no camera pose ({exc})') from exc
+    if T.size != 16:
+        raise ValueError(f'{pose_path}: the camera pose must have 16 numbers, has {T.size}')
+    return CameraView(mask, cal.K, cal.D, T.reshape(4, 4))
 
 
 def params_from_mapping(values):
@@ -87,18 +126,28 @@ def run(args) -> int:
             doc = yaml.safe_load(Path(args.config).read_text()) or {}
             values = doc.get('grasp_node', {}).get('ros__parameters', {})
         plane_params, grasp_params, up = params_from_mapping(values)
+        given = [a is not None for a in (args.mask, args.calibration, args.camera_pose)]
+        if any(given) and not all(given):
+            raise ValueError('the camera view needs all of --mask, --calibration and '
+                             '--camera-pose')
+        view = read_view(args.mask, args.calibration, args.camera_pose) if all(given) \
+            else None
     except (OSError, ValueError, yaml.YAMLError) as exc:
         print(f'grasp: {exc}', file=sys.stderr)
         return 2
     stripe = None if args.ignore_stripes else props.get('stripe')
+    viewpoint = args.viewpoint
+    if viewpoint is None and view is not None:
+        viewpoint = view.T_world_camera[:3, 3]
     t0 = time.perf_counter()
-    seg = segment_planes(points, stripe, plane_params, viewpoint=args.viewpoint, up=up)
+    seg = segment_planes(points, stripe, plane_params, viewpoint=viewpoint, up=up)
     t1 = time.perf_counter()
-    result = plan_grasp(points, seg, stripe, grasp_params)
+    result = plan_grasp(points, seg, stripe, grasp_params, view)
     t2 = time.perf_counter()
     timings = {'planes': t1 - t0, 'grasp': t2 - t1}
     print(f'{points.shape[0]} points ({seg.mode}), {len(seg.planes)} planes, '
-          f'T = {seg.directions} normal directions, {int(seg.dropped.sum())} dropped (S1)')
+          f'T = {seg.directions} normal directions, {int(seg.dropped.sum())} dropped (S1), '
+          f'{"with" if view is not None else "without"} camera view')
     print(format_planes_table(seg.planes))
     if result.grasp is not None:
         g = result.grasp
@@ -110,5 +159,7 @@ def run(args) -> int:
     for name, (p, c, _) in result.baselines.items():
         print(f'baseline {name}: {np.round(p, 4).tolist()} m, clearance {c * 1e3:.1f} mm')
     print(f'planes {timings["planes"] * 1e3:.1f} ms, grasp {timings["grasp"] * 1e3:.1f} ms')
-    Path(args.out).write_text(json.dumps(result_to_dict(seg, result, timings), indent=2))
+    doc = result_to_dict(seg, result, timings)
+    doc['camera_view'] = view is not None
+    Path(args.out).write_text(json.dumps(doc, indent=2))
     return 0 if result.grasp is not None else 1

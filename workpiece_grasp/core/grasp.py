@@ -281,12 +281,32 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
 class CameraView:
     """What the camera saw of the part: the segmentation ``mask`` (H x W bool, True on the
     part; its holes and outline are where the table shows), the intrinsics ``K`` (3 x 3,
-    pixels), distortion ``D`` (5,) and ``T_world_camera`` (4 x 4, optical frame, m)."""
+    pixels), distortion ``D`` (plumb_bob k1, k2, p1, p2, k3; fewer are padded with zeros)
+    and ``T_world_camera`` (4 x 4, world <- optical frame, m). A mask of another dtype (mono8)
+    counts pixels above 128 as the part. Raises ValueError on malformed values."""
 
     mask: np.ndarray
     K: np.ndarray
     D: np.ndarray
     T_world_camera: np.ndarray
+
+    def __post_init__(self):
+        self.mask = np.asarray(self.mask)
+        if self.mask.ndim != 2 or self.mask.size == 0:
+            raise ValueError(f'CameraView: mask must be H x W, got shape {self.mask.shape}')
+        if self.mask.dtype != bool:
+            self.mask = self.mask > 128  # mono8 0/255; 128 (a ground truth's unsure band) off
+        self.K = np.asarray(self.K, float).reshape(3, 3)
+        if not (self.K[0, 0] > 0 and self.K[1, 1] > 0):
+            raise ValueError('CameraView: K needs positive focal lengths')
+        D = np.asarray(self.D, float).ravel()
+        if D.size > 5:
+            raise ValueError(f'CameraView: D must be plumb_bob (up to 5 numbers), got {D.size}')
+        self.D = np.concatenate([D, np.zeros(5 - D.size)])
+        self.T_world_camera = np.asarray(self.T_world_camera, float).reshape(4, 4)
+        if not np.isfinite(self.T_world_camera).all() or \
+                not np.allclose(self.T_world_camera[3], [0, 0, 0, 1]):
+            raise ValueError('CameraView: T_world_camera must be a finite rigid 4 x 4 transform')
 
 
 def view_support(image, view):

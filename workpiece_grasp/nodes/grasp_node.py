@@ -1,11 +1,18 @@
 """grasp_node: the workpiece cloud to its planes and the optimal suction grasp.
 
 Subscribes ``workpiece/points`` (PointCloud2 in ``world``: float32 x, y, z and optionally
-int32 ``stripe``); publishes ``grasp/pose`` (PoseStamped, +z the outward surface normal; only
-when a grasp passes every check), ``grasp/candidates`` (PoseArray, best first; empty when
-there is none) and ``grasp/markers`` (MarkerArray: DELETEALL, then the planes coloured, the
-candidates, the chosen point with its approach arrow and the cup), all with the cloud's
-stamp and frame. Parameters: config/grasp.yaml (the names of PlaneParams and GraspParams).
+int32 ``stripe``) and, for the camera view (core.grasp.CameraView: the plane supports are cut
+where the camera saw no part, so that a hole between two stripe lines is not filled), the
+capture's ``segmentation/mask`` (mono8), ``capture/camera_info`` (K and plumb_bob D) and
+``capture/camera_pose`` (PoseStamped, world <- camera optical frame). Inputs are matched by
+stamp (cloud_node's StampCache); a cloud whose view has not all arrived in
+``match_timeout`` is planned without it, with a warning that says so (``camera_view`` false:
+the cloud alone, at once). Publishes ``grasp/pose`` (PoseStamped, +z the outward surface
+normal; only when a grasp passes every check), ``grasp/candidates`` (PoseArray, best first;
+empty when there is none) and ``grasp/markers`` (MarkerArray: DELETEALL, then the planes
+coloured, the candidates, the chosen point with its approach arrow and the cup), all with
+the cloud's stamp and frame. Parameters: config/grasp.yaml (the names of PlaneParams and
+GraspParams, ``up``, ``camera_view``, ``match_timeout``, ``cache_size``).
 """
 import dataclasses
 import sys
@@ -14,15 +21,19 @@ import time
 import numpy as np
 from geometry_msgs.msg import Point, PoseArray, PoseStamped, Vector3
 from rclpy.node import Node
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from workpiece_grasp.commands.grasp import params_from_mapping
-from workpiece_grasp.conversions import cloud_to_numpy, matrix_to_pose, matrix_to_pose_stamped
-from workpiece_grasp.core.grasp import GraspParams, plan_grasp
+from workpiece_grasp.conversions import (camera_info_to_numpy, cloud_to_numpy, image_to_numpy,
+                                         matrix_to_pose, matrix_to_pose_stamped, pose_to_matrix)
+from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
+from workpiece_grasp.nodes.cloud_node import StampCache
 from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+
+VIEW_INPUTS = ('mask', 'camera_info', 'camera_pose')
 
 # name: (description with units, low, high); defaults come from the dataclasses.
 _PARAMETERS = {
@@ -75,18 +86,83 @@ class GraspNode(Node):
         for name, (text, low, high) in _PARAMETERS.items():
             declare(self, name, defaults[name], text, low, high)
         declare(self, 'up', [0.0, 0.0, 1.0],
-                'direction the outward normals point to (world, towards the camera)')
+                'direction the outward normals point to without a camera pose (world)')
+        self._use_view = declare(self, 'camera_view', True,
+                                 'cut the plane supports to the camera view (mask, camera_info '
+                                 'and camera_pose of the cloud\'s stamp)', read_only=True)
+        self._timeout = timeout = declare(
+            self, 'match_timeout', 1.0, 'seconds a cloud waits for its camera view before it '
+            'is planned without it', 0.05, 600.0, read_only=True)
+        size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100,
+                       read_only=True)
         self._log = ThrottledLog(self.get_logger())
         self._pose_pub = self.create_publisher(PoseStamped, 'grasp/pose', RELIABLE_QOS)
         self._cand_pub = self.create_publisher(PoseArray, 'grasp/candidates', RELIABLE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'grasp/markers', RELIABLE_QOS)
-        self.create_subscription(PointCloud2, 'workpiece/points', self._on_cloud, RELIABLE_QOS)
+        self._cache = StampCache(('cloud', *VIEW_INPUTS), timeout, size)
+        self._clouds = {}   # stamp key -> (arrival, cloud) waiting for its view
+        self.create_subscription(PointCloud2, 'workpiece/points', self._receiver('cloud'),
+                                 RELIABLE_QOS)
+        if self._use_view:
+            for name, topic, kind in (('mask', 'segmentation/mask', Image),
+                                      ('camera_info', 'capture/camera_info', CameraInfo),
+                                      ('camera_pose', 'capture/camera_pose', PoseStamped)):
+                self.create_subscription(kind, topic, self._receiver(name), RELIABLE_QOS)
+            self.create_timer(min(0.25, timeout / 2), self._expire)
+
+    def _receiver(self, name):
+        def receive(msg):
+            if not self._use_view:
+                self._on_cloud(msg, None)
+                return
+            key = (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))
+            if name == 'cloud':
+                self._clouds[key] = (time.monotonic(), msg)
+            complete = self._cache.add(key, name, msg)
+            if complete is not None:
+                self._clouds.pop(key, None)
+                self._on_cloud(complete['cloud'], complete)
+        return receive
+
+    def _expire(self):
+        for key, missing in self._cache.expire():
+            _, cloud = self._clouds.pop(key, (None, None))
+            if cloud is None:
+                continue   # a view whose cloud never came (no target, or a failed capture)
+            self._log.warn('noview', f'grasp: camera view of stamp {key[0]}.{key[1]:09d} '
+                                     f'incomplete after match_timeout (missing '
+                                     f'{", ".join(missing)}): planning from the cloud alone '
+                                     '(holes between stripe lines may be taken for sheet)')
+            self._on_cloud(cloud, None)
+        now = time.monotonic()
+        for key in [k for k, (t, _) in self._clouds.items() if now - t > 2 * self._timeout]:
+            del self._clouds[key]   # the cache had finished this stamp: a repeated cloud
+            self._log.warn('repeat', f'grasp: a second cloud of stamp {key[0]}.{key[1]:09d} '
+                                     'ignored (its stamp was planned already)')
+
+    def _view(self, msgs):
+        """CameraView of a stamp's mask, camera_info and camera_pose; None (with a warning)
+        when they do not fit together."""
+        try:
+            mask = image_to_numpy(msgs['mask'], encodings=('mono8', '8UC1'))
+            K, D, width, height = camera_info_to_numpy(msgs['camera_info'])
+            model = msgs['camera_info'].distortion_model
+            if model not in ('', 'plumb_bob') and np.any(D):
+                raise ValueError(f'distortion model {model!r} (plumb_bob expected)')
+            if mask.shape != (height, width):
+                raise ValueError(f'mask of {mask.shape[1]} x {mask.shape[0]}, camera_info of '
+                                 f'{width} x {height}')
+            return CameraView(mask, K, D, pose_to_matrix(msgs['camera_pose'].pose))
+        except ValueError as exc:
+            self._log.warn('view', f'grasp: camera view unusable ({exc}): planning from the '
+                                   'cloud alone')
+            return None
 
     def _params(self):
         values = {name: self.get_parameter(name).value for name in [*_PARAMETERS, 'up']}
         return params_from_mapping(values)
 
-    def _on_cloud(self, msg):
+    def _on_cloud(self, msg, view_msgs):
         try:
             points, stripe = cloud_to_numpy(msg)
             plane_params, grasp_params, up = self._params()
@@ -101,15 +177,17 @@ class GraspNode(Node):
                                     'finite ones: no planes, no grasp')
             self._publish(header, points, None, None, grasp_params)
             return
+        view = self._view(view_msgs) if view_msgs is not None else None
+        viewpoint = view.T_world_camera[:3, 3] if view is not None else None
         t0 = time.perf_counter()
-        seg = segment_planes(points, stripe, plane_params, up=up)
+        seg = segment_planes(points, stripe, plane_params, viewpoint=viewpoint, up=up)
         t1 = time.perf_counter()
-        result = plan_grasp(points, seg, stripe, grasp_params)
+        result = plan_grasp(points, seg, stripe, grasp_params, view)
         t2 = time.perf_counter()
         self._publish(header, points, seg, result, grasp_params)
         stats = (f'{points.shape[0]} pts ({points.shape[0] - finite} not finite), '
-                 f'{len(seg.planes)} planes, planes {(t1 - t0) * 1e3:.0f} ms, '
-                 f'grasp {(t2 - t1) * 1e3:.0f} ms')
+                 f'{len(seg.planes)} planes, {"with" if view else "without"} camera view, '
+                 f'planes {(t1 - t0) * 1e3:.0f} ms, grasp {(t2 - t1) * 1e3:.0f} ms')
         if result.grasp is None:
             self._log.warn('noplane' if not seg.planes else 'nograsp',
                            f'grasp: no grasp: {result.reason} ({stats})')
