@@ -25,7 +25,8 @@ from workpiece_grasp.orchestration.processes import NodeSpec, NodeStartError, Pr
 __all__ = ['add_arguments', 'run', 'node_specs']
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
-STAGES = ('capture', 'segmentation', 'cloud', 'planes_grasp')
+STAGES = ('capture', 'segmentation', 'cloud', 'planes_grasp', 'motion')
+PLACE_TOLERANCE = (0.002, 2.0)  # m, deg: a placement counts as a success within these
 
 
 def add_arguments(parser) -> None:
@@ -38,6 +39,10 @@ def add_arguments(parser) -> None:
                              "sim's truth)")
     parser.add_argument('--timeout', type=float, default=60.0,
                         help='seconds each stage may take before the cycle fails')
+    parser.add_argument('--no-pick', dest='pick', action='store_false',
+                        help='stop after the grasp (perception only)')
+    parser.add_argument('--time-scale', type=float, default=1.0,
+                        help='simulated seconds per wall-clock second')
     parser.add_argument('--width', type=int, default=1280, help='camera width')
     parser.add_argument('--height', type=int, default=1024, help='camera height')
 
@@ -51,14 +56,14 @@ def _config_file(name) -> Path:
     return Path(get_package_share_directory('workpiece_grasp')) / 'config' / name
 
 
-def node_specs(seed, calibration, width, height, match_timeout=60.0) -> list:
+def node_specs(seed, calibration, width, height, match_timeout=60.0, time_scale=1.0) -> list:
     """The five nodes of the cell with their parameters. ``match_timeout``: how long the
     cloud node holds a capture's inputs while the mask is being computed."""
     cal = f'calibration_file:={calibration}'
     return [
         NodeSpec('sim_node', 'workpiece_grasp_sim.sim_node',
                  ['-p', f'seed:={seed}', '-p', f'scene_seed:={seed}', '-p', f'width:={width}',
-                  '-p', f'height:={height}']),
+                  '-p', f'height:={height}', '-p', f'time_scale:={float(time_scale)}']),
         NodeSpec('capture_node', 'workpiece_grasp.nodes.capture_node',
                  ['--params-file', str(_config_file('robot.yaml')), '-p', cal]),
         NodeSpec('segmentation_node', 'workpiece_grasp.nodes.segmentation_node',
@@ -191,7 +196,7 @@ def _plane_picture(path: Path, markers, pose, size=640) -> str:
     return path.name
 
 
-def _cycle(cmd, twin, seed, args, folder, k, calibration) -> dict:
+def _cycle(cmd, twin, geom, seed, args, folder, k, calibration) -> dict:
     record = {'seed': seed, 'success': False, 'stage_seconds': {}, 'reason': ''}
     t = args.timeout
     if not _set_scene_seed(cmd, seed, t):
@@ -230,13 +235,96 @@ def _cycle(cmd, twin, seed, args, folder, k, calibration) -> dict:
                        'normal': T[:3, 2].round(6).tolist()}
     truth = _true_clearance(twin, seed, T)
     record['truth'] = truth
-    inner = 0.015
-    record['success'] = bool(truth['on_material'] and truth['clearance'] > inner)
-    if not record['success']:
+    inner = geom.cfg['carry_arm']['cup_inner_radius']
+    if not (truth['on_material'] and truth['clearance'] > inner):
         record['reason'] = ('grasp off the part' if not truth['on_material'] else
                             f'true clearance {truth["clearance"] * 1e3:.1f} mm <= cup inner '
                             f'radius {inner * 1e3:.0f} mm')
+        return record
+    if not args.pick:
+        record['success'] = True
+        return record
+    _pick(cmd, geom, T, got['grasp/markers'], record, t)
     return record
+
+
+def _largest_plane(markers) -> np.ndarray:
+    planes = [m for m in markers.msg.markers if m.ns == 'planes' and m.points] if markers else []
+    if not planes:
+        return None
+    biggest = max(planes, key=lambda m: len(m.points))
+    return np.array([[p.x, p.y, p.z] for p in biggest.points])
+
+
+def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
+    """Pick, carry, place and weld; fills ``record`` (success, placement error, reasons)."""
+    from workpiece_grasp.core.motion import MotionError
+    from workpiece_grasp.orchestration.pick import plan_pick, plan_weld, pose_error
+    t0 = time.monotonic()
+    carry, weld = geom.carry, geom.weld
+    plane = _largest_plane(markers)
+    q_now = cmd.joint_positions(carry.joint_names)
+    if plane is None or q_now is None:
+        record['reason'] = 'motion: no plane points or no joint state'
+        return
+    try:
+        plan = plan_pick(geom, q_now, T_grasp, plane)
+    except (MotionError, ValueError) as exc:
+        record['reason'] = f'motion: {exc}'
+        return
+    before = cmd.get_truth(timeout)
+    T_pick = np.asarray(before['target']['T_world_part']).reshape(4, 4)
+    sim_seconds = 0.0
+
+    def move(arm, path, what):
+        ok, _, reason = cmd.move(arm, path.joint_names, path.times, path.positions,
+                                 timeout=timeout + path.duration)
+        if not ok:
+            record['reason'] = f'motion ({what}): {reason}'
+        return ok
+    if not move('carry_arm', plan.approach, 'approach'):
+        return
+    sim_seconds += plan.approach.duration
+    cmd.suction(True, timeout)
+    sealed = cmd.wait_suction(True, 3.0)
+    record['sealed'] = sealed
+    if not sealed:
+        info = cmd.get_truth(timeout) or {}
+        record['reason'] = f'no seal: {info.get("suction", {}).get("reason", "?")}'
+        cmd.suction(False, timeout)
+        move('carry_arm', plan.retreat, 'retreat')
+        return
+    sim_seconds += 0.2
+    if not move('carry_arm', plan.transfer, 'carry and place'):
+        return
+    sim_seconds += plan.transfer.duration
+    held = cmd.suction_state is True
+    cmd.suction(False, timeout)
+    cmd.wait_suction(False, 3.0)
+    cmd.spin_until(lambda: False, 0.3)  # the part settles on the jig
+    after = cmd.get_truth(timeout)
+    record['seal_held'] = bool(held and not after['suction'].get('lost_at'))
+    T_final = np.asarray(after['target']['T_world_part']).reshape(4, 4)
+    err_m, err_deg = pose_error(T_final, plan.T_shift @ T_pick)
+    record['placement_error'] = {'m': round(err_m, 6), 'deg': round(err_deg, 4)}
+    ok_retreat = move('carry_arm', plan.retreat, 'retreat')
+    sim_seconds += 0.5 + plan.retreat.duration
+    try:
+        weld_path = plan_weld(geom, cmd.joint_positions(weld.joint_names), plan.seam)
+        welded = move('welding_arm', weld_path, 'weld')
+        sim_seconds += weld_path.duration
+    except (MotionError, ValueError) as exc:
+        welded = False
+        record['reason'] = f'weld: {exc}'
+    record['welded'] = welded
+    record['cycle_sim_seconds'] = round(sim_seconds, 3)
+    record['stage_seconds']['motion'] = round(time.monotonic() - t0, 3)
+    placed = err_m <= PLACE_TOLERANCE[0] and err_deg <= PLACE_TOLERANCE[1]
+    record['success'] = bool(placed and ok_retreat and welded and record['seal_held'])
+    if not placed and not record['reason']:
+        record['reason'] = (f'placed {err_m * 1e3:.1f} mm, {err_deg:.2f} deg off the jig pose'
+                            + ('' if record['seal_held'] else ' (seal lost: '
+                               f'{after["suction"].get("lost_reason", "")})'))
 
 
 def _print_row(record):
@@ -244,8 +332,11 @@ def _print_row(record):
     cells = ' '.join(f'{st[s] * 1e3:8.0f}' if s in st else f'{"-":>8}' for s in STAGES)
     clear = record.get('truth', {}).get('clearance')
     clear = f'{clear * 1e3:6.1f}' if clear is not None else f'{"-":>6}'
-    print(f'{record["seed"]:6d} {cells} {clear} {"yes" if record["success"] else "no ":>5}  '
-          f'{record["reason"]}', flush=True)
+    seal = {True: 'held', False: 'lost'}.get(record.get('seal_held'), '-')
+    err = record.get('placement_error')
+    place = f'{err["m"] * 1e3:5.2f} {err["deg"]:5.2f}' if err else f'{"-":>5} {"-":>5}'
+    print(f'{record["seed"]:6d} {cells} {clear} {seal:>5} {place} '
+          f'{"yes" if record["success"] else "no ":>4}  {record["reason"]}', flush=True)
 
 
 def run(args) -> int:
@@ -257,10 +348,12 @@ def run(args) -> int:
     calibration_path = _calibration(args, report, args.width, args.height)
     calibration = load_calibration(calibration_path)
     group = ProcessGroup(node_specs(args.seed, calibration_path, args.width, args.height,
-                                    args.timeout),
+                                    args.timeout, args.time_scale),
                          domain, report / 'logs')
     cmd = CellCommander(domain)
     twin = SimCell(seed=args.seed, width=320, height=256)
+    from workpiece_grasp.orchestration.pick import CellGeometry
+    geom = CellGeometry.load(_config_file('cell.yaml'))
     records = []
     codes = {}
     try:
@@ -270,11 +363,11 @@ def run(args) -> int:
         up = group.wait_until_up(cmd.node, timeout=180, spin=cmd.spin)
         print(f'all nodes up in {up:.1f} s; {args.cycles} cycles from seed {args.seed}')
         print(f'{"seed":>6} ' + ' '.join(f'{s[:8]:>8}' for s in STAGES)
-              + '  clear  ok    reason        (ms, mm)')
+              + '  clear  seal  mm   deg   ok   (stage times ms; clearance, placement mm)')
         for k in range(args.cycles):
             seed = args.seed + k
             for attempt in range(3):
-                record = _cycle(cmd, twin, seed, args, report, k, calibration)
+                record = _cycle(cmd, twin, geom, seed, args, report, k, calibration)
                 restarted = group.restart_dead()
                 if not restarted:
                     break
@@ -301,7 +394,8 @@ def run(args) -> int:
     metrics = {'cycles': records, 'successes': ok, 'exit_codes': codes,
                'calibration': str(calibration_path)}
     (report / 'metrics.json').write_text(json.dumps(metrics, indent=1))
-    print(f'{ok}/{len(records)} cycles found an admissible grasp; report in {report}/ '
+    what = 'picked, placed and welded' if args.pick else 'found an admissible grasp'
+    print(f'{ok}/{len(records)} cycles {what}; report in {report}/ '
           f'(metrics.json, {sum(len(r.get("pictures", [])) for r in records)} pictures); '
           f'node exit codes {codes}')
     return 0 if codes and all(c == 0 for c in codes.values()) and len(records) == args.cycles \

@@ -161,7 +161,8 @@ class SimCell:
                 gap = rng.uniform(0.002, 0.02) if rng.random() < 0.5 else rng.uniform(0.02, 0.1)
                 centre = np.array([tx, ty]) + (placed[0][1] + r + gap) * np.array(
                     [np.cos(ang), np.sin(ang)])
-                if all(np.linalg.norm(centre - c) > rc + r + 0.002 for c, rc in placed):
+                if all(np.linalg.norm(centre - c) > rc + r + 0.002 for c, rc in placed) \
+                        and self._clear_of_jig(centre, r):
                     break
             else:
                 continue
@@ -174,6 +175,13 @@ class SimCell:
         view = self.view_pose(target, rng)
         self.scene = SceneInfo(seed, target, others, view)
         return self.scene
+
+    def _clear_of_jig(self, centre, radius, margin=0.01) -> bool:
+        """Whether a footprint circle keeps ``margin`` m off the jig (where parts go)."""
+        j = self.cell.cfg['world']['jig']
+        half = np.asarray(j['size'][:2]) / 2
+        d = np.maximum(np.abs(np.asarray(centre) - np.asarray(j['position'][:2])) - half, 0.0)
+        return bool(np.linalg.norm(d) > radius + margin)
 
     def view_pose(self, target: PartInScene, rng, distance=None) -> np.ndarray:
         """Carry-arm joints that put the camera about ``distance`` (default 0.37 to 0.43 m)

@@ -3,10 +3,11 @@
 Publishes ``joint_states`` (both arms, prefixed names), ``camera/image_raw`` (rgb8) and
 ``camera/camera_info`` (same stamp, frame ``camera_optical_frame``) on each ``camera/trigger``,
 and ``suction/state``; executes ``carry_arm/joint_trajectory`` and
-``welding_arm/joint_trajectory`` by position control; ``projector/enable``,
-``suction/enable`` (SetBool) and ``sim/reset`` (Trigger: the scene of parameter ``scene_seed``,
-which then counts up). ``sim/ground_truth`` (std_msgs/String, JSON) carries, per trigger, the
-frame's stamp, the target's truth and the operator's polygon, for the orchestrator and tests.
+``welding_arm/joint_trajectory`` (the arms follow them exactly); services ``projector/enable``,
+``suction/enable`` (SetBool), ``sim/reset`` (Trigger: the scene of parameter ``scene_seed``,
+which then counts up) and ``sim/get_truth`` (Trigger: the target's pose now, JSON).
+``sim/ground_truth`` (std_msgs/String, JSON) carries, per trigger, the frame's stamp, the
+target's truth and the operator's polygon, for the orchestrator and tests.
 """
 from dataclasses import dataclass
 import json
@@ -108,6 +109,9 @@ class SimNode(Node):
                        read_only=True)
         self.frame_id = declare(self, 'camera_frame', 'camera_optical_frame',
                                 'frame_id of images and CameraInfo', read_only=True)
+        self.time_scale = declare(self, 'time_scale', 1.0,
+                                  'simulated seconds per wall-clock second (faster than real '
+                                  'time for benchmarks)', 0.1, 10.0, read_only=True)
         self.distractors = declare(self, 'distractors', -1,
                                    'distractor parts per scene (-1: random 0 to 4)', -1, 8)
         self.sim = SimCell(seed=seed, width=width, height=height, planes=planes)
@@ -136,6 +140,7 @@ class SimNode(Node):
         self.create_service(SetBool, 'projector/enable', self._on_projector)
         self.create_service(SetBool, 'suction/enable', self._on_suction)
         self.create_service(Trigger, 'sim/reset', self._on_reset)
+        self.create_service(Trigger, 'sim/get_truth', self._on_get_truth)
         self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(
             f'sim ready: {width} x {height} camera, {planes} light planes, scene seed '
@@ -149,8 +154,9 @@ class SimNode(Node):
     # --- time and motion ---------------------------------------------------------------
     def _tick(self):
         now = time.monotonic()
-        # Physics follows wall time, at most 0.1 s per tick (a long render pauses the world).
-        dt = min(now - self._last_wall, 0.1)
+        # Physics follows wall time (times time_scale), at most 0.1 s of wall time per tick:
+        # a long render pauses the world.
+        dt = min(now - self._last_wall, 0.1) * self.time_scale
         self._last_wall = now
         steps = max(1, int(round(dt / self.sim.cell.time_step)))
         for _ in range(steps):
@@ -245,6 +251,17 @@ class SimNode(Node):
         response.message = (f'scene {seed}: {scene.target.part.kind} target '
                             f'{scene.target.part.name}, {len(scene.distractors)} distractors')
         self.get_logger().info(response.message)
+        return response
+
+    def _on_get_truth(self, _request, response):
+        """The target's truth now (pose, planes, com; JSON in the message), the sim time and
+        the cup's state: what the orchestrator scores a placement against."""
+        state = self.cup.state
+        response.success = True
+        response.message = json.dumps({
+            'sim_time': self.sim_time, 'target': self.sim.target_truth(),
+            'suction': {'sealed': state.sealed, 'reason': state.reason,
+                        'lost_at': state.lost_at, 'lost_reason': state.lost_reason}})
         return response
 
     def destroy_node(self):

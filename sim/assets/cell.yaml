@@ -3,7 +3,7 @@
 world:
   table: {centre: [0.55, 0.0], size: [0.9, 1.4], thickness: 0.04}   # top surface at z = 0
   bench: {centre: [-0.05, 0.0], size: [0.3, 1.1], height: 0.0}      # arms mounted at z = 0
-  jig: {position: [0.30, -0.42, 0.0], yaw: 0.0, size: [0.30, 0.24, 0.02]}
+  jig: {position: [0.35, -0.20, 0.0], yaw: 0.0, size: [0.30, 0.24, 0.02]}
 carry_arm:
   base: {position: [0.0, 0.32, 0.0], yaw: 0.0}
   home: [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]

@@ -78,6 +78,7 @@ class CellCommander:
             'capture': self.node.create_client(Trigger, 'capture'),
             'reset': self.node.create_client(Trigger, 'sim/reset'),
             'suction': self.node.create_client(SetBool, 'suction/enable'),
+            'truth': self.node.create_client(Trigger, 'sim/get_truth'),
         }
 
     # --- plumbing ----------------------------------------------------------------------
@@ -185,6 +186,22 @@ class CellCommander:
             return bool(np.all(np.abs(q - goal) < tolerance))
         ok = self.spin_until(reached, timeout)
         return ok, time.monotonic() - t0, '' if ok else f'{arm} did not reach its goal'
+
+    def get_truth(self, timeout=10.0):
+        """The sim's truth now (``sim/get_truth``, the sim only): a dict, or None."""
+        import json
+        result, _, _ = self.call('truth', Trigger.Request(), timeout)
+        return json.loads(result.message) if result and result.success else None
+
+    def joint_positions(self, names) -> np.ndarray:
+        """Latest positions of the named joints (waits for a joint state), or None."""
+        if not self.spin_until(lambda: all(n in self.joints for n in names), 10.0):
+            return None
+        return np.array([self.joints[n] for n in names])
+
+    def wait_suction(self, state: bool, timeout) -> bool:
+        """Wait until ``suction/state`` reports ``state``."""
+        return self.spin_until(lambda: self.suction_state is state, timeout)
 
     def suction(self, on: bool, timeout=10.0):
         """Switch the vacuum; returns (ok, reason)."""

@@ -1,0 +1,28 @@
+# The cell as the orchestration sees it (a real cell puts its own numbers here): where the arms
+# stand, the carry arm's tools, where the jig takes a part, the safe carry height, the welding
+# torch. World frame: z up, metres, radians. test/test_cell_config.py checks that the simulated
+# cell (sim/assets/cell.yaml) agrees.
+carry_arm:
+  base: {position: [0.0, 0.32, 0.0], yaw: 0.0}
+  home: [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]
+  joint_prefix: carry_
+  cup_length: 0.13          # tool0 to the cup's lip along tool0 z
+  cup_inner_radius: 0.015
+  cup_outer_radius: 0.020
+welding_arm:
+  base: {position: [0.0, -0.32, 0.0], yaw: 0.0}
+  home: [0.0, -1.9, 1.9, -1.571, -1.571, 0.0]
+  joint_prefix: weld_
+  torch: {length: 0.16, tilt: 0.5}
+jig:
+  position: [0.35, -0.20, 0.0]   # centre of the jig's footprint on the table
+  yaw: 0.0
+  size: [0.30, 0.24, 0.02]
+  place_offset: [0.0, 0.0]       # where the grasp point goes, from the jig's centre (jig frame)
+motion:
+  safe_z: 0.25               # carry height of tool0 over the table, m
+  approach: 0.06             # pre-grasp distance along the normal, m
+  lift: 0.08                 # lift after the seal, m
+  place_approach: 0.05       # descent onto the jig, m
+  speed_scale: 1.0           # fraction of the URDF joint velocity limits
+  linear_speed: 0.25         # Cartesian approach and lift speed, m/s
