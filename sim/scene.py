@@ -235,6 +235,11 @@ class SimCell:
                              auto_exposure(radiance, self.lighting))
         return self._ideal
 
+    def prerender(self) -> None:
+        """Render the current view's ideal layers now (they are reused by the next captures
+        until the view or a part moves)."""
+        self._ideal_render()
+
     def _view_key(self, T_world_cam) -> tuple:
         """What the ideal render depends on: the scene's version, the camera pose and where
         the parts are (to 10 um), so that a part moved by physics is rendered anew."""

@@ -247,6 +247,9 @@ class SimNode(Node):
             return response
         self.plans.clear()
         self.set_parameters([rclpy.parameter.Parameter('scene_seed', value=seed + 1)])
+        # Like a free-running camera, the view is exposed while the arm stands still, so that a
+        # trigger only reads the sensor out.
+        self.sim.prerender()
         response.success = True
         response.message = (f'scene {seed}: {scene.target.part.kind} target '
                             f'{scene.target.part.name}, {len(scene.distractors)} distractors')
