@@ -27,6 +27,8 @@ __all__ = ['add_arguments', 'run', 'node_specs']
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 STAGES = ('capture', 'segmentation', 'cloud', 'planes_grasp', 'motion')
 PLACE_TOLERANCE = (0.002, 2.0)  # m, deg: a placement counts as a success within these
+SEAL_WAIT = 0.2      # s the cup is given to evacuate before the lift (counted in the cycle)
+RELEASE_WAIT = 0.3   # s for the vacuum to vent and the part to settle on the jig
 
 
 def add_arguments(parser) -> None:
@@ -39,6 +41,9 @@ def add_arguments(parser) -> None:
                              "sim's truth)")
     parser.add_argument('--timeout', type=float, default=60.0,
                         help='seconds each stage may take before the cycle fails')
+    parser.add_argument('--grasp-method', default='paper',
+                        choices=['paper', 'centroid', 'distance_max'],
+                        help="the grasp point: the paper's Algorithm 1 or a baseline")
     parser.add_argument('--no-pick', dest='pick', action='store_false',
                         help='stop after the grasp (perception only)')
     parser.add_argument('--time-scale', type=float, default=1.0,
@@ -56,7 +61,8 @@ def _config_file(name) -> Path:
     return Path(get_package_share_directory('workpiece_grasp')) / 'config' / name
 
 
-def node_specs(seed, calibration, width, height, match_timeout=60.0, time_scale=1.0) -> list:
+def node_specs(seed, calibration, width, height, match_timeout=60.0, time_scale=1.0,
+               grasp_method='paper') -> list:
     """The five nodes of the cell with their parameters. ``match_timeout``: how long the
     cloud node holds a capture's inputs while the mask is being computed."""
     cal = f'calibration_file:={calibration}'
@@ -72,7 +78,8 @@ def node_specs(seed, calibration, width, height, match_timeout=60.0, time_scale=
                  ['--params-file', str(_config_file('cloud.yaml')), '-p', cal,
                   '-p', f'match_timeout:={float(match_timeout)}']),
         NodeSpec('grasp_node', 'workpiece_grasp.nodes.grasp_node',
-                 ['--params-file', str(_config_file('grasp.yaml'))]),
+                 ['--params-file', str(_config_file('grasp.yaml')), '-p',
+                  f'method:={grasp_method}']),
     ]
 
 
@@ -274,7 +281,13 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
         return
     before = cmd.get_truth(timeout)
     T_pick = np.asarray(before['target']['T_world_part']).reshape(4, 4)
-    sim_seconds = 0.0
+    # The sim puts the arm at its view pose with the scene; a real cycle moves there from
+    # where the last one ended (home): that move counts in the cycle time.
+    from workpiece_grasp.core.motion import Waypoint, plan_joint_path
+    m = geom.cfg['motion']
+    to_view = plan_joint_path(carry, geom.home['carry_arm'], [Waypoint(carry.fk(q_now))],
+                              speed_scale=m['speed_scale'])
+    sim_seconds = to_view.duration
 
     def move(arm, path, what):
         ok, _, reason = cmd.move(arm, path.joint_names, path.times, path.positions,
@@ -294,25 +307,26 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
         cmd.suction(False, timeout)
         move('carry_arm', plan.retreat, 'retreat')
         return
-    sim_seconds += 0.2
+    sim_seconds += SEAL_WAIT
     if not move('carry_arm', plan.transfer, 'carry and place'):
         return
     sim_seconds += plan.transfer.duration
     held = cmd.suction_state is True
     cmd.suction(False, timeout)
     cmd.wait_suction(False, 3.0)
-    cmd.spin_until(lambda: False, 0.3)  # the part settles on the jig
+    cmd.spin_until(lambda: False, RELEASE_WAIT)  # the part settles on the jig
     after = cmd.get_truth(timeout)
     record['seal_held'] = bool(held and not after['suction'].get('lost_at'))
     T_final = np.asarray(after['target']['T_world_part']).reshape(4, 4)
     err_m, err_deg = pose_error(T_final, plan.T_shift @ T_pick)
     record['placement_error'] = {'m': round(err_m, 6), 'deg': round(err_deg, 4)}
     ok_retreat = move('carry_arm', plan.retreat, 'retreat')
-    sim_seconds += 0.5 + plan.retreat.duration
+    sim_seconds += RELEASE_WAIT + plan.retreat.duration
     try:
         weld_path = plan_weld(geom, cmd.joint_positions(weld.joint_names), plan.seam)
         welded = move('welding_arm', weld_path, 'weld')
-        sim_seconds += weld_path.duration
+        # The welding arm works while the carry arm fetches the next part: not in the cycle.
+        record['weld_sim_seconds'] = round(weld_path.duration, 3)
     except (MotionError, ValueError) as exc:
         welded = False
         record['reason'] = f'weld: {exc}'
@@ -348,7 +362,7 @@ def run(args) -> int:
     calibration_path = _calibration(args, report, args.width, args.height)
     calibration = load_calibration(calibration_path)
     group = ProcessGroup(node_specs(args.seed, calibration_path, args.width, args.height,
-                                    args.timeout, args.time_scale),
+                                    args.timeout, args.time_scale, args.grasp_method),
                          domain, report / 'logs')
     cmd = CellCommander(domain)
     twin = SimCell(seed=args.seed, width=320, height=256)
