@@ -21,8 +21,8 @@ jig:
   place_offset: [0.0, 0.0]       # where the grasp point goes, from the jig's centre (jig frame)
 motion:
   safe_z: 0.25               # carry height of tool0 over the table, m
-  approach: 0.06             # pre-grasp distance along the normal, m
-  lift: 0.08                 # lift after the seal, m
-  place_approach: 0.05       # descent onto the jig, m
+  approach: 0.03             # pre-grasp distance along the normal, m
+  lift: 0.04                 # lift after the seal, m
+  place_approach: 0.03       # descent onto the jig, m
   speed_scale: 1.0           # fraction of the URDF joint velocity limits
-  linear_speed: 0.25         # Cartesian approach and lift speed, m/s
+  linear_speed: 0.5          # Cartesian approach and lift speed, m/s

@@ -281,12 +281,12 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
         return
     before = cmd.get_truth(timeout)
     T_pick = np.asarray(before['target']['T_world_part']).reshape(4, 4)
-    # The sim puts the arm at its view pose with the scene; a real cycle moves there from
-    # where the last one ended (home): that move counts in the cycle time.
+    # The sim puts the arm at its view pose with the scene; in a steady run the arm comes
+    # there from above the jig, where the last cycle let go of its part: that move counts.
     from workpiece_grasp.core.motion import Waypoint, plan_joint_path
-    m = geom.cfg['motion']
-    to_view = plan_joint_path(carry, geom.home['carry_arm'], [Waypoint(carry.fk(q_now))],
-                              speed_scale=m['speed_scale'])
+    up = max(i for i, label in enumerate(plan.retreat.labels) if label == 'retreat')
+    to_view = plan_joint_path(carry, plan.retreat.positions[up], [Waypoint(None, joints=q_now)],
+                              speed_scale=geom.cfg['motion']['speed_scale'])
     sim_seconds = to_view.duration
 
     def move(arm, path, what):
@@ -321,7 +321,7 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
     err_m, err_deg = pose_error(T_final, plan.T_shift @ T_pick)
     record['placement_error'] = {'m': round(err_m, 6), 'deg': round(err_deg, 4)}
     ok_retreat = move('carry_arm', plan.retreat, 'retreat')
-    sim_seconds += RELEASE_WAIT + plan.retreat.duration
+    sim_seconds += RELEASE_WAIT + plan.retreat.times[up]
     try:
         weld_path = plan_weld(geom, cmd.joint_positions(weld.joint_names), plan.seam)
         welded = move('welding_arm', weld_path, 'weld')

@@ -94,8 +94,26 @@ class ArmKinematics:
     def ik(self, T_world_tcp, q_seed, tol_pos=1e-5, tol_rot=1e-5, max_iter=300,
            damping=1e-3) -> IKResult:
         """Damped least-squares IK (Levenberg-Marquardt on the SE(3) log error, in the tip's
-        local frame) from ``q_seed``; joints clamped to the URDF limits. Raises IKError when
-        the target is not reached within ``tol_pos`` (m) and ``tol_rot`` (rad)."""
+        local frame) from ``q_seed``; joints clamped to the URDF limits. When the seed leads
+        into a local minimum, it starts again from the seed with the shoulder turned towards
+        the target (the usual cause). Raises IKError when the target is not reached within
+        ``tol_pos`` (m) and ``tol_rot`` (rad)."""
+        try:
+            return self._ik(T_world_tcp, q_seed, tol_pos, tol_rot, max_iter, damping)
+        except IKError as first:
+            to_base = np.linalg.inv(self.T_world_base)
+            target = (to_base @ np.asarray(T_world_tcp, float))[:2, 3]
+            now = (to_base @ self.fk(q_seed))[:2, 3]
+            q = np.asarray(q_seed, float).copy()
+            # Turn the pan joint by the bearing from the tool's position to the target's.
+            turn = np.arctan2(target[1], target[0]) - np.arctan2(now[1], now[0])
+            q[0] += (turn + np.pi) % (2 * np.pi) - np.pi
+            try:
+                return self._ik(T_world_tcp, q, tol_pos, tol_rot, max_iter, damping)
+            except IKError:
+                raise first from None
+
+    def _ik(self, T_world_tcp, q_seed, tol_pos, tol_rot, max_iter, damping) -> IKResult:
         target = pin.SE3(np.asarray(T_world_tcp, float))
         base = pin.SE3(self.T_world_base)
         tcp = pin.SE3(self.T_tip_tcp)

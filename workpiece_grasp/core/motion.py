@@ -31,7 +31,9 @@ class MotionError(ValueError):
 
 @dataclass
 class Waypoint:
-    """A tool0 target (4 x 4, world). ``linear``: reach it along a straight Cartesian line
+    """A tool0 target (4 x 4, world), or with ``joints`` a joint target (then
+    ``T_world_tool0`` may be None: it is the FK of the joints). ``linear``: reach it along a
+    straight Cartesian line
     from the previous target (interpolated IK), else by a joint-space move. ``contact``: the
     segment starts or ends touching something on purpose (the approach of the cup onto the
     part and the lift off it, the part onto the jig and the retreat, the torch on the seam),
@@ -41,6 +43,7 @@ class Waypoint:
     linear: bool = False
     contact: bool = False
     label: str = ''
+    joints: np.ndarray = None   # (6,) rad: a joint-space target instead of a tool pose
 
 
 @dataclass
@@ -303,7 +306,7 @@ class _Planner:
             span = max(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / self.linear_speed,
                        _rotation_between(T0, T1) / self.angular_speed)
         else:
-            q1 = self.solve(T1, q0, wp.label)
+            q1 = wp.joints if wp.joints is not None else self.solve(T1, q0, wp.label)
             span = float(np.max(np.abs(q1 - q0) / self.v_max))
         # A quintic profile peaks at 1.875 times its mean speed.
         duration = max(1.875 * span, self.dt)
@@ -382,6 +385,13 @@ def plan_joint_path(kin, q_start, waypoints, max_velocity=None, speed_scale=0.5,
     if not waypoints:
         raise ValueError('no waypoints')
     for wp in waypoints:
+        if wp.joints is not None:
+            wp.joints = np.asarray(wp.joints, dtype=float)
+            if wp.linear or wp.joints.shape != (6,) or np.any(wp.joints < kin.lower) \
+                    or np.any(wp.joints > kin.upper):
+                raise ValueError(f'waypoint {wp.label!r}: joints must be 6 positions within '
+                                 'the limits, reached by a joint move (not linear)')
+            wp.T_world_tool0 = kin.fk(wp.joints)
         wp.T_world_tool0 = _checked_pose(wp.T_world_tool0, f'waypoint {wp.label!r}')
     if max_velocity is None:
         ids = [kin.model.getJointId(n) for n in UR5_JOINTS]

@@ -154,7 +154,7 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points) -> PickPla
     above[2, 3] += m['place_approach']
     retreat = plan_joint_path(kin, retreat_start,
                               [Waypoint(above, linear=True, contact=True, label='retreat'),
-                               Waypoint(kin.fk(geom.home['carry_arm']), label='home')],
+                               Waypoint(None, joints=geom.home['carry_arm'], label='home')],
                               tool_points=lip[None], **opts)
     return PickPlan(approach, transfer, retreat, T_shift,
                     _seam(T_shift, plane_points, T_world_grasp))
@@ -167,7 +167,7 @@ def plan_weld(geom: CellGeometry, q_now, seam) -> object:
     kin = ArmKinematics(geom.weld.T_world_base, prefix=geom.weld.prefix,
                         T_tip_tcp=geom.T_tool0_torch)
     wps = torch_waypoints(np.asarray(seam, float))
-    home = Waypoint(kin.fk(geom.home['welding_arm']), label='home')
+    home = Waypoint(None, joints=geom.home['welding_arm'], label='home')
     return plan_joint_path(kin, q_now, wps + [home], speed_scale=m['speed_scale'],
                            linear_speed=m['linear_speed'])
 
