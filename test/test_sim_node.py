@@ -125,3 +125,26 @@ def test_capture_sequence_one_stamp_and_true_camera_pose(node, tmp_path):
         assert np.allclose(T_pub, T_true, atol=1e-6)
     finally:
         assert [stop_node(p) for p in procs] == [0, 0]
+
+
+def test_validate_trajectory_rejects_bad_requests():
+    from workpiece_grasp_sim.sim_node import TrajectoryError, validate_trajectory
+    joints = [f'carry_j{i}' for i in range(6)]
+    lower, upper = np.full(6, -3.0), np.full(6, 3.0)
+    q_now = np.zeros(6)
+    target = 0.4 * np.arange(6)
+    good = validate_trajectory(joints[::-1], [(0.5, list(target[::-1]))], joints, lower,
+                               upper, q_now)
+    assert np.allclose(good.positions[-1], target) and good.times.tolist() == [0.0, 0.5]
+    cases = {
+        'unknown joint names': (joints[:5] + ['x'], [(1.0, [0] * 6)]),
+        'missing': (joints[:5], [(1.0, [0] * 5)]),
+        'no points': (joints, []),
+        'outside': (joints, [(1.0, [0, 0, 4.0, 0, 0, 0])]),
+        'non-finite': (joints, [(1.0, [0, 0, float('nan'), 0, 0, 0])]),
+        'does not increase': (joints, [(1.0, [0] * 6), (0.5, [0] * 6)]),
+        'positions for': (joints, [(1.0, [0] * 5)]),
+    }
+    for text, (names, points) in cases.items():
+        with pytest.raises(TrajectoryError, match=text):
+            validate_trajectory(names, points, joints, lower, upper, q_now)
