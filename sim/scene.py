@@ -111,17 +111,66 @@ class SimCell:
         self.lighting = random_lighting(np.random.default_rng(seed))
         self.scene = None
         self.parts = []
+        self.clutter = []
         self._ideal = None
         self._version = 0
 
     # --- scenes --------------------------------------------------------------------------
     def clear_parts(self) -> None:
-        """Remove every workpiece from the world."""
-        for part in self.parts:
-            p.removeBody(part.body, physicsClientId=self.cell.client)
-            self.materials.pop(part.body, None)
+        """Remove every workpiece and the clutter from the world."""
+        for body in [part.body for part in self.parts] + self.clutter:
+            p.removeBody(body, physicsClientId=self.cell.client)
+            self.materials.pop(body, None)
         self.parts = []
+        self.clutter = []
         self._version += 1
+
+    def add_clutter(self, rng, placed, count) -> list:
+        """Static shop-floor clutter on the table (bolts, nuts, offcuts of tube, cable duct,
+        a marker pen) in varied paints, kept off the workpieces (``placed``: (centre, radius)
+        circles) and off the jig. Returns the body ids."""
+        c = self.cell.client
+        (x0, x1), (y0, y1) = TARGET_AREA
+        bodies = []
+        for _ in range(count):
+            kind = rng.choice(['box', 'cylinder', 'tube'])
+            size = rng.uniform(0.006, 0.03, 3)
+            colour = [*rng.choice([[0.8, 0.35, 0.05], [0.1, 0.1, 0.1], [0.15, 0.3, 0.7],
+                                   [0.75, 0.7, 0.1], [0.45, 0.45, 0.42]]), 1.0]
+            if kind == 'box':
+                half = [size[0] * 2, size[1], size[2] / 2]
+                vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=colour,
+                                          physicsClientId=c)
+                col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+                radius, z = float(np.hypot(half[0], half[1])), half[2]
+                orn = p.getQuaternionFromEuler([0, 0, rng.uniform(-np.pi, np.pi)])
+            else:
+                r, length = size[0], size[1] * 3
+                vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=length,
+                                          rgbaColor=colour, physicsClientId=c)
+                col = p.createCollisionShape(p.GEOM_CYLINDER, radius=r, height=length,
+                                             physicsClientId=c)
+                lying = kind == 'tube'
+                radius = float(np.hypot(r, length / 2)) if lying else r
+                z = r if lying else length / 2
+                orn = p.getQuaternionFromEuler([np.pi / 2 if lying else 0.0, 0,
+                                                rng.uniform(-np.pi, np.pi)])
+            for _attempt in range(20):
+                xy = np.array([rng.uniform(x0 - 0.15, x1 + 0.15), rng.uniform(y0 - 0.1, y1 + 0.1)])
+                if all(np.linalg.norm(xy - cc) > rc + radius + 0.01 for cc, rc in placed) \
+                        and self._clear_of_jig(xy, radius):
+                    break
+            else:
+                p.removeCollisionShape(col, physicsClientId=c)
+                continue
+            body = p.createMultiBody(0.0, col, vis, basePosition=[xy[0], xy[1], z],
+                                     baseOrientation=orn, physicsClientId=c)
+            self.materials[body] = PAINT if kind != 'tube' else METAL
+            placed.append((xy, radius))
+            bodies.append(body)
+        self.clutter += bodies
+        self._version += 1
+        return bodies
 
     def add_part(self, part, T_world_part, rng, static=False) -> PartInScene:
         """Spawn a workpiece at a pose, with a randomised metal finish."""
@@ -169,6 +218,9 @@ class SimCell:
             placed.append((centre, r))
             T = wpl.resting_transform(part, centre[0], centre[1], rng.uniform(-np.pi, np.pi))
             others.append(self.add_part(part, T, rng))
+        # Clutter from its own random stream, so that it never changes the workpieces of a seed.
+        clutter_rng = np.random.default_rng([seed, 7])
+        self.add_clutter(clutter_rng, placed, int(clutter_rng.integers(0, 6)))
         self.cell.step(int(round(settle / self.cell.time_step)))  # let physics settle them
         for part in self.parts:
             part.T_world_part = wpl.part_pose(self.cell.client, part.body)
