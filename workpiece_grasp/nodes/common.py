@@ -68,6 +68,11 @@ def run_node(node_factory, args=None, executor_factory=None):
         rclpy.spin(node, executor=executor_factory() if executor_factory else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A message taken while SIGINT is shutting the context down fails in rclpy's
+        # binding ("Unable to convert call argument"): that is the shutdown, not a fault.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
