@@ -2,22 +2,72 @@
 GrabCut on the same sim-dataset scenes, in one run on this machine.
 
     python benchmarks/bench_segmentation.py [DIR] [--count 50] [--seed 1] [--limit N]
+        [--pictures DIR] [--compare-full N] [--k-study]
 
 Without DIR (or with an empty one) it writes the scenes with `workpiece-grasp sim-dataset`.
 Prints the Table I style table, the mean error per method, the worst 5 samples, time per image
 (mean and max), the per-stage times of rfc and the time ratio to GrabCut (5 iterations).
+Pictures of the rfc method's worst 5 samples (false object red, missed object blue, polygon
+yellow) go to --pictures (default: a temporary folder, named in the output). --compare-full N
+also runs the single full-resolution cut (scale 1) on the first N samples and prints both
+cuts' error and their energy under the full-resolution energy (rfc_energy). --k-study
+prints the mean error of the run-time K rule beside that of every fixed K it may pick.
 """
 import argparse
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from workpiece_grasp.commands.segment import (DEFAULT_PARAMS, _load, evaluate, find_samples,
                                               load_params, print_table)
-from workpiece_grasp.core.segmentation import METHODS
+from workpiece_grasp.core.segmentation import METHODS, error_rate, rfc_energy, segment
+
+
+def write_picture(path, image, polygon, mask, truth):
+    """The image with false object pixels red, missed ones blue and the polygon yellow."""
+    out = image.copy()
+    out[mask & (truth == 0)] = (255, 0, 0)
+    out[~mask & (truth == 255)] = (0, 0, 255)
+    pts = np.rint(np.asarray(polygon)).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(out, [pts], True, (255, 220, 0), 2)
+    cv2.imwrite(str(path), cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
+
+
+def k_study(loaded, params, rule_rows):
+    """The run-time K rule against each fixed K of its sequence (one cut each)."""
+    ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
+    rule = np.mean([e for e, _, _ in rule_rows])
+    cells = [f'rule {100 * rule:.2f} %']
+    for k in ks:
+        errs = [error_rate(segment(img, poly, params.with_(k=k, k_steps=1)).mask, truth)
+                for _, img, poly, truth in loaded]
+        cells.append(f'K={k:g} {100 * np.mean(errs):.2f} %')
+    print(f'K study, mean error over {len(loaded)} samples: ' + '; '.join(cells))
+
+
+def compare_full(loaded, params, count):
+    """Multi-scale against the single full-resolution cut: error, time, full-res energy."""
+    rows = []
+    for _name, image, polygon, truth in loaded[:count]:
+        multi = segment(image, polygon, params)
+        t = time.perf_counter()
+        full = segment(image, polygon, params.with_(scale=1, k=multi.k, k_steps=1))
+        seconds = time.perf_counter() - t
+        e_multi = rfc_energy(image, polygon, multi.mask, params, multi.k)
+        e_full = rfc_energy(image, polygon, full.mask, params, multi.k)
+        rows.append((error_rate(multi.mask, truth), error_rate(full.mask, truth),
+                     multi.timings['total'], seconds, e_multi / e_full - 1.0))
+    r = np.array(rows)
+    print(f'multi-scale vs full-resolution cut (same K, {len(rows)} samples): error '
+          f'{100 * r[:, 0].mean():.2f} % vs {100 * r[:, 1].mean():.2f} %, time '
+          f'{1e3 * r[:, 2].mean():.0f} ms vs {1e3 * r[:, 3].mean():.0f} ms, energy above the '
+          f'full cut\'s minimum: mean {100 * r[:, 4].mean():.3f} %, '
+          f'max {100 * r[:, 4].max():.3f} %')
 
 
 def main() -> int:
@@ -27,6 +77,10 @@ def main() -> int:
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--limit', type=int, default=0)
     parser.add_argument('--params', type=Path, default=DEFAULT_PARAMS)
+    parser.add_argument('--pictures', type=Path, help='folder for the worst 5 pictures')
+    parser.add_argument('--compare-full', type=int, default=0, metavar='N')
+    parser.add_argument('--k-study', action='store_true',
+                        help='also the mean error of each fixed K of the rule\'s sequence')
     args = parser.parse_args()
     folder = args.dir or Path(tempfile.mkdtemp(prefix='bench_segmentation_'))
     if not find_samples(folder):
@@ -52,6 +106,19 @@ def main() -> int:
     print(f'rfc stages (mean ms): {means}')
     ks = [len(r.ks) for _, _, r in table['rfc']]
     print(f'rfc cuts per image: mean {np.mean(ks):.2f}, max {max(ks)}')
+    pictures = args.pictures or Path(tempfile.mkdtemp(prefix='bench_segmentation_worst_'))
+    pictures.mkdir(parents=True, exist_ok=True)
+    errors = [-1.0 if e is None else e for e, _, _ in table['rfc']]
+    for rank, i in enumerate(np.argsort(errors)[::-1][:5]):
+        name, image, polygon, truth = loaded[i]
+        if truth is not None:
+            write_picture(pictures / f'worst{rank + 1}_{name}.png', image, polygon,
+                          table['rfc'][i][2].mask, truth)
+    print(f'worst 5 rfc pictures in {pictures}')
+    if args.compare_full:
+        compare_full(loaded, params, args.compare_full)
+    if args.k_study:
+        k_study(loaded, params, table['rfc'])
     return 0
 
 

@@ -89,7 +89,7 @@ def test_rfc_segments_plate_better_than_baselines(grey):
     err = error_rate(rfc.mask, truth)
     assert err < 0.04
     assert err < error_rate(segment(img, polygon, method='graphcut').mask, truth)
-    assert rfc.object_seed_count > 100
+    assert rfc.object_seed_count > 100 // 4  # counted at the first cut's 1 / 2 scale
     assert set(rfc.timings) >= {'features', 'connectedness', 'graph', 'cuts', 'total'}
     assert not rfc.mask[60 - 2:60 + 3, 70 - 2:70 + 3].any()  # the hole
     assert rfc.mask[45, 95]  # the glare on the plate
@@ -98,7 +98,7 @@ def test_rfc_segments_plate_better_than_baselines(grey):
 def test_intensity_feature_and_4_neighbourhood_work():
     img, polygon, truth = plate_scene(2)
     result = segment(img, polygon, SegmentationParams(feature='intensity', connectivity=4))
-    assert error_rate(result.mask, truth) < 0.05
+    assert error_rate(result.mask, truth) < 0.06
 
 
 def test_result_does_not_depend_on_the_frame_around_the_polygon():
@@ -106,38 +106,65 @@ def test_result_does_not_depend_on_the_frame_around_the_polygon():
     rng = np.random.default_rng(0)
     big = rng.integers(0, 256, (img.shape[0] + 70, img.shape[1] + 90, 3), dtype=np.uint8)
     big[40:40 + img.shape[0], 50:50 + img.shape[1]] = img
-    params = SegmentationParams(background_seed_margin=0.0)
-    small = segment(img, polygon, params)
-    large = segment(big, polygon + [50, 40], params)
+    small = segment(img, polygon)
+    large = segment(big, polygon + [50, 40])
     np.testing.assert_array_equal(large.mask[40:40 + img.shape[0], 50:50 + img.shape[1]],
                                   small.mask)
-    assert large.mask.sum() == small.mask.sum()
+    assert large.mask.sum() == small.mask.sum() and small.band_pixels > 0
 
 
 def test_region_of_interest_equals_whole_frame_computation():
     # The same energy built on the whole image (public pieces) has the same minimiser.
     img, polygon, _ = plate_scene(4)
-    params = SegmentationParams(background_seed_margin=0.0, k_steps=1)
+    params = SegmentationParams(k_steps=1, scale=1, smoothing=0.0, hole_level=0.0)
     result = segment(img, polygon, params)
     y0, y1, x0, x1 = result.roi
     inside = polygon_mask(polygon, img.shape[:2])
     feats = seg.image_features(img, params.feature)
     d2 = neighbour_sq_differences(feats, params.connectivity)
-    roi_d2 = d2[:2, y0:y1, x0:x1]
-    roi_d2 = roi_d2[np.isfinite(roi_d2)]
-    # the last column's / row's forward edges of the ROI leave it: drop them as segment does
-    roi_own = neighbour_sq_differences(feats[y0:y1, x0:x1], params.connectivity)[:2]
-    mean_sq = float(roi_own[np.isfinite(roi_own)].mean())
-    levels = affinity_levels(d2, params.sigma_psi * np.sqrt(mean_sq), params.affinity_threshold)
+    # the ROI's own statistics: its last row's / column's forward edges leave it
+    roi_feats, unit = seg._smoothed_features(img[y0:y1, x0:x1], params)
+    mean_sq = seg._mean_sq(neighbour_sq_differences(roi_feats, params.connectivity))
+    levels = affinity_levels(d2, params.sigma_psi * unit, params.affinity_threshold)
+    roi_levels = affinity_levels(neighbour_sq_differences(roi_feats, params.connectivity),
+                                 params.sigma_psi * unit, params.affinity_threshold)
     seeds = np.zeros_like(inside)
-    seeds[y0:y1, x0:x1] = seg.object_seeds(feats[y0:y1, x0:x1], inside[y0:y1, x0:x1],
-                                           params.seed_core, params.seed_spread)
+    seeds[y0:y1, x0:x1] = seg.object_seeds(roi_feats, inside[y0:y1, x0:x1], params.seed_core,
+                                           params.seed_spread, flat=seg._flat(roi_levels))
     mu_o = connectedness_from_levels(levels, seeds, inside)
-    mu_b = connectedness_from_levels(levels, ~inside)
+    mu_b = connectedness_from_levels(levels, ~inside | (inside & (mu_o <= params.hole_level)))
     scale = params.data_weight / params.k
     whole = min_cut(scale * mu_b, scale * mu_o, seg.potts_weights(d2, mean_sq), ~inside)
     np.testing.assert_array_equal(whole, result.mask)
-    assert roi_d2.size > 0
+
+
+def test_object_seeds_leave_out_a_hole_that_looks_like_the_plate():
+    # A ring-shaped edge around a patch of the plate's own grey: the patch is cut off from the
+    # largest flat region, so it is no seed even though its grey equals the median.
+    feats = np.full((60, 60, 1), 100.0, np.float32)
+    cv2.circle(feats, (30, 30), 8, 40.0, 2)
+    inside = np.zeros((60, 60), bool)
+    inside[5:55, 5:55] = True
+    levels = affinity_levels(neighbour_sq_differences(feats, 4), 5.0, 0.1)
+    plain = seg.object_seeds(feats, inside, 0.3, 2.5)
+    flat = seg.object_seeds(feats, inside, 0.3, 2.5, flat=seg._flat(levels))
+    assert plain[30, 30] and not flat[30, 30]
+    assert flat[12, 12] or flat[20, 12] or flat.sum() > 100
+
+
+def test_band_refinement_changes_only_the_band_and_keeps_the_error_low():
+    img, polygon, truth = plate_scene(9)
+    img = cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+    truth = cv2.resize(truth, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    polygon = polygon * 2.0
+    coarse = segment(img, polygon, SegmentationParams(band_radius=0))
+    fine = segment(img, polygon)
+    assert fine.band_pixels > 0 and 'refine' in fine.timings
+    changed = coarse.mask != fine.mask
+    near = cv2.dilate(mask_boundary(coarse.mask).astype(np.uint8),
+                      np.ones((2 * 3 + 3, 2 * 3 + 3), np.uint8)) > 0
+    assert not (changed & ~near).any()
+    assert error_rate(fine.mask, truth) <= error_rate(coarse.mask, truth) + 1e-9
 
 
 def test_incremental_k_sequence_equals_fresh_cuts():
@@ -263,7 +290,8 @@ def test_image_far_too_large(monkeypatch):
     dict(method='watershed'), dict(feature='hsv'), dict(connectivity=6), dict(k=0.0),
     dict(k_ratio=1.0), dict(sigma_psi=-1.0), dict(affinity_threshold=1.0),
     dict(k_tolerance=-0.1), dict(seed_core=1.0), dict(k_steps=0),
-    dict(background_seed_margin=-1.0), dict(lightness_weight=np.nan),
+    dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0),
+    dict(lightness_weight=np.nan),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):

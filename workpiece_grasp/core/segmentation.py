@@ -14,15 +14,27 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - Seeds. Outside the polygon is background (a hard constraint). Object seeds are the inner
   part of the polygon (distance to its edge at least ``seed_core`` of the largest), less the
   pixels whose feature is far from that region's median (robust spread, so glare, shadow and
-  bits of other parts under a loose polygon are dropped).
+  bits of other parts under a loose polygon are dropped), and of the rest only the largest
+  region free of edges (a hole under the core looks like the plate but is ringed by its own
+  edge). Background seeds inside the polygon: the pixels whose object connectedness is at
+  most ``hole_level`` (holes, table under the polygon; relative FC alone would give a hole to
+  the object, since its path to the outside crosses the target's edge twice).
 - Object connectedness is computed with paths confined to the polygon, since the target lies
-  inside it; background connectedness from the outside pixels. Both are exactly what the whole
-  frame would give, so the work is done on the polygon's bounding box plus one pixel and the
-  result does not depend on that region of interest.
-- Feature scale: sigma_psi and the Potts sigma are given in units of the root mean squared
-  neighbour difference in the region of interest (GrabCut's beta), so that no absolute grey
-  level or colour is assumed. The paper's "sigma^2 the variance of the image" would let one
-  bright glare change every weight.
+  inside it; background connectedness from the background seeds. Both are exactly what the
+  whole frame would give, so the work is done on the polygon's bounding box plus one pixel and
+  the result does not depend on that region of interest.
+- Feature scale: sigma_psi is given in noise units, the median 4-neighbour feature distance
+  of the region (robust: edges and texture are a minority of the pairs), the Potts sigma^2
+  is the mean squared neighbour difference (GrabCut's beta), so that no absolute grey level
+  or colour is assumed. The paper's "sigma^2 the variance of the image" would let one bright
+  glare change every weight. Before the affinities, an edge-preserving bilateral filter
+  (range width ``smoothing`` noise units) keeps sensor noise from drowning the edge steps.
+- Two resolutions: the cut (connectedness, Potts, K rule) runs on the region downscaled by
+  ``scale`` (block means), then the pixels within ``band_radius`` of its boundary are cut
+  again at full resolution, the others fixed: there the band's connectedness runs from its
+  fixed neighbours (object side, background side) along paths inside the band, the Potts
+  terms to fixed neighbours become t-links, and BK gives the exact minimum of that restricted
+  energy. ``rfc_energy`` measures the result against the single full-resolution cut.
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
@@ -37,14 +49,14 @@ import cv2
 import maxflow
 import numpy as np
 
-from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, affinity_levels,
+from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       neighbour_sq_differences)
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
            'polygon_mask', 'object_seeds', 'image_features',
-           'potts_weights', 'min_cut', 'cut_energy', 'error_rate', 'mask_boundary']
+           'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'error_rate', 'mask_boundary']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
 FEATURES = ('intensity', 'lab')
@@ -56,23 +68,29 @@ MAX_IMAGE_PIXELS = 40_000_000
 class SegmentationParams:
     """Parameters of ``segment``; the defaults are the tuned values (config/segmentation.yaml).
 
-    Widths are relative to the ROI's root mean squared neighbour feature difference.
+    sigma_psi is in noise units (the median neighbour feature distance of the region).
     """
     method: str = 'rfc'
     feature: str = 'lab'             # 'intensity' (the paper) or 'lab' (CIELAB distances)
     lightness_weight: float = 1.0    # CIELAB only: weight of L* against a*, b*
     connectivity: int = 8            # 4 or 8
-    sigma_psi: float = 0.5           # affinity width (eq. 5), relative
+    sigma_psi: float = 0.7           # affinity width (eq. 5), in noise units
     affinity_threshold: float = 0.1  # affinities below it are 0 (in [0, 1])
     data_weight: float = 1.0         # lambda of eq. 2
     k: float = 2.0                   # Potts K of the first cut (eq. 6)
     k_ratio: float = 0.5             # K_{i+1} = K_i * k_ratio
-    k_steps: int = 4                 # at most this many cuts (1: K fixed)
+    k_steps: int = 3                 # at most this many cuts (1: K fixed)
     k_tolerance: float = 0.002       # stop when the mask changes by at most this area fraction
     seed_core: float = 0.5           # object seeds: inner part of the polygon (fraction)
+    seed_share: float = 0.1          # and its edge-free regions this large against the largest
     seed_spread: float = 2.5         # and within this many robust deviations of its median
-    background_seed_margin: float = 2.0  # rfc: inside pixels unreachable from the object
-    #   seeds and this much likelier (natural log) background than object: background seeds
+    hole_level: float = 0.3          # rfc: inside pixels whose object connectedness is at
+    #   most this are background seeds (holes, table under the polygon)
+    shading_scale: float = 0.0       # rfc: lightness less its local mean of this width (px)
+    smoothing: float = 0.0           # rfc: bilateral range width in noise units (0: none)
+    scale: int = 2                   # rfc: first cut at 1 / scale resolution
+    band_radius: int = 3             # rfc: then a full-resolution cut this close (pixels) to
+    #   its boundary (0: none)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -95,11 +113,17 @@ class SegmentationParams:
             raise ValueError('k_ratio must lie in (0, 1)')
         if not 0.0 <= self.k_tolerance < 1.0:
             raise ValueError('k_tolerance must lie in [0, 1)')
-        if not np.isfinite(self.background_seed_margin) or self.background_seed_margin < 0:
-            raise ValueError('background_seed_margin must be a number >= 0')
+        if not 0.0 < self.seed_share <= 1.0:
+            raise ValueError('seed_share must lie in (0, 1]')
+        if not 0.0 <= self.hole_level < 1.0:
+            raise ValueError('hole_level must lie in [0, 1)')
+        if not np.isfinite(self.shading_scale) or self.shading_scale < 0:
+            raise ValueError('shading_scale must be a number >= 0')
+        if int(self.band_radius) < 0:
+            raise ValueError('band_radius must be at least 0')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
-        for name in ('k_steps', 'histogram_bins', 'grabcut_iterations'):
+        for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f'{name} must be at least 1')
 
@@ -137,6 +161,7 @@ class SegmentationResult:
     changes: list = field(default_factory=list)
     roi: tuple = (0, 0, 0, 0)
     object_seed_count: int = 0
+    band_pixels: int = 0
     timings: dict = field(default_factory=dict)
 
 
@@ -210,14 +235,19 @@ def image_features(image, feature: str, lightness_weight: float = 1.0) -> np.nda
     raise ValueError(f'feature must be one of {FEATURES}, got {feature!r}')
 
 
-def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5) -> np.ndarray:
+def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
+                 flat=None, share: float = 1.0) -> np.ndarray:
     """Robust object seeds inside the polygon.
 
     features: H x W x C float; inside: H x W bool (the polygon). The core is the set of inside
     pixels whose distance to the polygon's edge is at least ``core`` times the largest; from it
     the pixels farther than ``spread`` robust deviations (1.4826 MAD, per channel, at least
-    2 % of the channel's range in the core) from the core's median are dropped. Returns
-    H x W bool (the core itself when fewer than 10 pixels would be left).
+    2 % of the channel's range in the core) from the core's median are dropped. With ``flat``
+    (H x W bool, the pixels away from any edge), only the 4-connected regions of flat core
+    pixels of at least ``share`` times the largest one's area are kept: a hole under the core
+    is cut off by its own edge, however alike it looks, and is small, while a cast shadow
+    splits the part into large regions. Returns H x W bool (the core itself when fewer
+    than 10 pixels would be left).
     """
     padded = np.pad(inside, 1).astype(np.uint8)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
@@ -229,6 +259,13 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5) -> np
     scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
     z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
     seeds = core_mask & (z <= spread)
+    if flat is not None:
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(
+            (seeds & flat).astype(np.uint8), connectivity=4)
+        if count > 1:
+            area = stats[1:, cv2.CC_STAT_AREA]
+            keep = np.flatnonzero(area >= share * area.max()) + 1
+            seeds = np.isin(labels, keep)
     return seeds if seeds.sum() >= 10 else core_mask
 
 
@@ -357,66 +394,259 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
     inside_full = polygon_mask(polygon, img.shape[:2])
     if params.method == 'grabcut':
         return _grabcut(img, inside_full, params, t_start)
+    roi = _roi(inside_full)
+    y0, y1, x0, x1 = roi
+    if params.method == 'rfc':
+        roi_mask, result = _rfc(img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1], params)
+    else:
+        roi_mask, result = _basic_graph_cut(img, inside_full, roi, params)
+    result.mask = np.zeros(img.shape[:2], dtype=bool)
+    result.mask[y0:y1, x0:x1] = roi_mask
+    result.roi = roi
+    result.timings['total'] = time.perf_counter() - t_start
+    return result
+
+
+def _mean_sq(d2) -> float:
+    # Mean squared 4-neighbour feature difference (GrabCut's beta): the unit of the widths.
+    finite = np.isfinite(d2[:2])
+    return max(float(d2[:2][finite].mean()), 1e-6) if finite.any() else 1.0
+
+
+def _k_sequence(solver, unary_object, unary_background, params):
+    # The stopping rule of the module docstring; returns (mask, ks, changes).
+    ks, changes, mask, previous = [], [], None, None
+    for i in range(int(params.k_steps)):
+        k = params.k * params.k_ratio ** i
+        mask = solver.solve(unary_object, unary_background, params.data_weight / k)
+        ks.append(k)
+        if previous is not None:
+            changes.append(float((mask != previous).sum()) / max(int(mask.sum()), 1))
+            if changes[-1] <= params.k_tolerance:
+                break
+        previous = mask
+    return mask, ks, changes
+
+
+def _smoothed_features(image, params, pixel_size=1):
+    """Features of ``image`` and their noise unit: the median 4-neighbour feature distance
+    before smoothing (robust: edges and texture are a minority of the pairs). With
+    ``smoothing`` > 0 the features are bilateral-filtered (range width ``smoothing`` units,
+    spatial width 1 pixel), so that noise no longer drowns the edge steps. With
+    ``shading_scale`` > 0 the lightness (channel 0) less its Gaussian local mean of that width
+    (full-resolution pixels; ``pixel_size`` is the image's pixel in them)."""
+    feats = image_features(image, params.feature, params.lightness_weight)
+    if params.shading_scale > 0:
+        # Shading, glare and soft shadow edges vary over many pixels, a part's edge over a
+        # few: taking away the lightness's local mean keeps the second, flattens the first.
+        width = params.shading_scale / pixel_size
+        feats[:, :, 0] -= cv2.GaussianBlur(feats[:, :, 0], (0, 0), width)
+    if params.smoothing > 0:
+        feats = cv2.bilateralFilter(feats, 5, params.smoothing * _noise_unit(feats), 1.0)
+        feats = feats[:, :, None] if feats.ndim == 2 else feats
+    return feats, _noise_unit(feats)
+
+
+def _noise_unit(feats) -> float:
+    # Median 4-neighbour feature distance (on every other row and column beyond 64 rows).
+    d2 = neighbour_sq_differences(feats[::2, ::2] if feats.shape[0] > 64 else feats, 4)
+    return max(float(np.median(np.sqrt(d2[np.isfinite(d2)]))), 1e-3)
+
+
+def _sampled_mean_sq(feats) -> float:
+    # _mean_sq from the horizontal pairs of every 4th row and the vertical ones of every 4th
+    # column: the same expectation at a sixteenth of the work.
+    dx = np.diff(feats[::4], axis=1)
+    dy = np.diff(feats[:, ::4], axis=0)
+    total = float((dx * dx).sum() + (dy * dy).sum())
+    return max(total / max(dx.shape[0] * dx.shape[1] + dy.shape[0] * dy.shape[1], 1), 1e-6)
+
+
+def _flat(levels) -> np.ndarray:
+    # Pixels all of whose stored edges have an affinity of at least one half.
+    return (levels >= LEVELS // 2).all(axis=0)
+
+
+def _downscale(crop, inside, factor):
+    # Block means of the image (INTER_AREA on a copy padded to whole blocks) and the blocks
+    # that hold any pixel inside the polygon.
+    if factor == 1:
+        return crop, inside
+    h, w = inside.shape
+    hc, wc = -(-h // factor), -(-w // factor)
+    pad = ((0, hc * factor - h), (0, wc * factor - w))
+    img = np.pad(crop, pad + ((0, 0),), mode='edge')
+    small = cv2.resize(img, (wc, hc), interpolation=cv2.INTER_AREA)
+    blocks = np.pad(inside, pad).reshape(hc, factor, wc, factor).any(axis=(1, 3))
+    return small, blocks
+
+
+def _rfc_terms(image, inside, params):
+    """Terms of eq. 1 for the rfc method on an image (region of interest, any resolution):
+    (unary object, unary background, Potts pair weights without K, object seeds, timings)."""
+    timings = {}
+    t = time.perf_counter()
+    feats, unit = _smoothed_features(image, params, params.scale)
+    d2 = neighbour_sq_differences(feats, params.connectivity)
+    mean_sq = _mean_sq(d2)
+    levels = affinity_levels(d2, params.sigma_psi * unit, params.affinity_threshold)
+    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread,
+                         flat=_flat(levels), share=params.seed_share)
+    timings['features'] = time.perf_counter() - t
+    t = time.perf_counter()
+    mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
+    # Holes and uncovered table under a loose polygon: however well the target's pixels
+    # connect to the object seeds, these connect only weakly (every path crosses the target's
+    # edge), and no background seed lies on their side of it, so they become background seeds.
+    mu_background = connectedness_from_levels(levels, ~inside | (mu_object <= params.hole_level))
+    timings['connectedness'] = time.perf_counter() - t
+    # eq. 2: labelling p object costs its connectedness to the background, and back.
+    return mu_background, mu_object, potts_weights(d2, mean_sq), seeds, timings
+
+
+def rfc_energy(image, polygon, mask, params: SegmentationParams, k: float) -> float:
+    """Energy (eq. 1, lambda D + K V) of an H x W bool ``mask`` under the rfc method's
+    single full-resolution cut (``scale`` 1) with Potts parameter ``k``: the yardstick for
+    the multi-scale cut. image, polygon as in ``segment``; infinite if the mask leaves the
+    polygon."""
+    img = _check_image(image)
+    inside_full = polygon_mask(polygon, img.shape[:2])
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != inside_full.shape:
+        raise ValueError(f'mask {m.shape} and image {inside_full.shape} differ in shape')
+    if (m & ~inside_full).any():
+        return float('inf')
     y0, y1, x0, x1 = _roi(inside_full)
+    u1, u0, pairs, _, _ = _rfc_terms(img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
+                                     params.with_(scale=1))
+    lam = params.data_weight
+    return cut_energy(m[y0:y1, x0:x1], lam * u1, lam * u0, k * pairs)
+
+
+def _rfc(crop, inside, params):
+    """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
+    exact cut in a band around its boundary at full resolution."""
+    timings = {}
+    t = time.perf_counter()
+    factor = int(params.scale)
+    small, small_inside = _downscale(crop, inside, factor)
+    unary_object, unary_background, pairs, seeds, times = _rfc_terms(small, small_inside,
+                                                                     params)
+    timings.update(times)
+    t = time.perf_counter()
+    solver = _CutSolver(pairs, ~small_inside)
+    timings['graph'] = time.perf_counter() - t
+    t = time.perf_counter()
+    small_mask, ks, changes = _k_sequence(solver, unary_object, unary_background, params)
+    timings['cuts'] = time.perf_counter() - t
+    result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
+                                object_seed_count=int(seeds.sum()), timings=timings)
+    h, w = inside.shape
+    mask = np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
+    if factor > 1 and params.band_radius > 0:
+        t = time.perf_counter()
+        mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1])
+        timings['refine'] = time.perf_counter() - t
+    return mask, result
+
+
+def _refine(crop, inside, coarse, params, k):
+    """Full-resolution rfc cut of the pixels within ``band_radius`` of the coarse mask's
+    boundary, the rest fixed to the coarse labels: exact (BK) for that restricted energy.
+
+    The band's connectedness starts from its fixed neighbours (object seeds on the coarse
+    object's side, background seeds on the other) and its paths stay in the band; the Potts
+    terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
+    """
+    h, w = inside.shape
+    size = 2 * int(params.band_radius) + 1
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    c8 = coarse.astype(np.uint8)
+    band = (cv2.dilate(c8, disk) > 0) & ~(cv2.erode(c8, disk) > 0) & inside
+    if not band.any():
+        return coarse, 0
+    ring = (cv2.dilate(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~band
+    allowed = band | ring
+    y, x = np.nonzero(allowed)
+    box = (slice(y.min(), y.max() + 1), slice(x.min(), x.max() + 1))
+    feats = np.zeros(crop.shape[:2] + (3 if params.feature == 'lab' else 1,), np.float32)
+    feats[box], unit = _smoothed_features(crop[box], params)
+    flat = feats.reshape(h * w, -1)
+    mean_sq = _sampled_mean_sq(feats[box])
+    sigma_psi = params.sigma_psi * unit
+    directions = params.connectivity // 2
+    levels = np.zeros((directions, h, w), dtype=np.uint16)
+    pix = np.flatnonzero(allowed)
+    py, px = np.divmod(pix, w)
+    edges = []
+    for k_dir, (dy, dx) in enumerate(FORWARD_OFFSETS[:directions]):
+        qy, qx = py + dy, px + dx
+        ok = (qy < h) & (qx >= 0) & (qx < w)
+        p, qy, qx = pix[ok], qy[ok], qx[ok]
+        ok = allowed[qy, qx]
+        p, q = p[ok], qy[ok] * w + qx[ok]
+        diff = flat[p] - flat[q]
+        sq = np.einsum('ij,ij->i', diff, diff)[None, None, :]
+        levels[k_dir].flat[p] = affinity_levels(sq, sigma_psi, params.affinity_threshold)[0, 0]
+        edges.append((p, q, potts_weights(sq, mean_sq)[0, 0] * (
+            np.float32(1.0 / np.sqrt(2.0)) if k_dir >= 2 else np.float32(1.0))))
+    mu_object = connectedness_from_levels(levels, ring & coarse, allowed).ravel()
+    mu_background = connectedness_from_levels(levels, ring & ~coarse, allowed).ravel()
+
+    bpix = np.flatnonzero(band)
+    node = np.full(h * w, -1, dtype=np.int64)
+    node[bpix] = np.arange(bpix.size)
+    lam = params.data_weight
+    cost_object = lam * mu_background[bpix].astype(float)
+    cost_background = lam * mu_object[bpix].astype(float)
+    graph = maxflow.GraphFloat(bpix.size, sum(e[0].size for e in edges))
+    graph.add_nodes(bpix.size)
+    labels = coarse.ravel()
+    for p, q, weight in edges:
+        weight = k * weight.astype(float)
+        in_p, in_q = node[p] >= 0, node[q] >= 0
+        both = in_p & in_q
+        graph.add_edges(node[p[both]], node[q[both]], weight[both], weight[both])
+        # A fixed neighbour's Potts term: paid when the band pixel takes the other label.
+        one = in_p ^ in_q
+        pixel, fixed = np.where(in_p, p, q)[one], np.where(in_p, q, p)[one]
+        weight, fixed_object = weight[one], labels[fixed]
+        np.add.at(cost_background, node[pixel[fixed_object]], weight[fixed_object])
+        np.add.at(cost_object, node[pixel[~fixed_object]], weight[~fixed_object])
+    nodes = np.arange(bpix.size)
+    graph.add_grid_tedges(nodes, cost_background, cost_object)
+    graph.maxflow()
+    mask = coarse.copy()
+    mask.ravel()[bpix] = ~graph.get_grid_segments(nodes)
+    return mask, int(bpix.size)
+
+
+def _basic_graph_cut(img, inside_full, roi, params):
+    """Boykov-Jolly: histogram data term of the object seeds and the band outside, Potts."""
+    y0, y1, x0, x1 = roi
     inside = inside_full[y0:y1, x0:x1]
     timings = {}
     t = time.perf_counter()
     feats = image_features(img[y0:y1, x0:x1], params.feature, params.lightness_weight)
     d2 = neighbour_sq_differences(feats, params.connectivity)
-    finite = np.isfinite(d2[:2])
-    mean_sq = max(float(d2[:2][finite].mean()), 1e-6)
+    mean_sq = _mean_sq(d2)
     seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread)
+    band = _background_band(inside_full, roi)
+    band_feats = image_features(img[band[0]:band[1], band[2]:band[3]], params.feature,
+                                params.lightness_weight)
+    band_outside = ~inside_full[band[0]:band[1], band[2]:band[3]]
+    cost_object, cost_background = _histogram_costs(
+        feats, feats[seeds], band_feats[band_outside], params.histogram_bins)
     timings['features'] = time.perf_counter() - t
-
     t = time.perf_counter()
-    outside = ~inside
-    if params.method == 'graphcut' or params.background_seed_margin > 0:
-        band = _background_band(inside_full, (y0, y1, x0, x1))
-        band_feats = image_features(img[band[0]:band[1], band[2]:band[3]], params.feature,
-                                    params.lightness_weight)
-        band_outside = ~inside_full[band[0]:band[1], band[2]:band[3]]
-        cost_object, cost_background = _histogram_costs(
-            feats, feats[seeds], band_feats[band_outside], params.histogram_bins)
-    if params.method == 'rfc':
-        levels = affinity_levels(d2, params.sigma_psi * np.sqrt(mean_sq),
-                                 params.affinity_threshold)
-        mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
-        background_seeds = outside
-        if params.background_seed_margin > 0:
-            # Holes and uncovered table inside a loose polygon: no path from the object seeds
-            # reaches them (every one crosses an affinity below the threshold), no path from
-            # outside either, and they look like the background, not like the object seeds.
-            background_seeds = outside | ((mu_object == 0) & inside & (
-                cost_object - cost_background > params.background_seed_margin))
-        mu_background = connectedness_from_levels(levels, background_seeds)
-        # eq. 2: labelling p object costs its connectedness to the background, and back.
-        unary_object, unary_background = mu_background, mu_object
-    else:
-        unary_object, unary_background = cost_object, cost_background
-    timings['connectedness'] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    solver = _CutSolver(potts_weights(d2, mean_sq), outside)
+    solver = _CutSolver(potts_weights(d2, mean_sq), ~inside)
     timings['graph'] = time.perf_counter() - t
-
     t = time.perf_counter()
-    ks, changes, roi_mask, previous = [], [], None, None
-    for i in range(int(params.k_steps)):
-        k = params.k * params.k_ratio ** i
-        roi_mask = solver.solve(unary_object, unary_background, params.data_weight / k)
-        ks.append(k)
-        if previous is not None:
-            changes.append(float((roi_mask != previous).sum()) / max(int(roi_mask.sum()), 1))
-            if changes[-1] <= params.k_tolerance:
-                break
-        previous = roi_mask
+    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params)
     timings['cuts'] = time.perf_counter() - t
-    mask = np.zeros(img.shape[:2], dtype=bool)
-    mask[y0:y1, x0:x1] = roi_mask
-    timings['total'] = time.perf_counter() - t_start
-    return SegmentationResult(mask=mask, method=params.method, k=ks[-1], ks=ks,
-                              changes=changes, roi=(y0, y1, x0, x1),
-                              object_seed_count=int(seeds.sum()), timings=timings)
+    return mask, SegmentationResult(mask=None, method='graphcut', k=ks[-1], ks=ks,
+                                    changes=changes, object_seed_count=int(seeds.sum()),
+                                    timings=timings)
 
 
 def _background_band(inside_full, roi):

@@ -32,7 +32,7 @@ PARAMETERS = {
     'feature': (f'pixel feature: one of {", ".join(FEATURES)} (CIELAB distances)', None, None),
     'lightness_weight': ('CIELAB only: weight of L* against a*, b* (1)', 0.05, 4.0),
     'connectivity': ('pixel neighbourhood: 4 or 8', 4, 8),
-    'sigma_psi': ('affinity width (eq. 5), in RMS neighbour differences of the ROI', 0.05,
+    'sigma_psi': ('affinity width (eq. 5), in noise units (median neighbour difference)', 0.05,
                   20.0),
     'affinity_threshold': ('affinities below this (0 to 1) are set to 0', 0.0, 0.99),
     'data_weight': ('lambda of the data term (eq. 2)', 0.001, 1000.0),
@@ -45,8 +45,18 @@ PARAMETERS = {
                   0.95),
     'seed_spread': ('object seeds: within this many robust deviations of the median', 0.5,
                     20.0),
-    'background_seed_margin': ('log-likelihood margin for background seeds inside the '
-                               'polygon (holes); 0 turns them off', 0.0, 50.0),
+    'hole_level': ('rfc: inside pixels whose object connectedness is at most this (0 to 1) '
+                   'become background seeds (holes)', 0.0, 0.99),
+    'seed_share': ('object seeds: keep edge-free core regions of at least this fraction of the '
+                   'largest one\'s area', 0.001, 1.0),
+    'shading_scale': ('rfc: lightness less its Gaussian local mean of this width (pixels); 0 '
+                      'turns it off', 0.0, 200.0),
+    'smoothing': ('rfc: bilateral range width in noise units (median neighbour difference); '
+                  '0 turns it off', 0.0, 50.0),
+    'scale': ('rfc: the first cut runs at 1 / scale resolution (1: full resolution only)', 1,
+              8),
+    'band_radius': ('rfc: full-resolution cut within this many pixels of the first cut\'s '
+                    'boundary (0: none)', 0, 50),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
