@@ -295,6 +295,17 @@ def sensor(radiance, model: CameraModel, distortion, lighting: Lighting, rng, ga
 _NOISE = {}
 
 
+def warm_noise(width, height) -> None:
+    """Draw the noise table of an image size and load the compiled read-out kernels now:
+    otherwise the first frame pays for both (hundreds of ms)."""
+    _noise_table(width * height * 3)
+    tiny = np.zeros((2, 2, 3), np.float32)
+    _expose(tiny, np.float32(1), np.float32(0), np.float32(1), np.float32(1), np.float32(0),
+            np.float32(0), tiny.copy())
+    _read_out(tiny, np.float32(1), np.float32(1), _GAMMA_LUT, _noise_table(12), np.int64(0),
+              np.empty((2, 2, 3), np.uint8))
+
+
 def _noise_table(n) -> np.ndarray:
     """Standard normal samples, drawn once per image size (plus a margin): each frame reads
     them from its own random offset, which is as white within a frame and far cheaper than

@@ -19,7 +19,7 @@ from .camera import DistortionMap, render_pass
 from .cell import Cell
 from .projector import Projector
 from .rendering import (Material, auto_exposure, noise_field, random_lighting, sensor, shade,
-                        shadow_test, surface_frame)
+                        shadow_test, surface_frame, warm_noise)
 
 __all__ = ['SimCell', 'Capture', 'PartInScene', 'METAL', 'TABLE']
 
@@ -95,6 +95,7 @@ class SimCell:
             cam_cfg['height'] = height or cam_cfg['height']
         self.camera_model = type(self.cell.camera_model).from_config(cam_cfg)
         self.distortion = DistortionMap(self.camera_model)
+        warm_noise(self.camera_model.width, self.camera_model.height)
         proj_cfg = dict(cfg['carry_arm']['projector'])
         if planes:
             proj_cfg['planes'] = int(planes)
@@ -287,10 +288,10 @@ class SimCell:
                              auto_exposure(radiance, self.lighting))
         return self._ideal
 
-    def prerender(self) -> None:
+    def prerender(self):
         """Render the current view's ideal layers now (they are reused by the next captures
-        until the view or a part moves)."""
-        self._ideal_render()
+        until the view or a part moves); returns them."""
+        return self._ideal_render()
 
     def _view_key(self, T_world_cam) -> tuple:
         """What the ideal render depends on: the scene's version, the camera pose and where

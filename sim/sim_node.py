@@ -205,13 +205,12 @@ class SimNode(Node):
         self.pub_image.publish(numpy_to_image(cap.image, 'rgb8', header))
         m = self.sim.camera_model
         self.pub_info.publish(numpy_to_camera_info(m.K, m.D, m.width, m.height, header))
-        target = cap.instance == self.sim.scene.target.body
         truth = {'stamp': {'sec': header.stamp.sec, 'nanosec': header.stamp.nanosec},
                  'scene_seed': int(self.sim.scene.seed), 'target': self.sim.target_truth(),
                  'projector_on': cap.projector_on,
                  'T_world_camera': [float(v) for v in cap.T_world_camera.ravel()]}
-        if target.sum() >= 3:
-            poly = operator_polygon(target, np.random.default_rng(self.sim.scene.seed))
+        poly = self._operator_polygon(cap.instance, cap.T_world_camera)
+        if poly is not None:
             truth['polygon'] = poly.tolist()
             roi = PolygonStamped(header=header)
             roi.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in poly]
@@ -222,6 +221,16 @@ class SimNode(Node):
                             f'{"on" if cap.projector_on else "off"}, '
                             f'{(time.perf_counter() - t0) * 1e3:.0f} ms')
         return response
+
+    def _operator_polygon(self, instance, T_world_camera):
+        """The polygon an operator draws once per scene and view (None: target not seen)."""
+        key = (self.sim.scene.seed, tuple(np.round(T_world_camera.ravel(), 6)))
+        if getattr(self, '_polygon_key', None) != key:
+            target = instance == self.sim.scene.target.body
+            self._polygon = operator_polygon(target, np.random.default_rng(
+                self.sim.scene.seed)) if target.sum() >= 3 else None
+            self._polygon_key = key
+        return self._polygon
 
     def _on_projector(self, request, response):
         self.sim.projector_enabled = bool(request.data)
@@ -249,7 +258,8 @@ class SimNode(Node):
         self.set_parameters([rclpy.parameter.Parameter('scene_seed', value=seed + 1)])
         # Like a free-running camera, the view is exposed while the arm stands still, so that a
         # trigger only reads the sensor out.
-        self.sim.prerender()
+        ideal = self.sim.prerender()
+        self._operator_polygon(ideal.instance, self.sim.cell.camera_pose())
         response.success = True
         response.message = (f'scene {seed}: {scene.target.part.kind} target '
                             f'{scene.target.part.name}, {len(scene.distractors)} distractors')
