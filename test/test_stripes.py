@@ -111,14 +111,16 @@ def test_feature_is_the_colour_projection_of_the_difference():
     stripes[0, 0] = (110, 22, 20)
     ambient[0, 0] = (10, 10, 10)
     stripes[1, 0] = (255, 250, 250)
-    f, weight = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=1.0)
+    ambient[0, 1] = (255, 200, 200)   # glare: the camera cannot see a red stripe here
+    f, weight, headroom = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=1.0)
     c = np.array([1.0, 0.12, 0.10])
+    assert headroom[0, 0] == pytest.approx(245.0) and weight[0, 1] == 0.0
     assert f[0, 0] == pytest.approx(np.array([100, 12, 10]) @ c / (c @ c), rel=1e-6)
     assert f[1, 1] == 0.0 and weight[0, 0] == 1.0
     # Saturated red: green and blue carry the estimate, bounded below by red's headroom.
     assert f[1, 0] == pytest.approx(max(255.0, (250 * 0.12 + 250 * 0.10) / (0.12 ** 2 + 0.1 ** 2)))
     assert 0 < weight[1, 0] < 0.1
-    f, _ = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=2.2)
+    f, _, _ = colour_feature(stripes, ambient, (1.0, 0.12, 0.10), gamma=2.2)
     assert f[0, 0] == pytest.approx(((110 / 255) ** 2.2 - (10 / 255) ** 2.2) * 255 / 1.0244,
                                     rel=0.02)
 
@@ -143,6 +145,25 @@ def test_stripes_on_a_plane_are_found_and_identified_with_a_hole_breaking_one():
         truth = _true_centre_rows(scene, i)
         got = np.unique(np.round(peaks.pixels[labels.stripe == i, 1]).astype(int))
         assert np.isin(truth, got).mean() > 0.97, i
+
+
+def test_clipped_stripes_are_centred_from_their_saturation_edges():
+    # Stripes ten times brighter than full scale: every top is clipped over several pixels.
+    scene = render_scene(amplitude=1700.0, seed=5)
+    f, weight, _ = colour_feature(scene.stripes, scene.ambient)
+    peaks = extract_stripes(scene.stripes, scene.ambient, scene.mask)
+    labels = identify_stripes(peaks, PLANES, K, D)
+    uv = np.round(peaks.pixels).astype(int)
+    assert np.mean(weight[uv[:, 1], uv[:, 0]] < 1.0) > 0.9
+    true_points, true_index = _truth_at(peaks, scene)
+    assert np.all(labels.stripe == true_index)
+    cloud = triangulate_stripe_pixels(peaks.pixels, labels.stripe, PLANES, K, D)
+    assert np.sqrt(np.mean((cloud.points_camera[:, 2] - 0.40) ** 2)) < 0.3e-3
+    for i in range(9):
+        truth = _true_centre_rows(scene, i)
+        if truth.size:
+            got = np.unique(np.round(peaks.pixels[labels.stripe == i, 1]).astype(int))
+            assert np.isin(truth, got).mean() > 0.97, i
 
 
 def test_identification_follows_a_tilted_part_far_from_the_working_distance():

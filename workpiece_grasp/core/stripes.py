@@ -15,6 +15,11 @@ The paper's steps, as done here:
 3. **Sub-pixel centre across the stripe**: a Gaussian fit of the cross-profile, the weighted
    least-squares parabola through ``ln f`` with weights ``f^2`` (Guo's closed form) over the
    window. On a tilted ridge the row section is still a Gaussian, so the centre is exact.
+   A stripe bright enough to clip the colour's main channel has a flat top with no shape;
+   its centre is midway between the two saturation edges, each placed to sub-pixel from the
+   last unsaturated flank sample, the headroom left there and the Gaussian flank of the
+   stripe's known width (``stripe_sigma``) **(ours)**. Where the ambient light alone
+   saturates the main channel (glare) the camera is blind to the stripe: no centre.
 4. **Noise deletion**: a peak needs contrast ``>= max(min_contrast, noise_factor * sigma_n)``
    (``sigma_n`` a robust noise estimate of ``f``) and a fitted width within
    ``[min_sigma, max_sigma]`` pixels (rejecting speckle and broad glare changes).
@@ -22,7 +27,9 @@ The paper's steps, as done here:
    from the segment's running slope; a jump larger than ``link_px`` (a depth step: the
    part's edge onto the table, a hole, an occluder) starts a new segment. Segments shorter
    than ``min_length`` rows are noise and go; ``trim`` rows at each end (profiles cut by an
-   edge) go too.
+   edge) go too. After identification, a segment's end rows that leave the straight line in
+   space of the rows inward (the stripe turning over the sheet's cut edge onto a side face,
+   which is the part but not its top surface) go as well **(ours)**.
 6. **Identification** (which light plane each segment is) **(ours)**: the depth of a stripe
    pixel on plane i is ``z_i = d_i / (n_i . ray)``; the planes fan out, so in a window of about
    one stripe period (~120 mm at 0.4 m) around any reference depth exactly one plane fits.
@@ -40,7 +47,8 @@ import cv2
 import numpy as np
 from numba import njit
 
-from workpiece_grasp.core.triangulation import triangulate_stripe_pixels, undistort_pixels
+from workpiece_grasp.core.triangulation import (intersect_rays_with_planes,
+                                                triangulate_stripe_pixels, undistort_pixels)
 
 __all__ = ['StripeOptions', 'StripePeaks', 'colour_feature', 'extract_stripes',
            'identify_stripes', 'StripeLabels', 'StripeCloud', 'stripe_cloud']
@@ -53,12 +61,15 @@ class StripeOptions:
     colour: projector colour (RGB, 0..1). gamma: the camera's encoding gamma (2.2 for the
     sim's sRGB-like sensor, 1.0 for a linear one). min_contrast: least stripe intensity of a
     peak, linear grey levels. noise_factor: a peak must also exceed this many robust noise sigmas.
-    half_window: h, the cross-profile window is 2 h + 1 pixels, widened by a saturated run
-    of at most max_clip pixels either side of the maximum. min_sigma, max_sigma:
-    accepted fitted 1-sigma stripe width, pixels. link_px: largest deviation of a centre from
-    its segment's prediction, pixels per row of gap. max_gap: rows a segment may skip.
+    half_window: h, the cross-profile window is 2 h + 1 pixels. max_clip: longest saturated
+    run either side of a clipped maximum, pixels. min_sigma, max_sigma: accepted fitted
+    1-sigma stripe width, pixels. stripe_sigma: the stripe's 1-sigma width along the row,
+    pixels, taken as known where its top is clipped. link_px: largest deviation of a centre
+    from its segment's prediction, pixels per row of gap. max_gap: rows a segment may skip.
     min_length: fewest rows in a kept segment. trim: rows dropped at each segment end.
     mask_dilation: pixels the target mask grows by before stripes are searched in it.
+    end_rows, end_tolerance: each segment's end rows farther than end_tolerance (metres) from
+    the line of the next end_rows rows inward go (the stripe turning onto a side face).
     working_distance: expected depth of the target, metres. depth_window: largest distance
     of a segment's depth from the reference depth, metres.
     """
@@ -71,13 +82,16 @@ class StripeOptions:
     max_clip: int = 12
     min_sigma: float = 0.6
     max_sigma: float = 4.0
-    link_px: float = 0.6
+    stripe_sigma: float = 1.8
+    link_px: float = 1.0
     max_gap: int = 2
     min_length: int = 12
     trim: int = 1
     mask_dilation: int = 0
+    end_rows: int = 12
+    end_tolerance: float = 0.0005
     working_distance: float = 0.40
-    depth_window: float = 0.055
+    depth_window: float = 0.065
 
     @classmethod
     def from_mapping(cls, values) -> 'StripeOptions':
@@ -100,10 +114,12 @@ class StripeOptions:
             raise ValueError('need gamma > 0 and max_clip >= 0')
         if self.half_window < 1 or self.max_gap < 0 or self.min_length < 1 or self.trim < 0:
             raise ValueError('half_window >= 1, max_gap >= 0, min_length >= 1, trim >= 0')
-        if not 0 < self.min_sigma < self.max_sigma or self.link_px <= 0:
-            raise ValueError('need 0 < min_sigma < max_sigma and link_px > 0')
+        if not 0 < self.min_sigma <= self.stripe_sigma <= self.max_sigma or self.link_px <= 0:
+            raise ValueError('need 0 < min_sigma <= stripe_sigma <= max_sigma and link_px > 0')
         if self.min_contrast <= 0 or self.noise_factor < 0 or self.mask_dilation < 0:
             raise ValueError('need min_contrast > 0, noise_factor >= 0, mask_dilation >= 0')
+        if self.end_rows < 2 or self.end_tolerance <= 0:
+            raise ValueError('need end_rows >= 2 and end_tolerance > 0 (metres)')
         if self.working_distance <= 0 or self.depth_window <= 0:
             raise ValueError('working_distance and depth_window must be > 0 (metres)')
 
@@ -158,10 +174,13 @@ def _check_images(stripes, ambient, mask):
 
 @njit(cache=True)
 def _feature(stripes, ambient, lut, colour, r0, r1, c0, c1):
-    # Linear stripe intensity from the channels that did not saturate, and the weight its
-    # sample deserves in the fit (1 when the colour's main channel is intact).
+    # Linear stripe intensity from the channels that did not saturate, the weight its sample
+    # deserves in the fit (1 when the colour's main channel is intact, 0 when the ambient
+    # light alone saturates it: the camera is blind to the stripe there) and the headroom:
+    # the stripe intensity that would saturate the main channel.
     out = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
     weight = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+    headroom = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
     total = 0.0
     for k in range(3):
         total += colour[k] * colour[k]
@@ -180,6 +199,7 @@ def _feature(stripes, ambient, lut, colour, r0, r1, c0, c1):
                 else:
                     num += colour[k] * (lut[stripes[r, c, k]] - lut[ambient[r, c, k]])
                     den += colour[k] * colour[k]
+            headroom[r - r0, c - c0] = (lut[255] - lut[ambient[r, c, main]]) / colour[main]
             if stripes[r, c, main] != 255:
                 out[r - r0, c - c0] = num / den
                 weight[r - r0, c - c0] = 1.0
@@ -189,14 +209,16 @@ def _feature(stripes, ambient, lut, colour, r0, r1, c0, c1):
             else:
                 out[r - r0, c - c0] = bound
                 weight[r - r0, c - c0] = 0.01
-    return out, weight
+            if ambient[r, c, main] == 255:
+                weight[r - r0, c - c0] = 0.0
+    return out, weight, headroom
 
 
 @njit(cache=True)
 def _gauss_fit(f, weight, r, lo, hi, centre):
     # Weighted least squares of ln f = a + b x + q x^2 over columns lo..hi, x = u - centre,
-    # weights f^2 (Guo) times the sample's weight: saturated samples carry little shape, so
-    # a clipped top is fitted mostly from its flanks. Returns (ok, offset, sigma, amplitude).
+    # weights f^2 (Guo) times the sample's weight (a saturated neighbour carries little
+    # shape). Returns (ok, offset, sigma, amplitude).
     s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
     for u in range(lo, hi + 1):
         y = f[r, u]
@@ -225,7 +247,31 @@ def _gauss_fit(f, weight, r, lo, hi, centre):
 
 
 @njit(cache=True)
-def _row_peaks(f, weight, roi, threshold, half, min_sigma, max_sigma, max_clip):
+def _clipped_centre(f, headroom, r, left, right, sigma):
+    # A clipped stripe's top carries no shape; where it leaves saturation does. The main
+    # channel saturates between the last unsaturated sample u and its saturated neighbour, where
+    # the stripe reaches the headroom s; the Gaussian flank of width sigma puts that edge
+    # sigma^2 ln(s / f(u)) / (c - u) beyond u. The centre is midway between both edges,
+    # the edges placed again from the new centre (three passes).
+    centre = 0.5 * (left + right)
+    for _ in range(3):
+        edges = np.array([left - 0.5, right + 0.5])
+        for side in range(2):
+            u = left - 1 if side == 0 else right + 1
+            step = 1.0 if side == 0 else -1.0
+            g, s = f[r, u], headroom[r, u]
+            d = step * (centre - u)
+            if 0.0 < g < s and d > 0.5:
+                edges[side] = u + step * min(1.0, sigma * sigma * np.log(s / g) / d)
+        centre = 0.5 * (edges[0] + edges[1])
+    return centre
+
+
+@njit(cache=True)
+def _row_peaks(f, weight, headroom, roi, threshold, half, min_sigma, max_sigma, max_clip,
+               sigma_clip):
+    # One centre per local maximum of each row: the Gaussian fit where the maximum is intact,
+    # the saturation edges of its run (flanks of width sigma_clip) where it is clipped.
     rows, cols = f.shape
     cap = rows * (cols // (half + 1) + 1)
     pu = np.empty(cap, dtype=np.float64)
@@ -248,26 +294,37 @@ def _row_peaks(f, weight, roi, threshold, half, min_sigma, max_sigma, max_clip):
             if not is_max:
                 c += 1
                 continue
-            # A saturated run around the maximum widens the window to both of its flanks.
             left, right = c, c
-            while left > 0 and weight[r, left - 1] < 1.0 and c - left < max_clip:
-                left -= 1
-            while right < cols - 1 and weight[r, right + 1] < 1.0 and right - c < max_clip:
-                right += 1
-            if weight[r, c] == 1.0:
-                left, right = c, c
-            centre = (left + right) // 2
-            extent = (right - left + 1) // 2 + half
+            if weight[r, c] < 1.0:
+                # Clipped: the saturated run, which must end in unsaturated flanks and hold
+                # no pixel the ambient light saturated already (blind, weight 0).
+                while left > 0 and 0.0 < weight[r, left - 1] < 1.0 and c - left < max_clip:
+                    left -= 1
+                while right < cols - 1 and 0.0 < weight[r, right + 1] < 1.0 \
+                        and right - c < max_clip:
+                    right += 1
+                if left > 0 and right < cols - 1 and weight[r, left - 1] == 1.0 \
+                        and weight[r, right + 1] == 1.0 and weight[r, c] > 0.0:
+                    u = _clipped_centre(f, headroom, r, left, right, sigma_clip)
+                    if roi[r, int(np.round(u))]:
+                        pu[n] = u
+                        pv[n] = r
+                        amp[n] = fc
+                        sig[n] = sigma_clip
+                        n += 1
+                c = right + half + 1
+                continue
             ok, offset, sigma, peak = False, 0.0, 0.0, 0.0
+            centre = c
             # The maximum sample may sit off the centre: re-centre on the fit, twice at most.
             for _ in range(3):
-                if centre - extent < 0 or centre + extent >= cols:
+                if centre - half < 0 or centre + half >= cols:
                     ok = False
                     break
-                ok, offset, sigma, peak = _gauss_fit(f, weight, r, centre - extent,
-                                                     centre + extent, centre)
+                ok, offset, sigma, peak = _gauss_fit(f, weight, r, centre - half,
+                                                     centre + half, centre)
                 step = int(np.round(offset)) if ok else 0
-                if step == 0 or abs(step) > extent:
+                if step == 0 or abs(step) > half:
                     break
                 centre += step
             if ok and abs(offset) <= 0.5 and min_sigma <= sigma <= max_sigma \
@@ -277,7 +334,7 @@ def _row_peaks(f, weight, roi, threshold, half, min_sigma, max_sigma, max_clip):
                 amp[n] = peak
                 sig[n] = sigma
                 n += 1
-            c = max(c, right, centre) + half + 1
+            c = max(c, centre) + half + 1
     return pu[:n], pv[:n], amp[:n], sig[:n]
 
 
@@ -361,15 +418,17 @@ def _linear_lut(gamma) -> np.ndarray:
 
 def colour_feature(stripes, ambient, colour=(1.0, 0.12, 0.10), gamma=2.2, rows=None,
                    cols=None):
-    """Linear stripe intensity per pixel and the weight of each sample.
+    """Linear stripe intensity per pixel, the weight of each sample and its headroom.
 
     stripes, ambient: H x W x 3 uint8 RGB. colour: the projector's RGB colour (0..1).
     gamma: the camera's encoding gamma (8-bit value = 255 (linear / 255)^(1 / gamma); 1.0 for
     a linear sensor). rows, cols: optional ``(start, stop)`` to compute a crop only.
-    Returns ``(f, weight)``, both float32 of the (cropped) image's shape: ``f`` is
+    Returns ``(f, weight, headroom)``, float32 of the (cropped) image's shape: ``f`` is
     ``(S - A) . c / |c|^2`` in linear grey levels over the channels that did not saturate
-    (on a saturated main channel, at least what was left to full scale), ``weight`` 1 where
-    the colour's main channel is intact and less where ``f`` rests on weaker channels.
+    (on a saturated main channel, at least what was left to full scale); ``weight`` 1 where
+    the colour's main channel is intact, less where ``f`` rests on weaker channels and 0 where
+    the ambient image saturates the main channel already (the stripe cannot be seen there);
+    ``headroom`` the stripe intensity (same units as ``f``) that saturates the main channel.
     """
     stripes, ambient, _ = _check_images(stripes, ambient, np.ones(np.shape(stripes)[:2]))
     r0, r1 = rows or (0, stripes.shape[0])
@@ -400,14 +459,15 @@ def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptio
     margin = h + options.max_clip
     r0, r1 = int(rows[0]), int(rows[-1]) + 1
     c0, c1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, stripes.shape[1])
-    f, weight = colour_feature(stripes, ambient, options.colour, options.gamma, (r0, r1),
-                               (c0, c1))
+    f, weight, headroom = colour_feature(stripes, ambient, options.colour, options.gamma,
+                                         (r0, r1), (c0, c1))
     sub = f[::3, ::3]
     noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else 0.0
     threshold = max(float(options.min_contrast), options.noise_factor * noise)
-    pu, pv, amp, sig = _row_peaks(f, weight, np.ascontiguousarray(roi[r0:r1, c0:c1]),
+    pu, pv, amp, sig = _row_peaks(f, weight, headroom,
+                                  np.ascontiguousarray(roi[r0:r1, c0:c1]),
                                   np.float32(threshold), h, options.min_sigma,
-                                  options.max_sigma, options.max_clip)
+                                  options.max_sigma, options.max_clip, options.stripe_sigma)
     seg = _link(pu, pv, float(options.link_px), options.max_gap, options.min_length,
                 options.trim)
     keep = seg >= 0
@@ -463,6 +523,40 @@ def identify_stripes(peaks: StripePeaks, light_planes, K, D,
                         reference_depth=reference)
 
 
+def _straight_ends(pixels, stripe, segment, light_planes, K, D, options):
+    """Which points of each segment survive the end check (N bool, N as ``pixels``).
+
+    A stripe on one face is a straight line in space (its light plane cut with the face).
+    Where it runs over the sheet's cut edge onto the side face it bends away from that line:
+    those points are the part, but not its top surface, and they sit within the sheet's
+    thickness of the outline. So each segment's end rows (``end_rows``) are checked against
+    the line through the next ``end_rows`` rows inward; the end points farther than
+    ``end_tolerance`` (m) from it, up to the last one that is, go.
+    """
+    n = options.end_rows
+    points = intersect_rays_with_planes(undistort_pixels(pixels, K, D),
+                                        light_planes[stripe.astype(np.intp)])
+    keep = np.isfinite(points[:, 2])
+    order = np.argsort(segment, kind='stable')
+    bounds = np.searchsorted(segment[order], np.arange(segment.max() + 2 if segment.size else 1))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b - a < 3 * n:
+            continue
+        idx = order[a:b]
+        for end, inner in ((idx[:n], idx[n:2 * n]), (idx[::-1][:n], idx[::-1][n:2 * n])):
+            line = points[inner]
+            if not np.all(np.isfinite(line)):
+                continue
+            centre = line.mean(axis=0)
+            direction = np.linalg.svd(line - centre, full_matrices=False)[2][0]
+            rel = points[end] - centre
+            off = np.linalg.norm(rel - np.outer(rel @ direction, direction), axis=1)
+            bad = np.flatnonzero(~(off <= options.end_tolerance))
+            if bad.size:
+                keep[end[:bad.max() + 1]] = False
+    return keep
+
+
 @dataclass
 class StripeCloud:
     """The target's cloud from one stripe/ambient pair.
@@ -499,6 +593,8 @@ def stripe_cloud(stripes, ambient, mask, K, D, light_planes, T_world_camera=None
     t1 = time.perf_counter()
     labels = identify_stripes(peaks, light_planes, K, D, options)
     keep = labels.stripe >= 0
+    keep[keep] = _straight_ends(peaks.pixels[keep], labels.stripe[keep], peaks.segment[keep],
+                                np.asarray(light_planes, float), K, D, options)
     t2 = time.perf_counter()
     tri = triangulate_stripe_pixels(peaks.pixels[keep], labels.stripe[keep], light_planes, K,
                                     D, T_world_camera)
