@@ -15,12 +15,15 @@ cloud_node:
     max_clip: 12                 # px; saturated run the window may widen by, either side
     min_sigma: 0.6               # px; accepted fitted stripe width (1 sigma)
     max_sigma: 4.0               # px
+    stripe_sigma: 1.8            # px; stripe width (1 sigma) taken as known where clipped
     # Stripe fitting and noise deletion
-    link_px: 0.6                 # px per row; deviation from the segment's prediction
+    link_px: 1.0                 # px per row; deviation from the segment's prediction
     max_gap: 2                   # rows a segment may skip
     min_length: 12               # rows; shorter segments are noise
     trim: 1                      # rows dropped at each segment end
     mask_dilation: 0             # px the segmentation mask grows by (its edge band is table)
+    end_rows: 12                 # rows at each segment end checked for the turn onto a side face
+    end_tolerance: 0.0005        # m; an end point this far off the line of the rows inward goes
     # Identification
     working_distance: 0.40       # m; expected depth of the target
-    depth_window: 0.055          # m; a segment this far from the reference depth is dropped
+    depth_window: 0.065          # m; a segment this far from the reference depth is dropped
