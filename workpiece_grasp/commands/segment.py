@@ -23,13 +23,14 @@ NODE = 'segmentation_node'
 DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / 'config' / 'segmentation.yaml'
 # Coordinate search of --tune: each parameter in turn over these values, the best kept.
 TUNE_GRID = {
-    'sigma_psi': [0.5, 0.7, 1.0, 1.5],
-    'hole_level': [0.1, 0.2, 0.3, 0.5],
-    'seed_share': [0.03, 0.1, 0.3],
-    'smoothing': [0.0, 1.5, 3.0],
-    'shading_scale': [0.0, 8.0],
+    'sigma_psi': [0.5, 0.7, 1.0, 1.5, 2.0],
+    'hole_level': [0.05, 0.1, 0.2, 0.3],
+    'seed_share': [0.01, 0.03, 0.1, 0.3],
+    'smoothing': [0.0, 1.5, 3.0, 5.0],
+    'shading_scale': [0.0, 8.0, 16.0, 32.0],
     'affinity_threshold': [0.0, 0.1, 0.2],
-    'k': [0.5, 1.0, 2.0, 4.0],
+    'k': [0.5, 1.0, 2.0, 4.0, 8.0],
+    'seed_core': [0.3, 0.5, 0.7],
     'feature': ['intensity', 'lab'],
 }
 

@@ -74,20 +74,20 @@ class SegmentationParams:
     feature: str = 'lab'             # 'intensity' (the paper) or 'lab' (CIELAB distances)
     lightness_weight: float = 1.0    # CIELAB only: weight of L* against a*, b*
     connectivity: int = 8            # 4 or 8
-    sigma_psi: float = 0.7           # affinity width (eq. 5), in noise units
-    affinity_threshold: float = 0.1  # affinities below it are 0 (in [0, 1])
+    sigma_psi: float = 1.0           # affinity width (eq. 5), in noise units
+    affinity_threshold: float = 0.0  # affinities below it are 0 (in [0, 1])
     data_weight: float = 1.0         # lambda of eq. 2
-    k: float = 2.0                   # Potts K of the first cut (eq. 6)
+    k: float = 4.0                   # Potts K of the first cut (eq. 6)
     k_ratio: float = 0.5             # K_{i+1} = K_i * k_ratio
     k_steps: int = 3                 # at most this many cuts (1: K fixed)
     k_tolerance: float = 0.002       # stop when the mask changes by at most this area fraction
     seed_core: float = 0.5           # object seeds: inner part of the polygon (fraction)
-    seed_share: float = 0.1          # and its edge-free regions this large against the largest
+    seed_share: float = 0.03         # and its edge-free regions this large against the largest
     seed_spread: float = 2.5         # and within this many robust deviations of its median
-    hole_level: float = 0.3          # rfc: inside pixels whose object connectedness is at
+    hole_level: float = 0.1          # rfc: inside pixels whose object connectedness is at
     #   most this are background seeds (holes, table under the polygon)
-    shading_scale: float = 0.0       # rfc: lightness less its local mean of this width (px)
-    smoothing: float = 0.0           # rfc: bilateral range width in noise units (0: none)
+    shading_scale: float = 8.0       # rfc: lightness less its local mean of this width (px)
+    smoothing: float = 3.0           # rfc: bilateral range width in noise units (0: none)
     scale: int = 2                   # rfc: first cut at 1 / scale resolution
     band_radius: int = 3             # rfc: then a full-resolution cut this close (pixels) to
     #   its boundary (0: none)
