@@ -20,7 +20,7 @@ cloud_node:
     link_px: 1.0                 # px per row; deviation from the segment's prediction
     max_gap: 2                   # rows a segment may skip
     min_length: 12               # rows; shorter segments are noise
-    trim: 1                      # rows dropped at each segment end
+    trim: 0                      # rows dropped at each segment end (the window-in-mask check does it)
     mask_dilation: 0             # px the segmentation mask grows by (its edge band is table)
     end_rows: 12                 # rows at each segment end checked for the turn onto a side face
     end_tolerance: 0.0005        # m; an end point this far off the line of the rows inward goes

@@ -20,8 +20,10 @@ The paper's steps, as done here:
    last unsaturated flank sample, the headroom left there and the Gaussian flank of the
    stripe's known width (``stripe_sigma``) **(ours)**. Where the ambient light alone
    saturates the main channel (glare) the camera is blind to the stripe: no centre.
-4. **Noise deletion**: a peak needs contrast ``>= max(min_contrast, noise_factor * sigma_n)``
-   (``sigma_n`` a robust noise estimate of ``f``) and a fitted width within
+4. **Noise deletion**: a peak's whole window must lie in the mask (a profile straddling
+   the outline is pulled off the stripe by what lies beyond), and it needs contrast
+   ``>= max(min_contrast, noise_factor * sigma_n)`` (``sigma_n`` a robust noise estimate of
+   ``f``) and a fitted width within
    ``[min_sigma, max_sigma]`` pixels (rejecting speckle and broad glare changes).
 5. **Stripe fitting**: peaks are linked row to row into segments, predicting each next centre
    from the segment's running slope; a jump larger than ``link_px`` (a depth step: the
@@ -86,7 +88,7 @@ class StripeOptions:
     link_px: float = 1.0
     max_gap: int = 2
     min_length: int = 12
-    trim: int = 1
+    trim: int = 0
     mask_dilation: int = 0
     end_rows: int = 12
     end_tolerance: float = 0.0005
@@ -268,6 +270,16 @@ def _clipped_centre(f, headroom, r, left, right, sigma):
 
 
 @njit(cache=True)
+def _inside(roi, r, lo, hi):
+    # Whether the whole cross-profile window lies in the mask: a profile that straddles the
+    # outline is part target, part something else, and its centre is pulled off the stripe.
+    for u in range(max(lo, 0), min(hi + 1, roi.shape[1])):
+        if not roi[r, u]:
+            return False
+    return lo >= 0 and hi < roi.shape[1]
+
+
+@njit(cache=True)
 def _row_peaks(f, weight, headroom, roi, threshold, half, min_sigma, max_sigma, max_clip,
                sigma_clip):
     # One centre per local maximum of each row: the Gaussian fit where the maximum is intact,
@@ -306,7 +318,7 @@ def _row_peaks(f, weight, headroom, roi, threshold, half, min_sigma, max_sigma, 
                 if left > 0 and right < cols - 1 and weight[r, left - 1] == 1.0 \
                         and weight[r, right + 1] == 1.0 and weight[r, c] > 0.0:
                     u = _clipped_centre(f, headroom, r, left, right, sigma_clip)
-                    if roi[r, int(np.round(u))]:
+                    if _inside(roi, r, left - 1, right + 1):
                         pu[n] = u
                         pv[n] = r
                         amp[n] = fc
@@ -328,7 +340,7 @@ def _row_peaks(f, weight, headroom, roi, threshold, half, min_sigma, max_sigma, 
                     break
                 centre += step
             if ok and abs(offset) <= 0.5 and min_sigma <= sigma <= max_sigma \
-                    and roi[r, centre]:
+                    and _inside(roi, r, centre - half, centre + half):
                 pu[n] = centre + offset
                 pv[n] = r
                 amp[n] = peak
