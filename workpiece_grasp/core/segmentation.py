@@ -23,12 +23,14 @@ Choices of ours (METHOD.md marks them **(ours)**):
   inside it; background connectedness from the background seeds. Both are exactly what the
   whole frame would give, so the work is done on the polygon's bounding box plus one pixel and
   the result does not depend on that region of interest.
-- Feature scale: sigma_psi is given in noise units, the median 4-neighbour feature distance
-  of the region (robust: edges and texture are a minority of the pairs), the Potts sigma^2
-  is the mean squared neighbour difference (GrabCut's beta), so that no absolute grey level
-  or colour is assumed. The paper's "sigma^2 the variance of the image" would let one bright
-  glare change every weight. Before the affinities, an edge-preserving bilateral filter
-  (range width ``smoothing`` noise units) keeps sensor noise from drowning the edge steps.
+- Feature scale: sigma_psi is given in noise units, the median feature distance of pixels
+  two apart in the (smoothed) region (robust: edges and texture are a minority), the Potts
+  sigma^2 is the mean squared neighbour difference (GrabCut's beta), so that no absolute grey
+  level or colour is assumed. The paper's "sigma^2 the variance of the image" would let one
+  bright glare change every weight. Before the affinities, the lightness less its local mean
+  (width ``shading_scale``: shading, glare and soft shadow edges flattened, a part's sharp
+  edge kept) and an edge-preserving bilateral filter (range width ``smoothing`` noise units)
+  that keeps sensor noise from drowning the edge steps.
 - Two resolutions: the cut (connectedness, Potts, K rule) runs on the region downscaled by
   ``scale`` (block means), then the pixels within ``band_radius`` of its boundary are cut
   again at full resolution, the others fixed: there the band's connectedness runs from its
@@ -429,18 +431,18 @@ def _k_sequence(solver, unary_object, unary_background, params):
 
 
 def _smoothed_features(image, params, pixel_size=1):
-    """Features of ``image`` and their noise unit: the median 4-neighbour feature distance
-    before smoothing (robust: edges and texture are a minority of the pairs). With
-    ``smoothing`` > 0 the features are bilateral-filtered (range width ``smoothing`` units,
-    spatial width 1 pixel), so that noise no longer drowns the edge steps. With
-    ``shading_scale`` > 0 the lightness (channel 0) less its Gaussian local mean of that width
-    (full-resolution pixels; ``pixel_size`` is the image's pixel in them)."""
+    """Features of ``image`` (H x W x C float32) and their noise unit (``_noise_unit``, in
+    feature units, measured on the returned features). With ``shading_scale`` > 0 the
+    lightness (channel 0) less its Gaussian local mean of that width (full-resolution pixels;
+    ``pixel_size`` is the image's pixel in them). With ``smoothing`` > 0 the features are
+    then bilateral-filtered (range width ``smoothing`` noise units of the unfiltered
+    features, spatial width 1 pixel), so that noise no longer drowns the edge steps."""
     feats = image_features(image, params.feature, params.lightness_weight)
     if params.shading_scale > 0:
         # Shading, glare and soft shadow edges vary over many pixels, a part's edge over a
         # few: taking away the lightness's local mean keeps the second, flattens the first.
-        width = params.shading_scale / pixel_size
-        feats[:, :, 0] -= cv2.GaussianBlur(feats[:, :, 0], (0, 0), width)
+        feats[:, :, 0] -= cv2.GaussianBlur(feats[:, :, 0], (0, 0),
+                                           params.shading_scale / pixel_size)
     if params.smoothing > 0:
         feats = cv2.bilateralFilter(feats, 5, params.smoothing * _noise_unit(feats), 1.0)
         feats = feats[:, :, None] if feats.ndim == 2 else feats
@@ -448,7 +450,8 @@ def _smoothed_features(image, params, pixel_size=1):
 
 
 def _noise_unit(feats) -> float:
-    # Median 4-neighbour feature distance (on every other row and column beyond 64 rows).
+    # Median feature distance of pixels two apart in a row or column (the 4-neighbours of
+    # every other row and column, beyond 64 rows): edges and texture stay a minority.
     d2 = neighbour_sq_differences(feats[::2, ::2] if feats.shape[0] > 64 else feats, 4)
     return max(float(np.median(np.sqrt(d2[np.isfinite(d2)]))), 1e-3)
 
