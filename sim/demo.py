@@ -370,6 +370,7 @@ def run(args) -> int:
     geom = CellGeometry.load(_config_file('cell.yaml'))
     records = []
     codes = {}
+    interrupted = False
     try:
         print(f'starting sim_node and 4 nodes (ROS_DOMAIN_ID={domain}, logs in '
               f'{report / "logs"}) ...', flush=True)
@@ -392,6 +393,7 @@ def run(args) -> int:
             records.append(record)
             _print_row(record)
     except KeyboardInterrupt:
+        interrupted = True
         print('interrupted: stopping the nodes', file=sys.stderr)
     except NodeStartError as exc:
         print(f'demo: {exc}', file=sys.stderr)
@@ -412,5 +414,7 @@ def run(args) -> int:
     print(f'{ok}/{len(records)} cycles {what}; report in {report}/ '
           f'(metrics.json, {sum(len(r.get("pictures", [])) for r in records)} pictures); '
           f'node exit codes {codes}')
-    return 0 if codes and all(c == 0 for c in codes.values()) and len(records) == args.cycles \
-        else 1
+    clean = bool(codes) and all(c == 0 for c in codes.values())
+    if interrupted:
+        return 130 if clean else 1
+    return 0 if clean and len(records) == args.cycles else 1

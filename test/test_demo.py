@@ -25,3 +25,27 @@ def test_demo_one_cycle_picks_places_and_welds(tmp_path):
     assert 'cycle0_capture.png' in cycle['pictures']
     assert all(code == 0 for code in metrics['exit_codes'].values())
     assert 'seed' in result.stdout and 'picked, placed and welded' in result.stdout
+
+
+@pytest.mark.usefixtures('ros_domain')
+def test_ctrl_c_stops_every_node_cleanly(tmp_path):
+    import signal
+    import time
+    report = tmp_path / 'report'
+    proc = subprocess.Popen([sys.executable, '-u', '-m', 'workpiece_grasp.cli', 'demo',
+                             '--cycles', '5', '--report', str(report), '--no-pick'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 300
+    seen = ''
+    while 'all nodes up' not in seen and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        seen += line
+    assert 'all nodes up' in seen, seen
+    proc.send_signal(signal.SIGINT)   # what Ctrl-C in the terminal does
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, seen + out
+    metrics = json.loads((report / 'metrics.json').read_text())
+    assert metrics['exit_codes'] and all(c == 0 for c in metrics['exit_codes'].values()), \
+        metrics['exit_codes']
