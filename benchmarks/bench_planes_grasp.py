@@ -11,6 +11,7 @@ compares the planes with the scene's target planes.
     python benchmarks/bench_planes_grasp.py [--count 10] [--scenes DIR]
 """
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -21,7 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from stripe_clouds import bent_part, plate, posed, stripe_cloud  # noqa: E402
 
-from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp  # noqa: E402
+from workpiece_grasp.core.geometry import make_transform  # noqa: E402
+from workpiece_grasp.core.grasp import (CameraView, GraspParams, grasp_frame,  # noqa: E402
+                                        plan_grasp, seal_check, wrench_check)
 from workpiece_grasp.core.planes import ransac_planes, segment_planes  # noqa: E402
 from workpiece_grasp.core.ply import read_ply  # noqa: E402
 
@@ -102,14 +105,29 @@ def _part_of(record):
     return part
 
 
+SURFACE_TOLERANCE = 0.001  # m: a point of a face lies this close to its true top surface
+
+
 def _sim_truth(points, part, T_world_part):
-    """Per point: the index of the true face whose top plane is nearest (within the sheet
-    thickness), else -1; and the faces' world transforms."""
+    """Per point: the index of the true face it measures, else -1; and the faces' world
+    transforms. A point measures face k when it lies within SURFACE_TOLERANCE of k's top
+    surface, the face's material (outline minus holes) in its top plane: a point just past
+    an edge counts by its distance to that edge; points further off (the sheet's side walls,
+    mixed stripe pixels) are no plane's. ``sheet``, the lenient older reading: the face whose
+    top plane is nearest, within the sheet thickness."""
+    from workpiece_grasp_sim import workpieces as wpl
     T_faces = [np.asarray(T_world_part) @ f.T_part_face for f in part.faces]
     dist = np.stack([np.abs((points - T[:3, 3]) @ T[:3, 2]) for T in T_faces], axis=1)
     near = np.argmin(dist, axis=1)
-    ok = dist[np.arange(points.shape[0]), near] <= part.thickness
-    return np.where(ok, near, -1), T_faces
+    close = dist[np.arange(points.shape[0]), near]
+    sheet = np.where(close <= part.thickness, near, -1)
+    truth = np.full(points.shape[0], -1)
+    for k, T in enumerate(T_faces):
+        sel = np.flatnonzero((near == k) & (close <= SURFACE_TOLERANCE))
+        xy = (points[sel] - T[:3, 3]) @ T[:3, :2]
+        lateral = np.where(wpl.on_material(part, k, xy), 0.0, wpl.edge_distance(part, k, xy))
+        truth[sel[np.hypot(close[sel], lateral) <= SURFACE_TOLERANCE]] = k
+    return truth, sheet, T_faces
 
 
 def _face_clearance(part, T_face, face, position):
@@ -145,13 +163,13 @@ def sim_scenes(folder, limit, params, use_mask=True):
         part = _part_of(record)
         points, props = read_ply(ply)
         stripe = props.get('stripe')
-        truth, T_faces = _sim_truth(points, part, np.reshape(record['target']['T_world_part'],
-                                                             (4, 4)))
+        truth, sheet, T_faces = _sim_truth(points, part,
+                                           np.reshape(record['target']['T_world_part'], (4, 4)))
         seg, t_planes = _timed(lambda: segment_planes(points, stripe))
         view = _view(folder, name, record) if use_mask else None
         res, t_grasp = _timed(lambda: plan_grasp(points, seg, stripe, params, view))
         _, t_ransac = _timed(lambda: ransac_planes(points, 0.001, 200), repeat=1)
-        errs, prec, rec, found = [], [], [], 0
+        errs, prec, rec, rec_sheet, found = [], [], [], [], 0
         for k, T in enumerate(T_faces):
             n_true = int((truth == k).sum())
             if n_true < 40:   # a face the stripes barely touch: not a plane to find
@@ -162,15 +180,17 @@ def sim_scenes(folder, limit, params, use_mask=True):
                 errs.append(np.inf)
                 prec.append(0.0)
                 rec.append(0.0)
+                rec_sheet.append(0.0)
                 continue
             j = int(np.argmin(near))
             found += 1
-            hits = ((seg.labels == j) & (truth == k)).sum()
+            mine = seg.labels == j
             errs.append(np.degrees(np.arccos(min(1.0, abs(seg.planes[j].normal @ T[:3, 2])))))
-            prec.append(hits / (seg.labels == j).sum())
-            rec.append(hits / n_true)
-        # The part admits a grasp where some face seats the cup's inner radius + margin.
-        need = params.inner_radius + params.clearance_margin
+            prec.append((mine & (truth == k)).sum() / mine.sum())
+            rec.append((mine & (truth == k)).sum() / n_true)
+            rec_sheet.append((mine & (sheet == k)).sum() / max(1, (sheet == k).sum()))
+        # The part admits a grasp where some face seats the cup's footprint + margin.
+        need = params.outer_radius + params.clearance_margin
         admits = any(len(wpl.cup_positions(part, k, radius=need)) for k in
                      range(len(part.faces)))
         clearance = None
@@ -180,7 +200,8 @@ def sim_scenes(folder, limit, params, use_mask=True):
             clearance = _face_clearance(part, T_faces[k], k, g)
         rows.append(dict(name=name, kind=part.kind, n=points.shape[0], faces=len(T_faces),
                          seen=len(errs), found=found, err=max(errs or [0.0]),
-                         prec=min(prec or [1.0]), rec=min(rec or [1.0]), admits=admits,
+                         prec=min(prec or [1.0]), rec=min(rec or [1.0]),
+                         rec_sheet=min(rec_sheet or [1.0]), admits=admits,
                          clearance=clearance, reason=res.reason, t_planes=t_planes,
                          t_grasp=t_grasp, t_ransac=t_ransac))
     return rows
@@ -203,7 +224,8 @@ def report_sim(rows, params):
     print(f'sim scenes: {len(rows)}; normal error <= 0.3 deg in {(errs <= 0.3).sum()}, '
           f'max {errs.max():.3f} deg, median {np.median(errs):.3f}; precision >= 0.99 in '
           f'{(prec >= 0.99).sum()} (min {prec.min():.4f}); recall >= 0.99 in '
-          f'{(rec >= 0.99).sum()} (min {rec.min():.4f}); every seen face found in '
+          f'{(rec >= 0.99).sum()} (min {rec.min():.4f}; of all points within the sheet '
+          f'thickness min {min(x["rec_sheet"] for x in rows):.4f}); every seen face found in '
           f'{sum(x["found"] == x["seen"] for x in rows)}; bent with both planes '
           f'{sum(x["found"] >= 2 for x in rows if x["kind"] == "bent")} of '
           f'{sum(x["kind"] == "bent" for x in rows)} '
@@ -218,6 +240,177 @@ def report_sim(rows, params):
           f'{np.median([x["t_ransac"] for x in rows]) * 1e3:.1f} ms')
 
 
+def _lip_pose(position, normal, press=0.0005):
+    """T_world_lip (4 x 4) of the sim's cup at a grasp: lip z (out of the cup) along
+    -``normal``, the lip ``press`` m into the surface (the bellows take it up)."""
+    n = np.asarray(normal, float)
+    hint = np.eye(3)[int(np.argmin(np.abs(n)))]
+    R = grasp_frame(n, hint) @ np.diag([1.0, -1.0, -1.0])
+    return make_transform(R, np.asarray(position, float) - press * n)
+
+
+def _sim_holds(sim, cup, T_lip, lift=0.05, seconds=0.5, hold=0.25):
+    """Put the carry arm's lip at ``T_lip``, switch the vacuum on and lift ``lift`` m in
+    ``seconds`` (minimum jerk), then hold still ``hold`` s. Returns (held, why); the world is
+    restored afterwards. Raises IKError when the arm cannot reach."""
+    import pybullet as p
+    from workpiece_grasp.core.geometry import invert_transform
+    from workpiece_grasp.core.motion import spin_towards
+    cell = sim.cell
+    kin = cell.kinematics['carry_arm']
+    T_tool_lip = cell.tool_frames['cup_lip']
+    q0 = cell.joints('carry_arm')
+    saved = p.saveState(physicsClientId=cell.client)
+    try:
+        T0 = spin_towards(T_lip @ invert_transform(T_tool_lip), kin.fk(q0)[:3, :3])
+        q = kin.ik(T0, q0).q
+        cell.set_joints('carry_arm', q)
+        cup.enable()
+        cell.step()
+        cup.update()
+        if not cup.state.sealed:
+            return False, f'no seal on contact ({cup.state.reason})'
+        start = cup.lip_pose()
+        steps = int(round(seconds / cell.time_step))
+        for k in range(1, steps + int(round(hold / cell.time_step)) + 1):
+            u = min(1.0, k / steps)
+            T = start.copy()
+            T[2, 3] += lift * u ** 3 * (10 - 15 * u + 6 * u * u)
+            q = kin.ik(T @ invert_transform(T_tool_lip), q).q
+            cell.set_joints('carry_arm', q)
+            cell.step()
+            cup.update()
+            if not cup.state.sealed:
+                return False, cup.state.lost_reason
+        return True, 'held'
+    finally:
+        cup.disable()
+        p.restoreState(saved, physicsClientId=cell.client)
+        p.removeState(saved, physicsClientId=cell.client)
+        cell.set_joints('carry_arm', q0)
+
+
+def _sim_verdict(sim, cup, name, position, normal):
+    """(sealed, held, why) of the sim's cup at a grasp, or None when the arm cannot reach."""
+    from workpiece_grasp.core.kinematics import IKError
+    T_lip = _lip_pose(position, normal)
+    sealed, why = cup.seal_check(T_lip)
+    if not sealed:
+        return False, False, why
+    try:
+        return (True, *_sim_holds(sim, cup, T_lip))
+    except IKError as exc:
+        print(f'{name}: {np.round(position, 4).tolist()} out of reach ({exc}): left out')
+        return None
+
+
+def suction_agreement(folder, limit, params, probes=40):
+    """The product's seal and wrench verdicts against the sim's suction model (its seal test,
+    SuctionCup.seal_check, and where it seals a short lift with the cup: does it hold?), for
+    every candidate plan_grasp examined (kind 'candidate': passed or rejected) and, to test
+    the checks where they matter, for up to ``probes`` points of a 6 mm grid over the
+    largest plane's support, edges and holes included (kind 'probe': the product's verdict
+    is admissibility, seal check and wrench check). The scene is rebuilt from its seed
+    (SimCell.new_scene) and checked against the recorded target pose; the product runs with
+    the part's sheet (areal density) as a cell's job would give it, the sim's cup with the
+    product's vacuum pressure."""
+    from workpiece_grasp_sim.scene import SimCell
+    from workpiece_grasp_sim.suction import SuctionCup
+    sim = SimCell(seed=0, width=64, height=48)
+    rows = []
+    try:
+        for scene in sorted(Path(folder).glob('*_scene.json'))[:limit]:
+            name = scene.name[:-len('_scene.json')]
+            ply = scene.with_name(name + '.ply')
+            if not ply.exists():
+                continue
+            record = json.loads(scene.read_text())
+            info = sim.new_scene(record['seed'])
+            T_true = np.reshape(record['target']['T_world_part'], (4, 4))
+            drift = float(np.abs(info.target.T_world_part[:3, 3] - T_true[:3, 3]).max())
+            if drift > 1e-4:
+                print(f'{name}: rebuilt target {drift * 1e3:.2f} mm off the record: skipped')
+                continue
+            points, props = read_ply(ply)
+            stripe = props.get('stripe')
+            job = dataclasses.replace(params, areal_density=info.target.part.areal_density)
+            view = _view(folder, name, record)
+            seg = segment_planes(points, stripe, viewpoint=view.T_world_camera[:3, 3])
+            res = plan_grasp(points, seg, stripe, job, view)
+            if res.image is None:
+                continue
+            img, normal = res.image, res.image.normal
+            cup = SuctionCup(sim, pressure=job.vacuum_pressure)
+            model = dataclasses.replace(job, safety_factor=1.0)
+            examined = [('candidate', c.position, '') for c in res.candidates] + \
+                [('candidate', p, why) for p, why in res.rejected]
+            r, c = np.nonzero(img.support)
+            grid = (r % 6 == 0) & (c % 6 == 0)
+            spread = np.unique(np.linspace(0, max(grid.sum() - 1, 0), probes).astype(int))
+            pick = np.flatnonzero(grid)[spread] if grid.any() else []
+            finite = ~seg.dropped
+            uvh = np.column_stack([img.uv(points[finite]),
+                                   (points[finite] - img.origin) @ img.normal])
+            needed = job.outer_radius + job.clearance_margin
+            for k in pick:
+                uv = img.lo + np.array([c[k], r[k]]) * img.pixel
+                position = img.to_world(uv[None])[0]
+                why = seal_check(img, uv, uvh, job)
+                if img.distance[r[k], c[k]] <= needed:
+                    why = f'clearance {img.distance[r[k], c[k]] * 1e3:.1f} mm <= ' \
+                          f'{needed * 1e3:.1f} mm'
+                examined.append(('probe', position, why or wrench_check(
+                    position, normal, res.mass, res.com, job).reason))
+            for kind, position, why in examined:
+                verdict = _sim_verdict(sim, cup, name, position, normal)
+                if verdict is None:
+                    continue
+                sealed, held, sim_why = verdict
+                wrench = wrench_check(position, normal, res.mass, res.com, job)
+                rows.append(dict(name=name, kind=kind, product=not why, why=why,
+                                 sealed=sealed, held=held, sim_why=sim_why,
+                                 product_seal=not why.startswith(('seal', 'unseen',
+                                                                  'clearance')),
+                                 product_wrench=wrench.ok,
+                                 model_wrench=wrench_check(position, normal, res.mass,
+                                                           res.com, model).ok))
+    finally:
+        sim.close()
+    return rows
+
+
+def report_suction(rows, params):
+    """Confusion counts of the product's verdicts against the sim's, and the disagreements
+    among the candidates."""
+    def confusion(label, product, sim, subset):
+        pick = [x for x in rows if subset(x)]
+        n = len(pick)
+        both = sum(product(x) and sim(x) for x in pick)
+        false_ok = sum(product(x) and not sim(x) for x in pick)
+        false_no = sum(not product(x) and sim(x) for x in pick)
+        none = n - both - false_ok - false_no
+        agree = (both + none) / n if n else float('nan')
+        print(f'{label}: {n}; agree {agree * 100:.1f} % (both ok {both}, product ok & sim '
+              f'fails {false_ok}, product refuses & sim ok {false_no}, both refuse {none})')
+    for x in rows:
+        if x['product'] != x['held']:
+            print(f'  {x["name"]} {x["kind"]}: product {"ok" if x["product"] else x["why"]}; '
+                  f'sim {"holds" if x["held"] else x["sim_why"]}')
+    for kind in ('candidate', 'probe'):
+        def mine(x, kind=kind):
+            return x['kind'] == kind
+        confusion(f'{kind}s, seal + wrench (safety factor {params.safety_factor:g})',
+                  lambda x: x['product'], lambda x: x['held'], mine)
+        confusion(f'{kind}s, seal (clearance, seal checks vs seal_check)',
+                  lambda x: x['product_seal'], lambda x: x['sealed'], mine)
+        confusion(f'{kind}s, wrench where the sim seals',
+                  lambda x: x['product_wrench'], lambda x: x['held'],
+                  lambda x, m=mine: m(x) and x['sealed'])
+        confusion(f'{kind}s, wrench where the sim seals (safety factor 1)',
+                  lambda x: x['model_wrench'], lambda x: x['held'],
+                  lambda x, m=mine: m(x) and x['sealed'])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--count', type=int, default=8, help='clouds per kind')
@@ -227,8 +420,19 @@ def main():
                     help='evaluate the first N scenes of --scenes against the sim truth')
     ap.add_argument('--no-mask', action='store_true',
                     help='--sim: grasp from the cloud alone (no CameraView of the mask)')
+    ap.add_argument('--suction', type=int, default=0, metavar='N',
+                    help="the first N scenes of --scenes: every candidate's seal and wrench "
+                    "verdict against the sim's suction cup (seal test and a short lift)")
+    ap.add_argument('--pressure', type=float, metavar='PA',
+                    help='--suction: vacuum pressure of product and sim cup (default: '
+                    "the product's)")
     args = ap.parse_args()
     params = GraspParams()
+    if args.pressure:
+        params = dataclasses.replace(params, vacuum_pressure=args.pressure)
+    if args.suction:
+        report_suction(suction_agreement(args.scenes, args.suction, params), params)
+        return
     if args.sim:
         report_sim(sim_scenes(args.scenes, args.sim, params, not args.no_mask), params)
         return

@@ -4,14 +4,14 @@
 grasp_node:
   ros__parameters:
     # Suction cup (robot geometry, sim/assets/cell.yaml: carry_arm.suction_cup)
-    inner_radius: 0.015          # m; criterion: boundary clearance > inner radius + margin
-    clearance_margin: 0.002      # m; over the inner radius (plane image and cloud errors)
-    outer_radius: 0.020          # m; the seal check's rim is at (inner + outer) / 2
+    inner_radius: 0.015          # m; the vacuum acts inside it (the paper's criterion)
+    outer_radius: 0.020          # m; the lip's rim: the whole footprint must be sheet
+    clearance_margin: 0.002      # m; criterion: boundary clearance > outer radius + margin
     vacuum_pressure: 60000.0     # Pa below ambient
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
     areal_density: 15.7          # kg/m^2
     friction: 0.5                # cup-to-part friction coefficient
-    safety_factor: 2.0
+    safety_factor: 1.5           # on the loads: the carry's accelerations, the mass estimate
     # Algorithm 1
     alpha: 0.5                   # lambda = alpha * clearance of the initial point
     max_shift: 0.06              # m; criterion: distance from the initial point
@@ -20,6 +20,7 @@ grasp_node:
     candidate_spacing: 0.005     # m between candidates
     pixel: 0.001                 # m; plane image resolution
     gap_fill: 1.25               # closing across stripes, times the stripe spacing
+    bend_margin: 0.003           # m; a support grown into the camera view stays off a bend
     seal_tolerance: 0.001        # m; cloud points under the cup off the plane
     seal_height: 0.01            # m; cloud points this far off the plane count as under it
     rim_samples: 48              # points on the seal check's rim circle
@@ -31,6 +32,7 @@ grasp_node:
     gap: 0.006                   # m; S1
     seed_neighbours: 30          # S2: M
     distance_threshold: 0.001    # m; S6: th
+    inlier_threshold: 0.00085    # m; a plane keeps (and gains, point by point) points this close
     line_outliers: 0.1           # S6: share of a stripe line allowed beyond th
     min_line_points: 8           # S1: shortest stripe line
     knn: 16                      # S5, unorganised clouds: neighbours of a local normal

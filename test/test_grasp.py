@@ -96,21 +96,24 @@ def test_plane_image_support_follows_the_stripes():
 
 
 def test_plane_image_of_a_dense_cloud_and_sheet_mass():
-    faces = posed(plate(size=(0.1, 0.08), holes=[(0.05, 0.04, 0.015)]))
-    points, _ = dense_cloud(faces, count=8000, noise=1e-4)
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.04, 0.06, 0.015)]))
+    points, _ = dense_cloud(faces, count=24000, noise=1e-4)
     seg = segment_planes(points)
     p = seg.planes[0]
     img = plane_image(points[p.indices], p.normal, p.offset)
-    true_area = 0.1 * 0.08 - np.pi * 0.015 ** 2
+    true_area = 0.16 * 0.12 - np.pi * 0.015 ** 2
     assert img.area() == pytest.approx(true_area, rel=0.08)
-    hole = faces[0].to_world(np.array([[0.05, 0.04]]))
+    hole = faces[0].to_world(np.array([[0.04, 0.06]]))
     assert not img.lookup(img.support, img.uv(hole), outside=False)[0]
     mass, com = sheet_mass([img], 10.0)
     assert mass == pytest.approx(10.0 * img.area())
-    assert np.allclose(com[:2], [0.55, 0.0], atol=2e-3)
+    # The hole's area missing 40 mm left of the centre moves the centre of mass right.
+    shift = np.pi * 0.015 ** 2 * 0.04 / true_area
+    assert np.allclose(com[:2], [0.55 + shift, 0.0], atol=2e-3)
     result = plan_grasp(points, seg)
     assert result.grasp is not None
-    assert _true_clearance(faces[0], result.grasp.position) > 0.015
+    # The seal needs the cup's whole 20 mm footprint on the sheet.
+    assert _true_clearance(faces[0], result.grasp.position) > 0.019
 
 
 def test_bent_part_grasps_the_larger_plane():
@@ -151,14 +154,17 @@ def test_no_plane_and_bad_input():
 
 
 def test_wrench_check_by_hand():
-    params = GraspParams()
+    params = GraspParams(safety_factor=2.0)
     force = 60000.0 * np.pi * 0.015 ** 2                  # 42.41 N
     up = np.array([0.0, 0.0, 1.0])
     ok = wrench_check(np.zeros(3), up, 1.0, np.zeros(3), params)
     assert ok.ok and ok.force == pytest.approx(force) and ok.normal_load == pytest.approx(9.81)
-    # 50 mm off: 9.81 + 0.05 * 9.81 / 0.015 = 42.51 N, times 2 > 42.41 N.
+    # 50 mm off: 9.81 + 0.05 * 9.81 / 0.020 (the lip peels about its outer rim) = 34.34 N,
+    # times 2 > 42.41 N; with no safety factor it holds.
     off = wrench_check(np.zeros(3), up, 1.0, np.array([0.05, 0.0, 0.0]), params)
-    assert not off.ok and off.normal_load == pytest.approx(9.81 * (1 + 0.05 / 0.015))
+    assert not off.ok and off.normal_load == pytest.approx(9.81 * (1 + 0.05 / 0.020))
+    assert wrench_check(np.zeros(3), up, 1.0, np.array([0.05, 0.0, 0.0]),
+                        GraspParams(safety_factor=1.0)).ok
     assert 'wrench' in off.reason
     # Grasped on a vertical face: no pull, all shear; friction 0.5 * 42.41 = 21.2 N.
     side = wrench_check(np.zeros(3), np.array([1.0, 0, 0]), 1.0, np.zeros(3), params)
@@ -233,21 +239,21 @@ def test_hole_between_two_stripes_cut_by_the_camera_view():
     hole = faces[0].to_world(np.array([[0.096, 0.06]]))
     assert not seen.image.lookup(seen.image.support, seen.image.uv(hole), outside=False)[0]
     g = seen.grasp
-    assert g is not None and g.clearance > params.inner_radius + params.clearance_margin
-    assert _true_clearance(faces[0], g.position) > params.inner_radius + 0.001
+    assert g is not None and g.clearance > params.outer_radius + params.clearance_margin
+    assert _true_clearance(faces[0], g.position) > params.outer_radius + 0.001
     assert abs(_true_clearance(faces[0], g.position) - g.clearance) < 0.0015
 
 
-def test_clearance_margin_over_the_inner_radius():
+def test_clearance_margin_over_the_outer_radius():
     faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.015)]), yaw=0.3)
     points, stripe, _ = stripe_cloud(faces, noise=1e-4)
     seg = segment_planes(points, stripe)
-    for margin in (0.0, 0.002, 0.006):
+    for margin in (0.0, 0.001, 0.003):
         g = plan_grasp(points, seg, stripe, GraspParams(clearance_margin=margin)).grasp
-        assert g is not None and g.clearance > 0.015 + margin
+        assert g is not None and g.clearance > 0.020 + margin   # the cup's whole footprint
     # A margin no point of the plate can meet: no grasp, and the reason gives the need.
     none = plan_grasp(points, seg, stripe, GraspParams(clearance_margin=0.05))
-    assert none.grasp is None and '> 65.0 mm (inner radius + margin)' in none.reason
+    assert none.grasp is None and '> 70.0 mm (outer radius + margin)' in none.reason
     with pytest.raises(ValueError):
         plan_grasp(points, seg, stripe, GraspParams(clearance_margin=-0.001))
 
@@ -317,3 +323,14 @@ def test_grasp_command_with_the_camera_view(tmp_path, capsys):
                  str(tmp_path / 'mask.png'), '--calibration', str(tmp_path / 'cal.yaml'),
                  '--camera-pose', str(tmp_path / 'cloud.ply')]) == 2
     assert 'no camera pose' in capsys.readouterr().err
+
+
+def test_projection_matches_opencv():
+    import cv2
+    from workpiece_grasp.core.grasp import _project
+    rng = np.random.default_rng(0)
+    cam = np.column_stack([rng.uniform(-0.2, 0.2, (500, 2)), rng.uniform(0.3, 0.5, 500)])
+    K = np.array([[1400.0, 0.0, 640.0], [0.0, 1390.0, 512.0], [0.0, 0.0, 1.0]])
+    D = np.array([0.035, -0.02, 0.0004, -0.0003, 0.001])
+    ref = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+    assert np.abs(_project(cam, K, D) - ref).max() < 1e-6

@@ -14,7 +14,13 @@ Algorithm 1 as implemented here:
      both neighbours, and nothing is filled beyond the outermost stripes or across a missing
      stripe (a gap over 1.6 times the median spacing): the support is the part of the face
      the stripes prove, never more;
-   * unorganised clouds: a closing with a disc of twice the median point spacing.
+   * unorganised clouds: a closing with a disc of four times the median point spacing;
+   * with a camera view (CameraView: the segmentation mask, K, plumb_bob D and the camera
+     pose) every support pixel is projected into the mask and kept only where the camera
+     saw the part (a hole between two stripe lines is cut out), and the support grows into
+     what the camera saw, by up to one stripe spacing (the sheet beyond the outermost
+     stripes, up to the outline the mask shows), but not past a line where the plane meets
+     another plane of the part, nor within ``bend_margin`` of it.
 
    The boundary I_B is every support pixel with a non-support 4-neighbour (the outline and
    every hole); the distance of a point to I_B is read from a Euclidean distance transform
@@ -29,21 +35,30 @@ Algorithm 1 as implemented here:
    denominator's argument is floored at e, so it is at least 1 (no division by zero, no
    sign change, no infinite score near c_0 when c_0 lies on the boundary and lambda is 0).
    Admissible (the paper's criteria): delta_1 > the cup's inner radius and delta_2 <=
-   ``max_shift``;
+   ``max_shift``. *(ours)*: the lip seals on the annulus out to the outer radius, so a
+   point whose boundary distance is under the outer radius can never seal; admissibility
+   asks for delta_1 > outer radius + ``clearance_margin`` (the plane image's and the
+   cloud's errors), which implies the paper's inner-radius criterion and keeps the
+   candidates out of the band where the seal's verdict turns on a millimetre of error;
 5. the five points with the largest P are the candidates; *(ours)* they are taken in order
    of P at least ``candidate_spacing`` apart (a stripe line carries hundreds of points
    0.3 mm apart, which would otherwise be five copies of one point), and a candidate that
    fails the seal or wrench check is skipped (with its reason) for the next one;
 6. the grasp is the candidate with the largest delta_1.
 
-Seal check *(ours)*: ``rim_samples`` points on the rim circle (the lip's centre line, radius
-(inner + outer) / 2) must all lie on the support, and every cloud point within the cup's
-footprint (outer radius) that S1 kept must be within ``seal_tolerance`` of the plane.
+Seal check *(ours)*: the lip seals on the annulus between the inner and the outer radius and
+a hole inside the cup leaks, so the cup's whole footprint must be sheet: ``rim_samples``
+points on the outer rim circle must all lie on the support, the support's boundary distance
+at the centre must reach the outer radius (no hole inside the rim), and every cloud point
+within the footprint that S1 kept must be within ``seal_tolerance`` of the plane (no bend,
+bump or neighbouring part under or into the cup). The sim's cup (sim/suction.py) refuses
+the same: a ray off the sheet, an edge or hole within the outer radius of the centre.
 Wrench check *(ours)*: the part is a uniform sheet of
 ``areal_density`` over the supports of all its planes (mass and centre of mass); the vacuum
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
-the normal plus the tipping moment over r_inner, and friction (``friction`` times the force
-left after the pull) the shear plus the twisting moment over r_inner.
+the normal plus the tipping moment over the outer radius (the lip peels about its rim, as in
+the sim's hold model), and friction (``friction`` times the force left after the pull) the
+shear plus the twisting moment over r_inner.
 
 The grasp pose: position on the plane, +z the outward normal (the cup approaches along -z),
 x along the plane's longest extent (principal axis), quaternion [x, y, z, w]. Metres, SI.
@@ -55,7 +70,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from workpiece_grasp.core.geometry import make_transform, quat_from_matrix
-from workpiece_grasp.core.planes import PlaneSegmentation
+from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
            'plane_image', 'view_support', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
@@ -68,9 +83,9 @@ GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
 class GraspParams:
     """Cup, criteria and checks (metres, pascals, kilograms, degrees)."""
 
-    inner_radius: float = 0.015      # m: the criterion delta_1 > inner radius + margin
-    clearance_margin: float = 0.002  # m: over the inner radius (plane image and cloud errors)
-    outer_radius: float = 0.020      # m: with inner_radius, the lip of the seal check
+    inner_radius: float = 0.015      # m: the paper's criterion; the vacuum's area
+    clearance_margin: float = 0.002  # m: over the outer radius (plane image and cloud errors)
+    outer_radius: float = 0.020      # m: the lip's rim: seal footprint, peel lever
     pixel: float = 0.001             # m: plane image resolution
     alpha: float = 0.5               # lambda = alpha * delta_1(c_0)
     score_unit: float = 0.001        # m: the length unit inside the logs of P
@@ -79,6 +94,7 @@ class GraspParams:
     candidate_spacing: float = 0.005  # m: between two candidates
     max_checks: int = 200            # candidates examined before giving up
     gap_fill: float = 1.25           # stripe clouds: closing length / stripe spacing
+    bend_margin: float = 0.003       # m: a support grown into the view stays off a bend line
     rim_samples: int = 48
     seal_tolerance: float = 0.001    # m: cloud points under the cup off the plane
     seal_height: float = 0.01        # m: points this far above/below count as under the cup
@@ -86,7 +102,7 @@ class GraspParams:
     vacuum_pressure: float = 60000.0  # Pa below ambient
     areal_density: float = 15.7      # kg/m^2 (2 mm steel sheet)
     friction: float = 0.5
-    safety_factor: float = 2.0
+    safety_factor: float = 1.5
 
     def validate(self):
         """Raise ValueError for inconsistent values."""
@@ -99,9 +115,9 @@ class GraspParams:
             if not getattr(self, name) > 0:
                 raise ValueError(f'GraspParams.{name} must be > 0')
         if self.alpha < 0 or self.friction < 0 or self.clearance_margin < 0 or \
-                self.hidden_hole_radius < 0:
-            raise ValueError('GraspParams: alpha, friction, clearance_margin and '
-                             'hidden_hole_radius must be >= 0')
+                self.hidden_hole_radius < 0 or self.bend_margin < 0:
+            raise ValueError('GraspParams: alpha, friction, clearance_margin, '
+                             'hidden_hole_radius and bend_margin must be >= 0')
         if not 1.0 <= self.gap_fill < 2.0:
             raise ValueError('GraspParams.gap_fill must be in [1, 2) (2 bridges a lost stripe)')
         if self.candidates < 1 or self.max_checks < 1 or self.rim_samples < 8:
@@ -162,7 +178,7 @@ class WrenchCheck:
 
     ok: bool
     force: float          # N, vacuum force
-    normal_load: float    # N, pull along the normal + tipping moment / r_inner
+    normal_load: float    # N, pull along the normal + tipping moment / r_outer
     shear_load: float     # N, shear + twisting moment / r_inner
     reason: str = ''
 
@@ -220,14 +236,18 @@ def _in_plane_axes(normal, direction):
     return np.stack([u, np.cross(normal, u)])
 
 
-def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25, view=None):
+def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25, view=None,
+                others=(), bend_margin=0.003):
     """The support image of a plane from its points (Algorithm 1 step 2, module docstring).
 
     ``points`` (N x 3, m, N >= 3) of one plane ``normal . x = offset``; ``stripe`` (N,) their
-    stripe indices or None; ``view`` an optional CameraView: the support is then also cut to
-    what the camera saw of the part (:func:`view_support`). Returns a PlaneImage whose u axis
-    follows the stripes (stripe clouds) or the points' principal axis. Raises ValueError for
-    fewer than 3 points.
+    stripe indices or None; ``view`` an optional CameraView: the support is then cut to what
+    the camera saw of the part and grown into it (:func:`view_support`): up to one stripe
+    spacing (unorganised: one closing length) beyond the measured support where the mask
+    shows the part, but never past a line where the plane meets one of ``others`` (their
+    ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round).
+    Returns a PlaneImage whose u axis follows the stripes (stripe clouds) or the points'
+    principal axis. Raises ValueError for fewer than 3 points.
     """
     points = np.asarray(points, float)
     if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
@@ -242,11 +262,18 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     spacing = None
     if stripe is not None:
         stripe = np.asarray(stripe).ravel()
-        direction, spacing = _stripe_geometry(flat, stripe, axes)
+        direction, spacing = stripe_geometry(flat, stripe, axes)
         if direction is not None:
             axes = _in_plane_axes(normal, direction)
     uv = flat @ axes.T
-    pad = 2
+    if spacing is None:
+        nn = cKDTree(uv).query(uv[::max(1, uv.shape[0] // 500)], k=2)[0][:, 1]
+        length = max(3, int(np.ceil(4 * np.median(nn) / pixel)) | 1)
+        grow_px = length
+    else:
+        length = max(3, int(np.ceil(gap_fill * spacing / pixel)) | 1)
+        grow_px = int(np.ceil(spacing / pixel))
+    pad = 2 + (grow_px if view is not None else 0)
     lo = uv.min(0) - pad * pixel
     w, h = (np.ceil((uv.max(0) - lo) / pixel).astype(int) + pad + 1)
     support = np.zeros((h, w), np.uint8)
@@ -255,26 +282,44 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     support[rc[:, 0], rc[:, 1]] = 1
     measured = support.copy()
     if spacing is not None:
-        length = max(3, int(np.ceil(gap_fill * spacing / pixel)) | 1)
         support = cv2.dilate(support, np.ones((1, 3), np.uint8))  # along-stripe pinholes
         support = cv2.erode(support, np.ones((1, 3), np.uint8))
         support = _close(support, np.ones((length, 1), np.uint8))
     else:
-        tree = cKDTree(uv)
-        probe = uv[::max(1, uv.shape[0] // 500)]
-        nn = tree.query(probe, k=2)[0][:, 1]
-        length = max(3, int(np.ceil(4 * np.median(nn) / pixel)) | 1)
         support = _close(support, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                             (length, length)))
     img.support = support.astype(bool)
     if view is not None:
-        img.support &= view_support(img, view)
+        near = cv2.distanceTransform(1 - support, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        reach = (near <= grow_px) & ~img.support & _own_side(img, points, others, bend_margin)
+        img.support = view_support(img, view, img.support | reach)
         support = img.support.astype(np.uint8)
     img.closing_px = length
     dt = cv2.distanceTransform(np.pad(support, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     img.distance = np.where(img.support, np.maximum(dt - 0.5, 0.0) * pixel, 0.0)
     img.unseen = cv2.distanceTransform(1 - measured, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * pixel
     return img
+
+
+def _own_side(image, points, others, margin):
+    """(H, W) bool over a PlaneImage: pixels on the side of every line where the plane meets
+    another plane (``others``: ``(normal, offset)``) that its ``points`` (N x 3) lie on, at
+    least ``margin`` m (in the plane) from it. Near-parallel planes (under 5 degrees) bound
+    nothing. The other plane's signed distance is linear in the pixel's (u, v)."""
+    h, w = image.support.shape
+    u = image.lo[0] + np.arange(w) * image.pixel
+    v = image.lo[1] + np.arange(h) * image.pixel
+    ok = np.ones((h, w), bool)
+    for n_b, d_b in others:
+        n_b = np.asarray(n_b, float)
+        sine = float(np.linalg.norm(np.cross(image.normal, n_b)))
+        if sine < np.sin(np.radians(5.0)):
+            continue
+        side = np.sign(np.median(points @ n_b - d_b)) or 1.0
+        a, b = image.axes @ n_b
+        dist = (image.origin @ n_b - d_b) + v[:, None] * b + u[None, :] * a
+        ok &= side * dist >= margin * sine
+    return ok
 
 
 @dataclass
@@ -309,21 +354,20 @@ class CameraView:
             raise ValueError('CameraView: T_world_camera must be a finite rigid 4 x 4 transform')
 
 
-def view_support(image, view):
-    """(H, W) bool over a PlaneImage: pixels whose centre, projected into the camera, falls
-    on the mask. A hole between two stripe lines has no cloud point, but the camera sees the
-    table through it: this is what keeps the support from being filled across it *(ours)*.
+def view_support(image, view, region=None):
+    """(H, W) bool over a PlaneImage: the pixels of ``region`` (H x W bool; default the
+    support) whose centre, projected into the camera (K and the plumb_bob D), falls on the
+    mask. A hole between two stripe lines has no cloud point, but the camera sees the table
+    through it: this is what keeps the support from being filled across it *(ours)*.
     Pixels behind the camera or outside the frame are False."""
-    rows, cols = np.nonzero(image.support)  # only support pixels can stay support
+    rows, cols = np.nonzero(image.support if region is None else region)
     world = image.to_world(image.lo + np.column_stack([cols, rows]) * image.pixel)
     T = np.linalg.inv(np.asarray(view.T_world_camera, float))
     cam = world @ T[:3, :3].T + T[:3, 3]
     front = cam[:, 2] > 1e-6
     out = np.zeros(rows.size, bool)
     if front.any():
-        px, _ = cv2.projectPoints(cam[front], np.zeros(3), np.zeros(3),
-                                  np.asarray(view.K, float), np.asarray(view.D, float))
-        xy = np.rint(px.reshape(-1, 2)).astype(np.int64)
+        xy = np.rint(_project(cam[front], view.K, view.D)).astype(np.int64)
         mh, mw = view.mask.shape
         inside = (xy[:, 0] >= 0) & (xy[:, 0] < mw) & (xy[:, 1] >= 0) & (xy[:, 1] < mh)
         hit = np.zeros(xy.shape[0], bool)
@@ -334,6 +378,21 @@ def view_support(image, view):
     return seen
 
 
+def _project(cam, K, D):
+    """(N, 2) pixels of camera-frame points (N x 3, z > 0) through the plumb_bob model
+    (OpenCV's: radial k1, k2, k3 and tangential p1, p2) and K, its skew included (which
+    cv2.projectPoints ignores); vectorised numpy, several times faster than
+    cv2.projectPoints on many points."""
+    k1, k2, p1, p2, k3 = D
+    x = cam[:, 0] / cam[:, 2]
+    y = cam[:, 1] / cam[:, 2]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+
+
 def _close(mask, kernel):
     """Morphological closing with a zero border (no filling from outside the image)."""
     ph, pw = kernel.shape[0], kernel.shape[1]
@@ -341,30 +400,6 @@ def _close(mask, kernel):
     closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_CONSTANT,
                               borderValue=0)
     return closed[ph:-ph, pw:-pw]
-
-
-def _stripe_geometry(flat, stripe, axes):
-    """Mean in-plane stripe direction (3,) and the regular stripe spacing (m) of one plane's
-    points; ``(None, None)`` when fewer than two stripes lie on it. Per-stripe principal
-    axes from grouped sums (one pass, no loop over stripes)."""
-    order = np.argsort(stripe, kind='stable')
-    ids = stripe[order]
-    starts = np.flatnonzero(np.diff(ids, prepend=ids[0] - 1))
-    if starts.size < 2:
-        return None, None
-    q = flat[order] - flat.mean(0)  # centred: the sums keep their precision
-    count = np.diff(np.append(starts, q.shape[0]))
-    means = np.add.reduceat(q, starts, axis=0) / count[:, None]
-    outer = np.add.reduceat(np.einsum('ni,nj->nij', q, q), starts, axis=0)
-    cov = outer / count[:, None, None] - np.einsum('si,sj->sij', means, means)
-    dirs = np.linalg.eigh(cov)[1][:, :, -1]
-    dirs *= np.where(dirs @ axes[0] >= 0, 1.0, -1.0)[:, None] * count[:, None]
-    direction = dirs.sum(0)
-    direction /= np.linalg.norm(direction)
-    across = np.cross(np.cross(axes[0], axes[1]), direction)
-    gaps = np.abs(np.diff(means @ across))
-    regular = gaps[gaps <= 1.6 * np.median(gaps)]
-    return direction, float(regular.max())
 
 
 def score(delta1, delta2, lam, unit=0.001):
@@ -386,18 +421,21 @@ def seal_check(image, centre_uv, cloud_uvh, params):
     """Seal of the cup at plane coordinates ``centre_uv`` (2,) m.
 
     ``cloud_uvh`` (N x 3): every finite cloud point as (u, v, height above the plane), m.
-    Returns '' when the rim circle (radius (inner + outer) / 2, ``rim_samples`` points) lies
-    wholly on the support and no cloud point under the cup is more than ``seal_tolerance``
-    off the plane;
-    else the reason."""
+    Returns '' when the outer rim circle (``rim_samples`` points) lies wholly on the support,
+    no hole or edge comes within the outer radius of the centre (the distance image) and no
+    cloud point under the cup is more than ``seal_tolerance`` off the plane; else the reason.
+    """
     angles = np.linspace(0.0, 2 * np.pi, params.rim_samples, endpoint=False)
-    radius = (params.inner_radius + params.outer_radius) / 2
-    rim = np.asarray(centre_uv, float) + radius * np.column_stack(
+    rim = np.asarray(centre_uv, float) + params.outer_radius * np.column_stack(
         [np.cos(angles), np.sin(angles)])
     off = int((~image.lookup(image.support, rim, outside=False)).sum())
     if off:
-        return (f'seal: {off} of {params.rim_samples} rim points off the support '
-                f'(hole or edge under the rim)')
+        return (f'seal: {off} of {params.rim_samples} outer rim points off the support '
+                f'(hole or edge under the lip)')
+    inside = float(image.lookup(image.distance, np.asarray(centre_uv, float)[None], 0.0)[0])
+    if inside < params.outer_radius:
+        return (f'seal: a hole or edge {inside * 1e3:.1f} mm from the centre, inside the '
+                f'{params.outer_radius * 1e3:.0f} mm rim (leak)')
     near = ((cloud_uvh[:, :2] - centre_uv) ** 2).sum(1) <= params.outer_radius ** 2
     near &= np.abs(cloud_uvh[:, 2]) <= params.seal_height
     if near.any():
@@ -437,7 +475,7 @@ def wrench_check(position, normal, mass, com, params, gravity=GRAVITY) -> Wrench
     moment = np.cross(lever, weight)
     twist = abs(float(moment @ n))
     tip = float(np.linalg.norm(moment - (moment @ n) * n))
-    normal_load = pull + tip / params.inner_radius
+    normal_load = pull + tip / params.outer_radius
     shear_load = shear + twist / params.inner_radius
     s = params.safety_factor
     if s * normal_load > force:
@@ -479,7 +517,9 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     stripe = None if stripe is None else np.asarray(stripe).ravel()
     images = [plane_image(points[p.indices], p.normal, p.offset,
                           None if stripe is None else stripe[p.indices], params.pixel,
-                          params.gap_fill, view) for p in segmentation.planes]
+                          params.gap_fill, view,
+                          [(o.normal, o.offset) for o in segmentation.planes if o is not p],
+                          params.bend_margin) for p in segmentation.planes]
     mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     idx = plane.indices
@@ -498,11 +538,11 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     baselines = _baselines(img, img.uv(points[idx]).mean(0), x_axis)
     result = GraspResult(None, '', plane=0, initial=img.to_world(uv[i0][None])[0], lam=lam,
                          baselines=baselines, image=img, mass=mass, com=com)
-    needed = params.inner_radius + params.clearance_margin
+    needed = params.outer_radius + params.clearance_margin   # > inner radius (validated)
     admissible = (delta1 > needed) & (delta2 <= params.max_shift)
     if not admissible.any():
         reach = delta1[delta2 <= params.max_shift]
-        result.reason = (f'no point with boundary clearance > {needed * 1e3:.1f} mm (inner '
+        result.reason = (f'no point with boundary clearance > {needed * 1e3:.1f} mm (outer '
                          f'radius + margin) within {params.max_shift * 1e3:.0f} mm of the '
                          f'initial point (best clearance {reach.max() * 1e3:.1f} mm there, '
                          f'{delta1.max() * 1e3:.1f} mm on the whole plane)')

@@ -43,7 +43,7 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 __all__ = ['PlaneParams', 'Plane', 'PlaneSegmentation', 'segment_planes', 'fit_plane',
-           'ransac_planes', 'format_planes_table']
+           'ransac_planes', 'format_planes_table', 'stripe_geometry']
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,7 @@ class PlaneParams:
     seed_neighbours: int = 30         # S2: M
     distance_threshold: float = 0.001  # S6: th
     line_outliers: float = 0.1        # S6: share of an element's points allowed beyond th
+    inlier_threshold: float = 0.00085  # m: a plane's points, after S6, lie this close to it
     normal_angle_deg: float = 8.0     # S5, S6: normals closer than this are the same direction
     knn: int = 16                     # S5 for unorganised clouds: neighbours of a local normal
     min_points: int = 40              # a plane needs this many points
@@ -67,7 +68,7 @@ class PlaneParams:
     def validate(self):
         """Raise ValueError when a threshold is out of range."""
         for name in ('line_threshold', 'split_threshold', 'gap', 'distance_threshold',
-                     'min_width'):
+                     'inlier_threshold', 'min_width'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'PlaneParams.{name} must be > 0')
         if not 0 <= self.line_outliers < 0.5:
@@ -627,34 +628,97 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
         if seed is None:
             break
         attempts += 0 if grower.grow(seed) else 1
-    planes = _finish(points, grower.members, labels, stripe, viewpoint, up)
-    if stripe is None and planes:
-        _absorb_leftovers(points, valid, labels, planes, params)
-        planes = _finish(points, [(np.flatnonzero(labels == i), None, None, None)
-                                  for i in range(len(planes))], labels, stripe, viewpoint, up)
+    members = sorted(grower.members, key=lambda m: (-m[0].size, int(m[0].min())))
+    planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
+    if planes and _assign_points(points, valid, labels, planes, params, stripe):
+        members = [(np.flatnonzero(labels == i), m[1], None, None)
+                   for i, m in enumerate(members)]
+        planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
     return PlaneSegmentation(planes, labels, dropped, mode, t_dirs)
 
 
-def _absorb_leftovers(points, valid, labels, planes, params):
-    """Unorganised clouds: a point whose local normal was blurred (near a bend or an edge)
-    joins the nearest plane within the distance threshold."""
-    left = np.flatnonzero(valid & (labels < 0))
-    if left.size == 0:
-        return
-    dist = np.abs(points[left] @ np.stack([p.normal for p in planes]).T -
+def _assign_points(points, valid, labels, planes, params, stripe=None):
+    """Point by point after the growing *(ours)*: every ``valid`` point goes to the plane
+    nearest to it among those it lies within the distance threshold of and near the points
+    of: within ``gap`` (unorganised clouds) or, in a stripe cloud, within 1.6 times the
+    plane's stripe spacing (the next stripe line over), so that a distant coplanar patch
+    stays out. So a stripe line that fits a plane only in part (past a bend, over an edge)
+    gives it the points that do fit, a point near a bend goes to the face it lies on, and
+    a point whose local normal was blurred still joins. A point within reach of no plane
+    keeps its label. Writes ``labels``; returns how many points changed plane."""
+    cand = np.flatnonzero(valid)
+    if cand.size == 0:
+        return 0
+    dist = np.abs(points[cand] @ np.stack([p.normal for p in planes]).T -
                   np.array([p.offset for p in planes]))
+    dist[dist > params.inlier_threshold] = np.inf
+    for k, plane in enumerate(planes):
+        probe = np.flatnonzero(np.isfinite(dist[:, k]) & (labels[cand] != k))
+        if probe.size == 0:
+            continue
+        reach = params.gap
+        if stripe is not None:
+            q = points[plane.indices] - plane.centroid
+            flat = q - np.outer(q @ plane.normal, plane.normal)
+            u = np.linalg.eigh(flat.T @ flat)[1][:, -1]
+            spacing = stripe_geometry(flat, stripe[plane.indices],
+                                      np.stack([u, np.cross(plane.normal, u)]))[1]
+            reach = max(reach, 1.6 * (spacing or 0.0))
+        # Every few points of the plane are enough to say "near" at a reach of millimetres.
+        tree = cKDTree(points[plane.indices[::max(1, plane.size // 4000)]])
+        far = tree.query(points[cand[probe]], k=1, distance_upper_bound=reach)[0]
+        dist[probe[~np.isfinite(far)], k] = np.inf
     best = np.argmin(dist, axis=1)
-    near = dist[np.arange(left.size), best] <= params.distance_threshold
-    labels[left[near]] = best[near]
+    ok = np.isfinite(dist[np.arange(cand.size), best])
+    new = labels[cand].copy()
+    new[ok] = best[ok]
+    changed = int((new != labels[cand]).sum())
+    labels[cand] = new
+    return changed
 
 
-def _finish(points, members, labels, stripe, viewpoint, up):
-    """S9 and the Plane records, most points first; writes labels in place."""
-    members = sorted(members, key=lambda m: (-m[0].size, int(m[0].min())))
+def stripe_geometry(flat, stripe, axes):
+    """Mean in-plane stripe direction (3,) and the regular stripe spacing (m: the widest gap
+    between neighbouring stripe lines, gaps over 1.6 times the median left out as missing
+    stripes) of one plane's points: ``flat`` (N x 3, m) centred and projected onto the
+    plane, ``stripe`` (N,) their stripe indices, ``axes`` (2 x 3) unit in-plane axes (the
+    directions are signed along axes[0]); ``(None, None)`` when fewer than two stripes lie on
+    it. Per-stripe principal axes from grouped sums (one pass, no loop over stripes)."""
+    order = np.argsort(stripe, kind='stable')
+    ids = stripe[order]
+    starts = np.flatnonzero(np.diff(ids, prepend=ids[0] - 1))
+    if starts.size < 2:
+        return None, None
+    q = flat[order] - flat.mean(0)  # centred: the sums keep their precision
+    count = np.diff(np.append(starts, q.shape[0]))
+    means = np.add.reduceat(q, starts, axis=0) / count[:, None]
+    outer = np.add.reduceat(np.einsum('ni,nj->nij', q, q), starts, axis=0)
+    cov = outer / count[:, None, None] - np.einsum('si,sj->sij', means, means)
+    dirs = np.linalg.eigh(cov)[1][:, :, -1]
+    dirs *= np.where(dirs @ axes[0] >= 0, 1.0, -1.0)[:, None] * count[:, None]
+    direction = dirs.sum(0)
+    direction /= np.linalg.norm(direction)
+    across = np.cross(np.cross(axes[0], axes[1]), direction)
+    gaps = np.abs(np.diff(means @ across))
+    regular = gaps[gaps <= 1.6 * np.median(gaps)]
+    return direction, float(regular.max())
+
+
+def _finish(points, members, labels, stripe, viewpoint, up, threshold):
+    """S9 and the Plane records, most points first; writes labels in place. A plane keeps
+    only its points within ``threshold`` of its least-squares plane *(ours)*: a stripe line
+    joins whole (S6), but the few of its points that lie off the plane (over an edge, on the
+    sheet's side wall) are not the plane's, and the plane is refit without them."""
+    trimmed = []
+    for idx, elems, _, _ in members:
+        idx = np.sort(idx)
+        normal, centroid, _ = fit_plane(points[idx])
+        keep = idx[np.abs((points[idx] - centroid) @ normal) <= threshold]
+        trimmed.append((keep if keep.size >= 3 else idx, elems))
+    trimmed.sort(key=lambda m: (-m[0].size, int(m[0].min())))
     labels[:] = -1
     planes = []
-    for i, (idx, elems, _, _) in enumerate(members):
-        idx = np.sort(idx)
+    for i, (idx, elems) in enumerate(trimmed):
         normal, centroid, _ = fit_plane(points[idx])
         normal = _orient(normal, centroid, viewpoint, up)
         dist = np.abs((points[idx] - centroid) @ normal)

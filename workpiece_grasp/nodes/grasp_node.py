@@ -37,15 +37,18 @@ VIEW_INPUTS = ('mask', 'camera_info', 'camera_pose')
 
 # name: (description with units, low, high); defaults come from the dataclasses.
 _PARAMETERS = {
-    'inner_radius': ('suction cup inner radius, m', 0.001, 0.2),
-    'clearance_margin': ('boundary clearance needed over the inner radius, m', 0.0, 0.05),
+    'inner_radius': ('suction cup inner radius (the vacuum acts inside it), m', 0.001, 0.2),
+    'clearance_margin': ('boundary clearance needed over the outer radius, m', 0.0, 0.05),
+    'bend_margin': ('a support grown into the camera view stays this far off a bend line, m',
+                    0.0, 0.05),
     'hidden_hole_radius': ('smallest hole that must not hide unmeasured under the cup, m '
                            '(0: check off)', 0.0, 0.05),
     'rim_samples': ('points on the rim circle of the seal check', 8, 1000),
     'seal_height': ('cloud points this far off the plane count as under the cup, m',
                     0.001, 0.1),
     'max_checks': ('candidates examined before giving up', 1, 10000),
-    'outer_radius': ('suction cup outer radius, m', 0.002, 0.25),
+    'outer_radius': ('suction cup outer radius (the seal footprint, the peel lever), m',
+                     0.002, 0.25),
     'vacuum_pressure': ('vacuum below ambient, Pa', 1000.0, 101325.0),
     'areal_density': ('mass per area of the sheet, kg/m^2', 0.1, 500.0),
     'friction': ('cup-to-part friction coefficient', 0.0, 2.0),
@@ -63,6 +66,8 @@ _PARAMETERS = {
     'gap': ('S1: gap that cuts a stripe line, m', 0.0005, 0.1),
     'seed_neighbours': ('S2: M, nearest points of the seed', 3, 1000),
     'distance_threshold': ('S6: th, distance of a point from the plane, m', 0.0001, 0.01),
+    'inlier_threshold': ('distance of a plane\'s points from it after S6 (points beyond it '
+                         'leave, points within it join one by one), m', 0.0001, 0.01),
     'line_outliers': ('S6: share of a stripe line allowed beyond th', 0.0, 0.49),
     'min_line_points': ('S1: points of the shortest stripe line', 3, 10000),
     'knn': ('S5, unorganised clouds: neighbours of a local normal', 3, 1000),
