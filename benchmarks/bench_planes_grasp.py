@@ -172,8 +172,8 @@ def sim_scenes(folder, limit, params, use_mask=True):
         errs, prec, rec, rec_sheet, found = [], [], [], [], 0
         for k, T in enumerate(T_faces):
             n_true = int((truth == k).sum())
-            if n_true < 40:   # a face the stripes barely touch: not a plane to find
-                continue
+            if n_true < 40 or (stripe is not None and np.unique(stripe[truth == k]).size < 2):
+                continue   # a face the stripes barely touch, or one line: not a plane to find
             near = [np.degrees(np.arccos(min(1.0, abs(p.normal @ T[:3, 2])))) +
                     1e3 * abs(p.offset - T[:3, 2] @ T[:3, 3]) for p in seg.planes]
             if not near or min(near) > 5.0:

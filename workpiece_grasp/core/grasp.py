@@ -94,7 +94,7 @@ class GraspParams:
     candidate_spacing: float = 0.005  # m: between two candidates
     max_checks: int = 200            # candidates examined before giving up
     gap_fill: float = 1.25           # stripe clouds: closing length / stripe spacing
-    bend_margin: float = 0.003       # m: a support grown into the view stays off a bend line
+    bend_margin: float = 0.003       # m: grown support stays off bends and off-plane points
     rim_samples: int = 48
     seal_tolerance: float = 0.001    # m: cloud points under the cup off the plane
     seal_height: float = 0.01        # m: points this far above/below count as under the cup
@@ -237,7 +237,7 @@ def _in_plane_axes(normal, direction):
 
 
 def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25, view=None,
-                others=(), bend_margin=0.003):
+                others=(), bend_margin=0.003, foreign=None):
     """The support image of a plane from its points (Algorithm 1 step 2, module docstring).
 
     ``points`` (N x 3, m, N >= 3) of one plane ``normal . x = offset``; ``stripe`` (N,) their
@@ -245,7 +245,9 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     the camera saw of the part and grown into it (:func:`view_support`): up to one stripe
     spacing (unorganised: one closing length) beyond the measured support where the mask
     shows the part, but never past a line where the plane meets one of ``others`` (their
-    ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round).
+    ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round), and
+    never within that reach of a ``foreign`` point (M x 3: the part's cloud points well off
+    this plane, a flange too narrow to be a plane, say: the sheet there may bend away).
     Returns a PlaneImage whose u axis follows the stripes (stripe clouds) or the points'
     principal axis. Raises ValueError for fewer than 3 points.
     """
@@ -292,6 +294,12 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     if view is not None:
         near = cv2.distanceTransform(1 - support, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         reach = (near <= grow_px) & ~img.support & _own_side(img, points, others, bend_margin)
+        if foreign is not None and len(foreign):
+            rc = img.pixels(img.uv(foreign))
+            on = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
+            alien = np.ones((h, w), np.uint8)
+            alien[rc[on, 0], rc[on, 1]] = 0
+            reach &= cv2.distanceTransform(alien, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) > grow_px
         img.support = view_support(img, view, img.support | reach)
         support = img.support.astype(np.uint8)
     img.closing_px = length
@@ -515,11 +523,14 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     if not segmentation.planes:
         return GraspResult(None, 'no plane in the cloud')
     stripe = None if stripe is None else np.asarray(stripe).ravel()
+    kept = np.isfinite(points).all(axis=1) & ~segmentation.dropped
     images = [plane_image(points[p.indices], p.normal, p.offset,
                           None if stripe is None else stripe[p.indices], params.pixel,
                           params.gap_fill, view,
                           [(o.normal, o.offset) for o in segmentation.planes if o is not p],
-                          params.bend_margin) for p in segmentation.planes]
+                          params.bend_margin, points[kept & (np.abs(
+                              points @ p.normal - p.offset) > params.bend_margin)])
+              for p in segmentation.planes]
     mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     idx = plane.indices
