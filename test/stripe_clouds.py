@@ -137,15 +137,18 @@ def dense_cloud(faces, count=20000, noise=1e-4, seed=0):
     return points + rng.normal(0.0, noise, points.shape), np.concatenate(face_ids)
 
 
-def camera_view(face, shape=(512, 640), f=600.0, height=0.4, D=(0.0, 0.0, 0.0, 0.0, 0.0)):
-    """What a camera ``height`` m straight above the centre of ``face`` sees of it:
-    ``(mask (H x W) bool, True where the pixel's ray meets the face's material; K (3 x 3);
-    D (5,) plumb_bob; T_world_camera (4 x 4, optical frame))``. Each pixel's ray is found by
-    undoing the distortion ``D`` (cv2.undistortPoints), so the mask is the distorted image."""
+def camera_view(faces, shape=(512, 640), f=600.0, height=0.4, D=(0.0, 0.0, 0.0, 0.0, 0.0)):
+    """What a camera ``height`` m straight above the centre of ``faces`` (one Face or a list)
+    sees of them: ``(mask (H x W) bool, True where the pixel's ray meets a face's material;
+    K (3 x 3); D (5,) plumb_bob; T_world_camera (4 x 4, optical frame))``. Each pixel's ray
+    is found by undoing the distortion ``D`` (cv2.undistortPoints), so the mask is the
+    distorted image."""
+    faces = [faces] if isinstance(faces, Face) else list(faces)
     h, w = shape
     K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
     D = np.asarray(D, float)
-    centre = face.to_world(np.array([[face.size[0] / 2, face.size[1] / 2]]))[0]
+    centre = np.mean([x.to_world(np.array([[x.size[0] / 2, x.size[1] / 2]]))[0]
+                      for x in faces], axis=0)
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])           # optical z down onto the table
     T[:3, 3] = centre + [0.0, 0.0, height]
@@ -153,7 +156,9 @@ def camera_view(face, shape=(512, 640), f=600.0, height=0.4, D=(0.0, 0.0, 0.0, 0
     pix = np.column_stack([u.ravel(), v.ravel()]).astype(np.float64)
     xy = cv2.undistortPoints(pix.reshape(-1, 1, 2), K, D).reshape(-1, 2)
     ray = np.column_stack([xy, np.ones(xy.shape[0])]) @ T[:3, :3].T
-    world = T[:3, 3] + ray * ((face.offset - T[2, 3]) / ray[:, 2])[:, None]
-    q = world - face.origin
-    mask = face.inside(np.column_stack([q @ face.U, q @ face.V])).reshape(h, w)
-    return mask, K, D, T
+    mask = np.zeros(h * w, bool)
+    for face in faces:
+        t = (face.offset - face.normal @ T[:3, 3]) / (ray @ face.normal)
+        q = T[:3, 3] + ray * t[:, None] - face.origin
+        mask |= (t > 0) & face.inside(np.column_stack([q @ face.U, q @ face.V]))
+    return mask.reshape(h, w), K, D, T

@@ -334,3 +334,38 @@ def test_projection_matches_opencv():
     D = np.array([0.035, -0.02, 0.0004, -0.0003, 0.001])
     ref = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
     assert np.abs(_project(cam, K, D) - ref).max() < 1e-6
+
+
+def test_camera_view_grows_the_support_to_the_outline():
+    # The outermost stripe lines lie 8 and 14 mm inside the plate's short edges: the stripes
+    # alone prove 88 % of it; the mask shows the rest, and the support grows to the outline.
+    faces = posed(plate(size=(0.16, 0.12)))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    p = segment_planes(points, stripe).planes[0]
+    blind = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices])
+    seen = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices],
+                       view=CameraView(*camera_view(faces[0])))
+    assert blind.area() < 0.9 * 0.16 * 0.12
+    assert seen.area() == pytest.approx(0.16 * 0.12, rel=0.02)
+    rows, cols = np.nonzero(seen.support)
+    q = seen.to_world(seen.lo + np.column_stack([cols, rows]) * seen.pixel) - faces[0].origin
+    u = q @ faces[0].U
+    assert u.min() < 0.0015 and u.max() > 0.1585    # to the short edges (1 mm pixels) ...
+    assert u.min() > -0.0015 and u.max() < 0.1615   # ... not past them
+
+
+def test_grown_support_stops_before_a_bend():
+    # A bent part seen whole by the camera: the base's support grows to its far outline but
+    # not towards the bend line (u = 0.12), where the flange's points stop it.
+    faces = posed(bent_part(base=(0.12, 0.12), flange=0.07, angle_deg=40.0))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    result = plan_grasp(points, seg, stripe, GraspParams(), CameraView(*camera_view(faces)))
+    img = result.image
+    rows, cols = np.nonzero(img.support)
+    q = img.to_world(img.lo + np.column_stack([cols, rows]) * img.pixel) - faces[0].origin
+    u = q @ faces[0].U
+    assert u.min() < 0.002                                  # grown to the far outline
+    assert u.max() < 0.12 - GraspParams().bend_margin       # never over the bend
+    g = result.grasp
+    assert g is not None and _true_clearance(faces[0], g.position) > 0.021

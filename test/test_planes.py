@@ -134,3 +134,34 @@ def test_ransac_baseline_finds_the_bent_part():
     assert max(errs) < 1.0
     again = ransac_planes(points, threshold=0.001, min_points=100)
     assert all(np.array_equal(a[2], b[2]) for a, b in zip(planes, again))
+
+
+def test_points_off_a_joined_line_leave_the_plane():
+    # One stripe line joins whole (all its points within th), but 5 % of its points lie
+    # 0.95 mm off the plane, beyond the inlier threshold: the plane keeps the line, not them.
+    faces = posed(plate())
+    points, stripe, _ = stripe_cloud(faces, noise=5e-5, outliers=0.0)
+    line = np.flatnonzero(stripe == 4)
+    off = line[::20]
+    points[off, 2] += 0.00095
+    seg = segment_planes(points, stripe)
+    assert len(seg.planes) == 1
+    assert (seg.labels[off] == -1).all()
+    rest = np.setdiff1d(np.arange(points.shape[0]), off)
+    assert (seg.labels[rest] == 0).mean() > 0.999
+    assert seg.planes[0].rms < 1e-4
+
+
+def test_lines_across_a_shallow_bend_give_each_plane_its_points():
+    # Past v = 0.08 the plate rises at 1 in 10 (5.7 degrees): every stripe line crosses the
+    # bend. Each point goes to the plane it lies on, one by one, up to the bend.
+    faces = posed(plate(size=(0.16, 0.12)))
+    points, stripe, _ = stripe_cloud(faces, noise=5e-5, outliers=0.0)
+    v = (points - faces[0].origin) @ faces[0].V
+    points[:, 2] += np.clip(v - 0.08, 0.0, None) * 0.1
+    seg = segment_planes(points, stripe)
+    assert len(seg.planes) == 2
+    flat = int(np.argmax([abs(p.normal[2]) for p in seg.planes]))
+    assert np.degrees(np.arccos(abs(seg.planes[flat].normal[2]))) < 0.02
+    assert (seg.labels[v < 0.075] == flat).mean() > 0.995
+    assert (seg.labels[v > 0.085] == 1 - flat).mean() > 0.995
