@@ -19,8 +19,10 @@ Algorithm 1 as implemented here:
      pose) every support pixel is projected into the mask and kept only where the camera
      saw the part (a hole between two stripe lines is cut out), and the support grows into
      what the camera saw, by up to one stripe spacing (the sheet beyond the outermost
-     stripes, up to the outline the mask shows), but not past a line where the plane meets
-     another plane of the part, nor within ``bend_margin`` of it.
+     stripes, up to the outline the mask shows, where that outline is so near that no
+     further stripe could have lit it; a seen patch that runs on further, a flange no stripe
+     lit, is left out), but not past a line where the plane meets another plane of the
+     part, nor within ``bend_margin`` of it, nor near cloud points well off the plane.
 
    The boundary I_B is every support pixel with a non-support 4-neighbour (the outline and
    every hole); the distance of a point to I_B is read from a Euclidean distance transform
@@ -137,7 +139,12 @@ class PlaneImage:
     support: np.ndarray   # (H, W) bool
     distance: np.ndarray  # (H, W) float64 m: distance to the boundary (0 off the support)
     closing_px: int       # length (stripes) or diameter (unorganised) of the closing
-    unseen: np.ndarray = None  # (H, W) float64 m: distance to the nearest measured point
+    measured: np.ndarray = None  # (H, W) bool: pixels with a cloud point of the plane
+
+    def unseen(self):
+        """(H, W) float32 m: distance of every pixel to the nearest measured pixel."""
+        return cv2.distanceTransform((~self.measured).astype(np.uint8), cv2.DIST_L2,
+                                     cv2.DIST_MASK_PRECISE) * self.pixel
 
     def uv(self, points):
         """(N, 2) plane coordinates (m) of points (N x 3)."""
@@ -242,9 +249,10 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
 
     ``points`` (N x 3, m, N >= 3) of one plane ``normal . x = offset``; ``stripe`` (N,) their
     stripe indices or None; ``view`` an optional CameraView: the support is then cut to what
-    the camera saw of the part and grown into it (:func:`view_support`): up to one stripe
+    the camera saw of the part and grown into it (:func:`view_support`): by up to one stripe
     spacing (unorganised: one closing length) beyond the measured support where the mask
-    shows the part, but never past a line where the plane meets one of ``others`` (their
+    shows the part and its outline comes within that spacing (a seen patch that runs on
+    further is left out whole), never past a line where the plane meets one of ``others`` (their
     ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round), and
     never within that reach of a ``foreign`` point (M x 3: the part's cloud points well off
     this plane, a flange too narrow to be a plane, say: the sheet there may bend away).
@@ -275,7 +283,7 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     else:
         length = max(3, int(np.ceil(gap_fill * spacing / pixel)) | 1)
         grow_px = int(np.ceil(spacing / pixel))
-    pad = 2 + (grow_px if view is not None else 0)
+    pad = 2 + (3 * grow_px // 2 if view is not None else 0)
     lo = uv.min(0) - pad * pixel
     w, h = (np.ceil((uv.max(0) - lo) / pixel).astype(int) + pad + 1)
     support = np.zeros((h, w), np.uint8)
@@ -292,20 +300,28 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
                                                             (length, length)))
     img.support = support.astype(bool)
     if view is not None:
-        near = cv2.distanceTransform(1 - support, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        reach = (near <= grow_px) & ~img.support & _own_side(img, points, others, bend_margin)
+        near = cv2.distanceTransform(1 - support, cv2.DIST_L2, cv2.DIST_MASK_3)  # a bound
+        band = (near <= 1.5 * grow_px) & ~img.support
+        band &= _own_side(img, points, others, bend_margin)
         if foreign is not None and len(foreign):
             rc = img.pixels(img.uv(foreign))
             on = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
             alien = np.ones((h, w), np.uint8)
             alien[rc[on, 0], rc[on, 1]] = 0
-            reach &= cv2.distanceTransform(alien, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) > grow_px
-        img.support = view_support(img, view, img.support | reach)
+            band &= cv2.distanceTransform(alien, cv2.DIST_L2, cv2.DIST_MASK_3) > grow_px
+        seen = view_support(img, view, img.support | band)
+        # A patch the camera saw beyond the stripes is this plane's sheet only where its
+        # outline comes within one stripe spacing (else a stripe would have measured it):
+        # a patch that runs on further (a flange no stripe lit) is left out whole.
+        grown = (seen & band).astype(np.uint8)
+        _, patch = cv2.connectedComponents(grown, connectivity=8)
+        far = np.unique(patch[(grown > 0) & (near > grow_px)])
+        img.support = (seen & img.support) | ((grown > 0) & ~np.isin(patch, far))
         support = img.support.astype(np.uint8)
     img.closing_px = length
     dt = cv2.distanceTransform(np.pad(support, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     img.distance = np.where(img.support, np.maximum(dt - 0.5, 0.0) * pixel, 0.0)
-    img.unseen = cv2.distanceTransform(1 - measured, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * pixel
+    img.measured = measured.astype(bool)
     return img
 
 
@@ -367,23 +383,44 @@ def view_support(image, view, region=None):
     support) whose centre, projected into the camera (K and the plumb_bob D), falls on the
     mask. A hole between two stripe lines has no cloud point, but the camera sees the table
     through it: this is what keeps the support from being filled across it *(ours)*.
-    Pixels behind the camera or outside the frame are False."""
-    rows, cols = np.nonzero(image.support if region is None else region)
-    world = image.to_world(image.lo + np.column_stack([cols, rows]) * image.pixel)
+    Pixels behind the camera or outside the frame are False. The projection is exact on a
+    grid every ``_VIEW_STEP`` pixels and bilinear between (the map is smooth: a homography
+    and the lens distortion), and the mask is sampled with cv2.remap."""
+    h, w = image.support.shape
     T = np.linalg.inv(np.asarray(view.T_world_camera, float))
-    cam = world @ T[:3, :3].T + T[:3, 3]
-    front = cam[:, 2] > 1e-6
-    out = np.zeros(rows.size, bool)
-    if front.any():
-        xy = np.rint(_project(cam[front], view.K, view.D)).astype(np.int64)
-        mh, mw = view.mask.shape
-        inside = (xy[:, 0] >= 0) & (xy[:, 0] < mw) & (xy[:, 1] >= 0) & (xy[:, 1] < mh)
-        hit = np.zeros(xy.shape[0], bool)
-        hit[inside] = view.mask[xy[inside, 1], xy[inside, 0]]
-        out[np.flatnonzero(front)] = hit
-    seen = np.zeros(image.support.shape, bool)
-    seen[rows, cols] = out
-    return seen
+    rows = np.unique(np.append(np.arange(0, h, _VIEW_STEP), h - 1))
+    cols = np.unique(np.append(np.arange(0, w, _VIEW_STEP), w - 1))
+    # Camera coordinates are affine in (col, row): origin + (lo + (col, row) * pixel) @ axes.
+    step = image.pixel * image.axes @ T[:3, :3].T                       # (2, 3)
+    base = (image.origin + image.lo @ image.axes) @ T[:3, :3].T + T[:3, 3]
+    cam = base + cols[None, :, None] * step[0] + rows[:, None, None] * step[1]
+    front = cam[..., 2] > 1e-6
+    xy = np.full(cam.shape[:2] + (2,), -1e6)
+    xy[front] = _project(cam[front], view.K, view.D)
+    map_x, map_y = (_upsample(xy[..., i], rows, cols, h, w).astype(np.float32)
+                    for i in (0, 1))
+    seen = cv2.remap(view.mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    return seen & (image.support if region is None else region)
+
+
+_VIEW_STEP = 8   # plane-image pixels between exact projections in view_support
+
+
+def _upsample(coarse, rows, cols, h, w):
+    """(h, w) bilinear interpolation of ``coarse`` (R x C) known at integer ``rows`` (R,)
+    and ``cols`` (C,) (increasing, from 0 to h - 1 and w - 1); elementwise, no matrix
+    products (small BLAS calls are slow when the cores are busy)."""
+    def weights(knots, n):
+        at = np.arange(n)
+        k = np.clip(np.searchsorted(knots, at, side='right') - 1, 0, max(knots.size - 2, 0))
+        if knots.size == 1:
+            return k, k, np.zeros(n)
+        return k, k + 1, (at - knots[k]) / (knots[k + 1] - knots[k])
+    r0, r1, tr = weights(rows, h)
+    c0, c1, tc = weights(cols, w)
+    along = coarse[r0] * (1 - tr)[:, None] + coarse[r1] * tr[:, None]      # (h, C)
+    return along[:, c0] * (1 - tc) + along[:, c1] * tc
 
 
 def _project(cam, K, D):
@@ -607,7 +644,7 @@ def _hidden_hole_room(img, params):
     two stripe lines, or in a sparse unorganised cloud); None when the check is off."""
     if params.hidden_hole_radius <= 0:
         return None
-    room = (img.support & (img.unseen >= params.hidden_hole_radius)).astype(np.uint8)
+    room = (img.support & (img.unseen() >= params.hidden_hole_radius)).astype(np.uint8)
     if not room.any():
         return np.full(img.support.shape, np.inf)
     return cv2.distanceTransform(1 - room, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * img.pixel
