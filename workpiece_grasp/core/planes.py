@@ -629,15 +629,16 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
             break
         attempts += 0 if grower.grow(seed) else 1
     members = sorted(grower.members, key=lambda m: (-m[0].size, int(m[0].min())))
-    planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
-    if planes and _assign_points(points, valid, labels, planes, params, stripe):
+    for i, (idx, _, _, _) in enumerate(members):
+        labels[idx] = i
+    if members and _assign_points(points, valid, labels, members, params, stripe):
         members = [(np.flatnonzero(labels == i), m[1], None, None)
                    for i, m in enumerate(members)]
-        planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
+    planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
     return PlaneSegmentation(planes, labels, dropped, mode, t_dirs)
 
 
-def _assign_points(points, valid, labels, planes, params, stripe=None):
+def _assign_points(points, valid, labels, members, params, stripe=None):
     """Point by point after the growing *(ours)*: every ``valid`` point goes to the plane
     nearest to it among those it lies within the distance threshold of and near the points
     of: within ``gap`` (unorganised clouds) or, in a stripe cloud, within 1.6 times the
@@ -645,27 +646,28 @@ def _assign_points(points, valid, labels, planes, params, stripe=None):
     stays out. So a stripe line that fits a plane only in part (past a bend, over an edge)
     gives it the points that do fit, a point near a bend goes to the face it lies on, and
     a point whose local normal was blurred still joins. A point within reach of no plane
-    keeps its label. Writes ``labels``; returns how many points changed plane."""
+    keeps its label. ``members``: the grown planes as ``(point indices, elements, normal,
+    centroid)``, labelled in ``labels`` by their order. Writes ``labels``; returns how many
+    points changed plane."""
     cand = np.flatnonzero(valid)
     if cand.size == 0:
         return 0
-    dist = np.abs(points[cand] @ np.stack([p.normal for p in planes]).T -
-                  np.array([p.offset for p in planes]))
+    normals = np.stack([m[2] for m in members])
+    dist = np.abs(points[cand] @ normals.T - (normals * np.stack([m[3] for m in members])).sum(1))
     dist[dist > params.inlier_threshold] = np.inf
-    for k, plane in enumerate(planes):
+    for k, (idx, _, normal, centroid) in enumerate(members):
         probe = np.flatnonzero(np.isfinite(dist[:, k]) & (labels[cand] != k))
         if probe.size == 0:
             continue
         reach = params.gap
         if stripe is not None:
-            q = points[plane.indices] - plane.centroid
-            flat = q - np.outer(q @ plane.normal, plane.normal)
+            q = points[idx] - centroid
+            flat = q - np.outer(q @ normal, normal)
             u = np.linalg.eigh(flat.T @ flat)[1][:, -1]
-            spacing = stripe_geometry(flat, stripe[plane.indices],
-                                      np.stack([u, np.cross(plane.normal, u)]))[1]
+            spacing = stripe_geometry(flat, stripe[idx], np.stack([u, np.cross(normal, u)]))[1]
             reach = max(reach, 1.6 * (spacing or 0.0))
         # Every few points of the plane are enough to say "near" at a reach of millimetres.
-        tree = cKDTree(points[plane.indices[::max(1, plane.size // 4000)]])
+        tree = cKDTree(points[idx[::max(1, idx.size // 4000)]])
         far = tree.query(points[cand[probe]], k=1, distance_upper_bound=reach)[0]
         dist[probe[~np.isfinite(far)], k] = np.inf
     best = np.argmin(dist, axis=1)
