@@ -6,7 +6,7 @@ import pytest
 
 from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, plan_grasp, plane_image, score,
-                                        seal_check, sheet_mass, wrench_check)
+                                        seal_check, sheet_mass, view_mass, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
 
@@ -369,3 +369,19 @@ def test_grown_support_stops_before_a_bend():
     assert u.max() < 0.12 - GraspParams().bend_margin       # never over the bend
     g = result.grasp
     assert g is not None and _true_clearance(faces[0], g.position) > 0.021
+
+
+def test_view_mass_counts_the_sheet_no_stripe_lit():
+    # A bent part: the stripes light parts of both faces; the camera sees all of them.
+    faces = posed(bent_part(base=(0.12, 0.12), flange=0.07, angle_deg=40.0))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    mask, K, D, T = camera_view(faces, D=(0.03, -0.02, 0.0, 0.0, 0.0))
+    planes = [(p.normal, p.offset, points[p.indices]) for p in seg.planes]
+    mass, com = view_mass(planes, CameraView(mask, K, D, T), 10.0)
+    true_area = 0.12 * 0.12 + 0.07 * 0.12
+    assert mass == pytest.approx(10.0 * true_area, rel=0.02)
+    centres = [f.to_world(np.array([[f.size[0] / 2, f.size[1] / 2]]))[0] for f in faces]
+    true_com = (0.12 * 0.12 * centres[0] + 0.07 * 0.12 * centres[1]) / true_area
+    assert np.linalg.norm(com - true_com) < 0.002
+    assert view_mass([], CameraView(mask, K, D, T), 10.0) == (0.0, None)

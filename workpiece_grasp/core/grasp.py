@@ -56,7 +56,8 @@ within the footprint that S1 kept must be within ``seal_tolerance`` of the plane
 bump or neighbouring part under or into the cup). The sim's cup (sim/suction.py) refuses
 the same: a ray off the sheet, an edge or hole within the outer radius of the centre.
 Wrench check *(ours)*: the part is a uniform sheet of
-``areal_density`` over the supports of all its planes (mass and centre of mass); the vacuum
+``areal_density`` over the supports of all its planes, or with a camera view over all the
+camera saw of it, each mask pixel's ray meeting its plane (mass and centre of mass); the vacuum
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
 the normal plus the tipping moment over the outer radius (the lip peels about its rim, as in
 the sim's hold model), and friction (``friction`` times the force left after the pull) the
@@ -76,6 +77,7 @@ from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
            'plane_image', 'view_support', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
+           'view_mass',
            'grasp_frame', 'plan_grasp']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
@@ -508,6 +510,54 @@ def sheet_mass(images, areal_density):
     return areal_density * total, moment / total
 
 
+def view_mass(planes, view, areal_density, step=4):
+    """Mass (kg) and centre of mass (3,) m of a uniform sheet over what the camera saw of the
+    part: every ``step``-th mask pixel's ray (lens distortion undone) meets the planes
+    (``planes``: ``(normal (3,), offset, points (N x 3))`` each), and the hit nearest the
+    camera among the planes on whose side of every other plane's intersection line it lies
+    (the side their points are on) carries the area the pixel covers there. Unlike
+    :func:`sheet_mass` it counts the sheet no stripe lit. (0, None) when nothing is hit."""
+    half = step // 2
+    v, u = np.nonzero(view.mask[half::step, half::step])
+    if u.size == 0 or not planes:
+        return 0.0, None
+    pix = (np.column_stack([u, v]) * step + half).astype(np.float64)    # cell centres
+    # The centre's ray, then three corners of the step x step cell (its area on the plane).
+    offsets = np.array([[0.0, 0.0], [-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5]]) * step
+    rays = [cv2.undistortPoints((pix + o).reshape(-1, 1, 2), view.K, view.D).reshape(-1, 2)
+            for o in offsets]
+    T = view.T_world_camera
+    centre = T[:3, 3]
+    best_t = np.full(u.size, np.inf)
+    area = np.zeros(u.size)
+    where = np.zeros((u.size, 3))
+    for k, (n_k, d_k, pts_k) in enumerate(planes):
+        n_k = np.asarray(n_k, float)
+        hits = []
+        for xy in rays:
+            d = np.column_stack([xy, np.ones(xy.shape[0])]) @ T[:3, :3].T
+            with np.errstate(divide='ignore', invalid='ignore'):
+                t = (d_k - n_k @ centre) / (d @ n_k)
+            hits.append((t, centre + t[:, None] * d))
+        t, x = hits[0]
+        ok = np.isfinite(t) & (t > 0) & (t < best_t)
+        for j, (n_j, d_j, pts_j) in enumerate(planes):
+            n_j = np.asarray(n_j, float)
+            if j == k or np.linalg.norm(np.cross(n_k, n_j)) < np.sin(np.radians(5.0)):
+                continue
+            side = np.sign(np.median(np.asarray(pts_k) @ n_j - d_j)) or 1.0
+            ok &= side * (x @ n_j - d_j) >= 0
+        cell = np.linalg.norm(np.cross(hits[2][1] - hits[1][1], hits[3][1] - hits[1][1]),
+                              axis=1)
+        best_t[ok] = t[ok]
+        area[ok] = cell[ok]
+        where[ok] = x[ok]
+    total = float(area[np.isfinite(best_t)].sum())
+    if total <= 0:
+        return 0.0, None
+    return areal_density * total, (area[:, None] * where).sum(0) / total
+
+
 def wrench_check(position, normal, mass, com, params, gravity=GRAVITY) -> WrenchCheck:
     """Whether the vacuum holds a part of ``mass`` (kg) with centre of mass ``com`` (3,) m
     from a cup at ``position`` (3,) m pressed along -``normal`` (module docstring)."""
@@ -568,7 +618,11 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
                           params.bend_margin, points[kept & (np.abs(
                               points @ p.normal - p.offset) > params.bend_margin)])
               for p in segmentation.planes]
-    mass, com = sheet_mass(images, params.areal_density)
+    if view is not None:   # the sheet as the camera saw it, lit by stripes or not
+        mass, com = view_mass([(p.normal, p.offset, points[p.indices])
+                               for p in segmentation.planes], view, params.areal_density)
+    else:
+        mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     idx = plane.indices
     # The plane's points c_i are the support pixels' centres: measured on the stripes and
