@@ -510,7 +510,7 @@ def sheet_mass(images, areal_density):
     return areal_density * total, moment / total
 
 
-def view_mass(planes, view, areal_density, step=4):
+def view_mass(planes, view, areal_density, step=8):
     """Mass (kg) and centre of mass (3,) m of a uniform sheet over what the camera saw of the
     part: every ``step``-th mask pixel's ray (lens distortion undone) meets the planes
     (``planes``: ``(normal (3,), offset, points (N x 3))`` each), and the hit nearest the
