@@ -47,5 +47,6 @@ grasp_node:
     # Camera view: segmentation/mask, capture/camera_info and capture/camera_pose of the
     # cloud's stamp cut the plane supports to what the camera saw (holes between stripes)
     camera_view: true
+    method: paper                # or a baseline for comparison: centroid, distance_max
     match_timeout: 1.0           # s a cloud waits for its view; then planned without it
     cache_size: 8                # stamps held while waiting

@@ -385,3 +385,22 @@ def test_view_mass_counts_the_sheet_no_stripe_lit():
     true_com = (0.12 * 0.12 * centres[0] + 0.07 * 0.12 * centres[1]) / true_area
     assert np.linalg.norm(com - true_com) < 0.002
     assert view_mass([], CameraView(mask, K, D, T), 10.0) == (0.0, None)
+
+
+def test_baseline_grasps():
+    from workpiece_grasp.core.grasp import baseline_grasp
+    faces = posed(plate(size=(0.16, 0.12), holes=[(0.08, 0.06, 0.015)]))
+    points, stripe, seg, result = _plan(faces, noise=1e-4)
+    for name in ('centroid', 'distance_max'):
+        base = baseline_grasp(result, name)
+        position, clearance, quat = result.baselines[name]
+        assert np.allclose(base.grasp.position, position) and base.candidates == [base.grasp]
+        assert base.grasp.clearance == clearance and base.reason == f'baseline {name}'
+    # The centroid of a plate with a central hole lies in the hole; the paper's point not.
+    assert baseline_grasp(result, 'centroid').grasp.clearance == 0.0
+    assert result.grasp.clearance > 0.02
+    assert baseline_grasp(result, 'distance_max').grasp.clearance >= result.grasp.clearance
+    empty = plan_grasp(np.zeros((0, 3)), segment_planes(np.zeros((0, 3))))
+    assert baseline_grasp(empty, 'centroid').grasp is None
+    with pytest.raises(ValueError):
+        baseline_grasp(result, 'random')

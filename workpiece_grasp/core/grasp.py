@@ -66,6 +66,7 @@ shear plus the twisting moment over r_inner.
 The grasp pose: position on the plane, +z the outward normal (the cup approaches along -z),
 x along the plane's longest extent (principal axis), quaternion [x, y, z, w]. Metres, SI.
 """
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
@@ -78,7 +79,7 @@ from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
            'plane_image', 'view_support', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
            'view_mass',
-           'grasp_frame', 'plan_grasp']
+           'grasp_frame', 'plan_grasp', 'baseline_grasp', 'BASELINES']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
 
@@ -690,6 +691,25 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     result.candidates.sort(key=lambda c: (-c.clearance, -c.score))     # step 6
     result.grasp = result.candidates[0]
     return result
+
+
+BASELINES = ('centroid', 'distance_max')
+
+
+def baseline_grasp(result, name) -> GraspResult:
+    """``result`` (a GraspResult of :func:`plan_grasp`) with its grasp replaced by baseline
+    ``name`` (one of BASELINES: the largest plane's centroid, or the maximum of its boundary
+    distance transform), taken as it is: a baseline is compared in the cell, not checked.
+    No plane: the result unchanged (no grasp). Raises ValueError for an unknown name."""
+    if name not in BASELINES:
+        raise ValueError(f'unknown baseline {name!r} (one of {", ".join(BASELINES)})')
+    if name not in result.baselines:
+        return result
+    position, clearance, quat = result.baselines[name]
+    shift = float(np.linalg.norm(position - result.initial))
+    grasp = Candidate(position, result.image.normal.copy(), quat, clearance, shift, 0.0)
+    return dataclasses.replace(result, grasp=grasp, candidates=[grasp], rejected=[],
+                               reason=f'baseline {name}')
 
 
 def _hidden_hole_room(img, params):

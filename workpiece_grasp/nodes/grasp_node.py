@@ -12,7 +12,8 @@ normal; only when a grasp passes every check), ``grasp/candidates`` (PoseArray, 
 empty when there is none) and ``grasp/markers`` (MarkerArray: DELETEALL, then the planes
 coloured, the candidates, the chosen point with its approach arrow and the cup), all with
 the cloud's stamp and frame. Parameters: config/grasp.yaml (the names of PlaneParams and
-GraspParams, ``up``, ``camera_view``, ``match_timeout``, ``cache_size``).
+GraspParams, ``up``, ``camera_view``, ``match_timeout``, ``cache_size``, and ``method``:
+``paper`` or one of the baselines, published unchecked for comparison in the cell).
 """
 import dataclasses
 import sys
@@ -28,7 +29,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from workpiece_grasp.commands.grasp import params_from_mapping
 from workpiece_grasp.conversions import (camera_info_to_numpy, cloud_to_numpy, image_to_numpy,
                                          matrix_to_pose, matrix_to_pose_stamped, pose_to_matrix)
-from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp
+from workpiece_grasp.core.grasp import (BASELINES, CameraView, GraspParams, baseline_grasp,
+                                        plan_grasp)
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
 from workpiece_grasp.nodes.cloud_node import StampCache
 from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
@@ -100,7 +102,14 @@ class GraspNode(Node):
             'is planned without it', 0.05, 600.0, read_only=True)
         size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100,
                        read_only=True)
+        self._method = declare(self, 'method', 'paper',
+                               "the grasp point: 'paper' (Algorithm 1 with the checks) or a "
+                               f"baseline for comparison ({', '.join(BASELINES)}; unchecked)",
+                               read_only=True)
         self._log = ThrottledLog(self.get_logger())
+        if self._method not in ('paper', *BASELINES):
+            self.get_logger().error(f"grasp: unknown method {self._method!r}: using 'paper'")
+            self._method = 'paper'
         self._pose_pub = self.create_publisher(PoseStamped, 'grasp/pose', RELIABLE_QOS)
         self._cand_pub = self.create_publisher(PoseArray, 'grasp/candidates', RELIABLE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'grasp/markers', RELIABLE_QOS)
@@ -188,6 +197,8 @@ class GraspNode(Node):
         seg = segment_planes(points, stripe, plane_params, viewpoint=viewpoint, up=up)
         t1 = time.perf_counter()
         result = plan_grasp(points, seg, stripe, grasp_params, view)
+        if self._method != 'paper':
+            result = baseline_grasp(result, self._method)
         t2 = time.perf_counter()
         self._publish(header, points, seg, result, grasp_params)
         stats = (f'{points.shape[0]} pts ({points.shape[0] - finite} not finite), '
@@ -201,7 +212,8 @@ class GraspNode(Node):
         self.get_logger().info(
             f'grasp: {stats}; largest {seg.planes[0].size} pts, rms '
             f'{seg.planes[0].rms * 1e3:.2f} mm; {len(result.candidates)} candidates, '
-            f'{len(result.rejected)} rejected; clearance {g.clearance * 1e3:.1f} mm')
+            f'{len(result.rejected)} rejected; clearance {g.clearance * 1e3:.1f} mm '
+            f'({self._method})')
 
     def _publish(self, header, points, seg, result, params):
         grasp = None if result is None else result.grasp
