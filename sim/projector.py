@@ -8,6 +8,7 @@ from the projector's centre: ``rendering.visibility_from``).
 """
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .camera import CameraModel, render_pass
@@ -65,22 +66,56 @@ class Projector:
         model = self.model()
         _, depth_proj, _ = render_pass(client, T_world_proj, model, colour=False)
         visible = visibility_from(depth_proj, model, T_world_proj, frame.points, bias=0.0015)
-        T_proj_cam = np.linalg.inv(self.T_cam_proj).astype(np.float32)
-        pp = frame.points_cam @ T_proj_cam[:3, :3].T + T_proj_cam[:3, 3]
-        dist = np.linalg.norm(pp, axis=-1)
-        r_xz = np.hypot(pp[..., 0], pp[..., 2])
-        phi = np.arctan2(pp[..., 0], pp[..., 2])
-        t = self.angles()
-        k = np.clip(np.round((phi - t[0]) / self.spacing), 0, self.planes - 1).astype(np.int16)
-        # The angle to the nearest plane: sin a = (n . p) / |p| = r_xz sin(phi - t) / |p|.
-        a = np.arcsin(np.clip(r_xz * np.sin(phi - t[k]) / np.maximum(dist, 1e-9), -1, 1))
-        profile = np.exp(-0.5 * (a / self.sigma) ** 2)
-        # Incidence: cosine between the normal and the direction back to the projector.
-        to_light_cam = -(pp / np.maximum(dist, 1e-9)[..., None]) @ T_proj_cam[:3, :3]
-        n_cam = frame.normals @ np.asarray(T_world_cam)[:3, :3].astype(np.float32)
-        cos_i = np.clip(np.sum(n_cam * to_light_cam, axis=-1), 0.0, 1.0)
-        intensity = (self.power * profile * cos_i * (self.reference_distance / dist) ** 2
-                     * visible * frame.valid * reflectance).astype(np.float32)
-        index = np.where(intensity > 1e-3, k, -1).astype(np.int16)
+        intensity = np.empty(frame.valid.shape, np.float32)
+        index = np.empty(frame.valid.shape, np.int16)
+        _stripe_kernel(frame.points_cam, frame.normals,
+                       np.asarray(T_world_cam, float)[:3, :3].copy(),
+                       np.linalg.inv(self.T_cam_proj), visible, frame.valid,
+                       reflectance.astype(np.float32), float(self.angles()[0]),
+                       float(self.spacing), int(self.planes), float(self.sigma),
+                       float(self.power), float(self.reference_distance), intensity, index)
         rgb = intensity[..., None] * np.asarray(self.colour, np.float32) * 4.0
         return rgb.astype(np.float32), intensity, index
+
+
+@numba.njit(cache=True)
+def _stripe_kernel(points_cam, normals_world, R_world_cam, T_proj_cam, visible, valid,
+                   reflectance, t0, spacing, planes, sigma, power, ref_dist, intensity, index):
+    """Per pixel: the point in the projector frame, its nearest light plane k, the angle a
+    to it (sin a = r_xz sin(phi - t_k) / |p|), the sheet's profile exp(-a^2 / 2 sigma^2) times
+    the incidence cosine, the 1/r^2 fall-off, visibility and reflectance. Float64 inside: the
+    stripe's position is what the cloud is measured by."""
+    h, w = valid.shape
+    R, o = T_proj_cam[:3, :3], T_proj_cam[:3, 3]
+    for v in range(h):
+        for u in range(w):
+            if not valid[v, u] or visible[v, u] <= 0.0:
+                intensity[v, u] = 0.0
+                index[v, u] = -1
+                continue
+            X, Y, Z = points_cam[v, u, 0], points_cam[v, u, 1], points_cam[v, u, 2]
+            px = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + o[0]
+            py = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + o[1]
+            pz = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + o[2]
+            dist = max(np.sqrt(px * px + py * py + pz * pz), 1e-9)
+            r_xz = np.sqrt(px * px + pz * pz)
+            phi = np.arctan2(px, pz)
+            k = int(np.floor((phi - t0) / spacing + 0.5))
+            k = min(max(k, 0), planes - 1)
+            sa = min(max(r_xz * np.sin(phi - (t0 + k * spacing)) / dist, -1.0), 1.0)
+            a = np.arcsin(sa)
+            profile = np.exp(-0.5 * (a / sigma) ** 2)
+            # Incidence: the normal (camera frame) against the direction back to the projector
+            # (-p / |p| in the projector frame, rotated into the camera frame by R^T).
+            nwx, nwy, nwz = normals_world[v, u, 0], normals_world[v, u, 1], normals_world[v, u, 2]
+            ncx = R_world_cam[0, 0] * nwx + R_world_cam[1, 0] * nwy + R_world_cam[2, 0] * nwz
+            ncy = R_world_cam[0, 1] * nwx + R_world_cam[1, 1] * nwy + R_world_cam[2, 1] * nwz
+            ncz = R_world_cam[0, 2] * nwx + R_world_cam[1, 2] * nwy + R_world_cam[2, 2] * nwz
+            lx = -(R[0, 0] * px + R[1, 0] * py + R[2, 0] * pz) / dist
+            ly = -(R[0, 1] * px + R[1, 1] * py + R[2, 1] * pz) / dist
+            lz = -(R[0, 2] * px + R[1, 2] * py + R[2, 2] * pz) / dist
+            cos_i = min(max(ncx * lx + ncy * ly + ncz * lz, 0.0), 1.0)
+            value = power * profile * cos_i * (ref_dist / dist) ** 2 * visible[v, u] \
+                * reflectance[v, u]
+            intensity[v, u] = value
+            index[v, u] = k if value > 1e-3 else -1

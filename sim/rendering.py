@@ -150,22 +150,42 @@ def visibility_from(depth_src, model: CameraModel, T_world_src, points, bias,
     depth pass of ``model`` at ``T_world_src``), 0 where occluded; outside its view: 1. With
     ``pcf`` the test is averaged over the 3 x 3 neighbouring texels (soft shadow edges)."""
     T = np.linalg.inv(T_world_src).astype(np.float32)
-    ps = points @ T[:3, :3].T + T[:3, 3]
-    z = ps[..., 2]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        u = model.fx * ps[..., 0] / z + model.cx
-        v = model.fy * ps[..., 1] / z + model.cy
-    inside = (z > 0) & (u >= 0) & (u <= model.width - 1) & (v >= 0) & (v <= model.height - 1)
     far = np.where(np.isfinite(depth_src), depth_src, np.inf).astype(np.float32)
-    threshold = z - bias * (1 + 2 * z)
-    offsets = [(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1)] if pcf else [(0, 0)]
-    lit = np.zeros(z.shape, np.float32)
-    for du, dv in offsets:
-        ui = np.clip(np.round(u) + du, 0, model.width - 1).astype(np.int32)
-        vi = np.clip(np.round(v) + dv, 0, model.height - 1).astype(np.int32)
-        lit += (far[vi, ui] >= threshold)
-    lit /= len(offsets)
-    return np.where(inside, lit, 1.0).astype(np.float32)
+    out = np.empty(points.shape[:2], np.float32)
+    _visibility_kernel(np.ascontiguousarray(points, np.float32), T, far, np.float32(model.fx),
+                       np.float32(model.fy), np.float32(model.cx), np.float32(model.cy),
+                       np.float32(bias), 1 if pcf else 0, out)
+    return out
+
+
+@numba.njit(cache=True, fastmath=True)
+def _visibility_kernel(points, T, far, fx, fy, cx, cy, bias, radius, out):
+    h, w, _ = points.shape
+    sh, sw = far.shape
+    for v in range(h):
+        for u in range(w):
+            X, Y, Z = points[v, u, 0], points[v, u, 1], points[v, u, 2]
+            x = T[0, 0] * X + T[0, 1] * Y + T[0, 2] * Z + T[0, 3]
+            y = T[1, 0] * X + T[1, 1] * Y + T[1, 2] * Z + T[1, 3]
+            z = T[2, 0] * X + T[2, 1] * Y + T[2, 2] * Z + T[2, 3]
+            if z <= 0:
+                out[v, u] = 1.0
+                continue
+            us = fx * x / z + cx
+            vs = fy * y / z + cy
+            if us < 0 or us > sw - 1 or vs < 0 or vs > sh - 1:
+                out[v, u] = 1.0
+                continue
+            threshold = z - bias * (1 + 2 * z)
+            ui, vi = int(np.floor(us + 0.5)), int(np.floor(vs + 0.5))
+            lit, n = 0.0, 0
+            for dv in range(-radius, radius + 1):
+                for du in range(-radius, radius + 1):
+                    a = min(max(vi + dv, 0), sh - 1)
+                    b = min(max(ui + du, 0), sw - 1)
+                    lit += far[a, b] >= threshold
+                    n += 1
+            out[v, u] = lit / n
 
 
 def shade(albedo_u8, frame: SurfaceFrame, lighting: Lighting, materials: dict,
