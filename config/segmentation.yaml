@@ -1,5 +1,6 @@
-# Tuned by workpiece-grasp segment --tune (coordinate search, first pass) on the 25 odd scenes of
-# sim-dataset --count 50 --seed 1.
+# Tuned: workpiece-grasp segment --tune (coordinate search, one pass) on the 25 odd scenes of
+# sim-dataset --count 50 --seed 1; then enclosed_weight 1.0 and hole_level 0.2, chosen by the
+# mean error on all 50 scenes and checked on 20 held-out scenes (--seed 1000).
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -16,8 +17,9 @@ segmentation_node:
     seed_core: 0.5
     seed_share: 0.03
     seed_spread: 2.5
-    hole_level: 0.1
+    hole_level: 0.2
     shading_scale: 8.0
+    enclosed_weight: 1.0
     smoothing: 3.0
     scale: 2
     band_radius: 3

@@ -95,15 +95,16 @@ def test_rfc_segments_plate_better_than_baselines(grey):
     assert rfc.mask[45, 95]  # the glare on the plate
 
 
-@pytest.mark.parametrize('feature, connectivity, bound', [
-    ('intensity', 8, 0.03), ('lab', 4, 0.03), ('intensity', 4, 0.08)])
-def test_intensity_feature_and_4_neighbourhood_work(feature, connectivity, bound):
-    # Bounds above the measured errors (1.0 %, 0.9 %, 6.2 %: the paper's grey level on a
-    # 4-neighbourhood is the weakest combination).
+@pytest.mark.parametrize('feature, connectivity, changes, bound', [
+    ('intensity', 8, {}, 0.03), ('lab', 4, {}, 0.03), ('intensity', 4, {'hole_level': 0.1}, 0.08)])
+def test_intensity_feature_and_4_neighbourhood_work(feature, connectivity, changes, bound):
+    # Bounds above the measured errors (1.1 %, 1.0 %, 6.2 %). The paper's grey level on a
+    # 4-neighbourhood is the weakest combination: its object connectedness is lower, and the
+    # hole_level tuned for CIELAB on 8 neighbours (0.2) makes a third of this plate hole
+    # seeds (30 % error), so it is run with 0.1.
     img, polygon, truth = plate_scene(2)
-    result = segment(img, polygon, SegmentationParams(feature=feature,
-                                                      connectivity=connectivity))
-    assert error_rate(result.mask, truth) < bound
+    params = SegmentationParams(feature=feature, connectivity=connectivity).with_(**changes)
+    assert error_rate(segment(img, polygon, params).mask, truth) < bound
 
 
 def test_result_does_not_depend_on_the_frame_around_the_polygon():
@@ -121,7 +122,8 @@ def test_result_does_not_depend_on_the_frame_around_the_polygon():
 def test_region_of_interest_equals_whole_frame_computation():
     # The same energy built on the whole image (public pieces) has the same minimiser.
     img, polygon, _ = plate_scene(4)
-    params = SegmentationParams(k_steps=1, scale=1, smoothing=0.0, hole_level=0.0)
+    # (without the shading flattening, whose Gaussian sees the region's border)
+    params = SegmentationParams(k_steps=1, scale=1, smoothing=0.0, shading_scale=0.0)
     result = segment(img, polygon, params)
     y0, y1, x0, x1 = result.roi
     inside = polygon_mask(polygon, img.shape[:2])
@@ -135,11 +137,14 @@ def test_region_of_interest_equals_whole_frame_computation():
                                  params.sigma_psi * unit, params.affinity_threshold)
     seeds = np.zeros_like(inside)
     seeds[y0:y1, x0:x1] = seg.object_seeds(roi_feats, inside[y0:y1, x0:x1], params.seed_core,
-                                           params.seed_spread, flat=seg._flat(roi_levels))
+                                           params.seed_spread, flat=seg._flat(roi_levels),
+                                           share=params.seed_share)
     mu_o = connectedness_from_levels(levels, seeds, inside)
     mu_b = connectedness_from_levels(levels, ~inside | (inside & (mu_o <= params.hole_level)))
     scale = params.data_weight / params.k
-    whole = min_cut(scale * mu_b, scale * mu_o, seg.potts_weights(d2, mean_sq), ~inside)
+    unary_background = np.maximum(mu_o, params.enclosed_weight * (1.0 - mu_b))
+    whole = min_cut(scale * mu_b, scale * unary_background, seg.potts_weights(d2, mean_sq),
+                    ~inside)
     np.testing.assert_array_equal(whole, result.mask)
 
 
@@ -295,7 +300,8 @@ def test_image_far_too_large(monkeypatch):
     dict(method='watershed'), dict(feature='hsv'), dict(connectivity=6), dict(k=0.0),
     dict(k_ratio=1.0), dict(sigma_psi=-1.0), dict(affinity_threshold=1.0),
     dict(k_tolerance=-0.1), dict(seed_core=1.0), dict(k_steps=0),
-    dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0),
+    dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0), dict(enclosed_weight=1.5),
+    dict(seed_share=0.0), dict(shading_scale=-1.0),
     dict(lightness_weight=np.nan),
 ])
 def test_bad_parameters(changes):

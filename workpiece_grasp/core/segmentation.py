@@ -19,6 +19,13 @@ Choices of ours (METHOD.md marks them **(ours)**):
   edge). Background seeds inside the polygon: the pixels whose object connectedness is at
   most ``hole_level`` (holes, table under the polygon; relative FC alone would give a hole to
   the object, since its path to the outside crosses the target's edge twice).
+- Data term: eq. 2 as METHOD.md reads it, D_p(1) = lambda mu_B(p), and for the background
+  label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face of
+  the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold) is
+  weakly connected to both seed sets, and plain relative FC hands it to whichever edge is
+  weaker; but the target is enclosed by its own outline inside the polygon, so a region the
+  outside hardly reaches costs as background (measured: 11.7 % -> 11.0 % mean error on the
+  50 tuning scenes, 22.2 % -> 18.0 % on 20 held-out scenes).
 - Object connectedness is computed with paths confined to the polygon, since the target lies
   inside it; background connectedness from the background seeds. Both are exactly what the
   whole frame would give, so the work is done on the polygon's bounding box plus one pixel and
@@ -86,9 +93,11 @@ class SegmentationParams:
     seed_core: float = 0.5           # object seeds: inner part of the polygon (fraction)
     seed_share: float = 0.03         # and its edge-free regions this large against the largest
     seed_spread: float = 2.5         # and within this many robust deviations of its median
-    hole_level: float = 0.1          # rfc: inside pixels whose object connectedness is at
+    hole_level: float = 0.2          # rfc: inside pixels whose object connectedness is at
     #   most this are background seeds (holes, table under the polygon)
     shading_scale: float = 8.0       # rfc: lightness less its local mean of this width (px)
+    enclosed_weight: float = 1.0     # rfc: labelling background costs at least this times
+    #   the pixel's disconnection from the background, 1 - mu_B (0: plain relative FC)
     smoothing: float = 3.0           # rfc: bilateral range width in noise units (0: none)
     scale: int = 2                   # rfc: first cut at 1 / scale resolution
     band_radius: int = 3             # rfc: then a full-resolution cut this close (pixels) to
@@ -117,6 +126,8 @@ class SegmentationParams:
             raise ValueError('k_tolerance must lie in [0, 1)')
         if not 0.0 < self.seed_share <= 1.0:
             raise ValueError('seed_share must lie in (0, 1]')
+        if not 0.0 <= self.enclosed_weight <= 1.0:
+            raise ValueError('enclosed_weight must lie in [0, 1]')
         if not 0.0 <= self.hole_level < 1.0:
             raise ValueError('hole_level must lie in [0, 1)')
         if not np.isfinite(self.shading_scale) or self.shading_scale < 0:
@@ -504,7 +515,10 @@ def _rfc_terms(image, inside, params):
     mu_background = connectedness_from_levels(levels, ~inside | (mu_object <= params.hole_level))
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
-    return mu_background, mu_object, potts_weights(d2, mean_sq), seeds, timings
+    unary_background = mu_object
+    if params.enclosed_weight > 0:
+        unary_background = np.maximum(mu_object, params.enclosed_weight * (1.0 - mu_background))
+    return mu_background, unary_background, potts_weights(d2, mean_sq), seeds, timings
 
 
 def rfc_energy(image, polygon, mask, params: SegmentationParams, k: float) -> float:

@@ -51,6 +51,8 @@ PARAMETERS = {
                    'largest one\'s area', 0.001, 1.0),
     'shading_scale': ('rfc: lightness less its Gaussian local mean of this width (pixels); 0 '
                       'turns it off', 0.0, 200.0),
+    'enclosed_weight': ('rfc: labelling background costs at least this times 1 - the '
+                        'background connectedness (0: plain relative FC)', 0.0, 1.0),
     'smoothing': ('rfc: bilateral range width in noise units (median neighbour difference); '
                   '0 turns it off', 0.0, 50.0),
     'scale': ('rfc: the first cut runs at 1 / scale resolution (1: full resolution only)', 1,
