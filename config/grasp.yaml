@@ -49,4 +49,5 @@ grasp_node:
     camera_view: true
     method: paper                # or a baseline for comparison: centroid, distance_max
     match_timeout: 1.0           # s a cloud waits for its view; then planned without it
+    view_hold: 60.0              # s a view waits for its cloud (segmentation, triangulation)
     cache_size: 8                # stamps held while waiting

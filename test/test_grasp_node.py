@@ -171,5 +171,5 @@ def test_camera_view_matched_by_stamp(rclpy_context, grasp_node_process):
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
     assert 'with camera view' in out
-    assert 'camera view of stamp 31.000000000 incomplete' in out and \
-        'missing mask, camera_info, camera_pose' in out, out
+    assert 'no complete camera view (mask, camera_info, camera_pose) of stamp 31.000000000' \
+        in out, out

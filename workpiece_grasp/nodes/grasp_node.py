@@ -5,15 +5,17 @@ int32 ``stripe``) and, for the camera view (core.grasp.CameraView: the plane sup
 where the camera saw no part, so that a hole between two stripe lines is not filled), the
 capture's ``segmentation/mask`` (mono8), ``capture/camera_info`` (K and plumb_bob D) and
 ``capture/camera_pose`` (PoseStamped, world <- camera optical frame). Inputs are matched by
-stamp (cloud_node's StampCache); a cloud whose view has not all arrived in
-``match_timeout`` is planned without it, with a warning that says so (``camera_view`` false:
-the cloud alone, at once). Publishes ``grasp/pose`` (PoseStamped, +z the outward surface
-normal; only when a grasp passes every check), ``grasp/candidates`` (PoseArray, best first;
-empty when there is none) and ``grasp/markers`` (MarkerArray: DELETEALL, then the planes
-coloured, the candidates, the chosen point with its approach arrow and the cup), all with
-the cloud's stamp and frame. Parameters: config/grasp.yaml (the names of PlaneParams and
-GraspParams, ``up``, ``camera_view``, ``match_timeout``, ``cache_size``, and ``method``:
-``paper`` or one of the baselines, published unchecked for comparison in the cell).
+stamp (cloud_node's StampCache for the three view inputs): a complete view waits up to
+``view_hold`` for its cloud (which comes later, after segmentation and triangulation); a
+cloud whose view is not complete waits ``match_timeout`` and is then planned without it,
+with a warning that says so (``camera_view`` false: the cloud alone, at once). Publishes
+``grasp/pose`` (PoseStamped, +z the outward surface normal; only when a grasp passes every
+check), ``grasp/candidates`` (PoseArray, best first; empty when there is none) and
+``grasp/markers`` (MarkerArray: DELETEALL, then the planes coloured, the candidates, the
+chosen point with its approach arrow and the cup), all with the cloud's stamp and frame.
+Parameters: config/grasp.yaml (the names of PlaneParams and GraspParams, ``up``,
+``camera_view``, ``match_timeout``, ``view_hold``, ``cache_size``, and ``method``: ``paper``
+or one of the baselines, published unchecked for comparison in the cell).
 """
 import dataclasses
 import sys
@@ -97,15 +99,18 @@ class GraspNode(Node):
         self._use_view = declare(self, 'camera_view', True,
                                  'cut the plane supports to the camera view (mask, camera_info '
                                  'and camera_pose of the cloud\'s stamp)', read_only=True)
-        self._timeout = timeout = declare(
-            self, 'match_timeout', 1.0, 'seconds a cloud waits for its camera view before it '
-            'is planned without it', 0.05, 600.0, read_only=True)
-        size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100,
-                       read_only=True)
         self._method = declare(self, 'method', 'paper',
                                "the grasp point: 'paper' (Algorithm 1 with the checks) or a "
                                f"baseline for comparison ({', '.join(BASELINES)}; unchecked)",
                                read_only=True)
+        self._timeout = declare(
+            self, 'match_timeout', 1.0, 'seconds a cloud waits for its camera view before it '
+            'is planned without it', 0.05, 600.0, read_only=True)
+        self._view_hold = declare(
+            self, 'view_hold', 60.0, 'seconds a camera view waits for its cloud (the cloud '
+            'comes after segmentation and triangulation)', 0.1, 3600.0, read_only=True)
+        size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100,
+                       read_only=True)
         self._log = ThrottledLog(self.get_logger())
         if self._method not in ('paper', *BASELINES):
             self.get_logger().error(f"grasp: unknown method {self._method!r}: using 'paper'")
@@ -113,7 +118,9 @@ class GraspNode(Node):
         self._pose_pub = self.create_publisher(PoseStamped, 'grasp/pose', RELIABLE_QOS)
         self._cand_pub = self.create_publisher(PoseArray, 'grasp/candidates', RELIABLE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'grasp/markers', RELIABLE_QOS)
-        self._cache = StampCache(('cloud', *VIEW_INPUTS), timeout, size)
+        self._cache = StampCache(VIEW_INPUTS, self._view_hold, size)
+        self._size = size
+        self._views = {}    # stamp key -> (arrival, complete view) waiting for its cloud
         self._clouds = {}   # stamp key -> (arrival, cloud) waiting for its view
         self.create_subscription(PointCloud2, 'workpiece/points', self._receiver('cloud'),
                                  RELIABLE_QOS)
@@ -122,37 +129,44 @@ class GraspNode(Node):
                                       ('camera_info', 'capture/camera_info', CameraInfo),
                                       ('camera_pose', 'capture/camera_pose', PoseStamped)):
                 self.create_subscription(kind, topic, self._receiver(name), RELIABLE_QOS)
-            self.create_timer(min(0.25, timeout / 2), self._expire)
+            self.create_timer(min(0.25, self._timeout / 2), self._expire)
 
     def _receiver(self, name):
         def receive(msg):
-            if not self._use_view:
-                self._on_cloud(msg, None)
-                return
             key = (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))
+            now = time.monotonic()
             if name == 'cloud':
-                self._clouds[key] = (time.monotonic(), msg)
+                if not self._use_view:
+                    self._on_cloud(msg, None)
+                elif key in self._views:
+                    self._on_cloud(msg, self._views.pop(key)[1])
+                else:
+                    self._clouds[key] = (now, msg)
+                return
             complete = self._cache.add(key, name, msg)
-            if complete is not None:
-                self._clouds.pop(key, None)
-                self._on_cloud(complete['cloud'], complete)
+            if complete is None:
+                return
+            if key in self._clouds:
+                self._on_cloud(self._clouds.pop(key)[1], complete)
+                return
+            self._views[key] = (now, complete)
+            while len(self._views) > self._size:   # the oldest view gives way
+                self._views.pop(min(self._views, key=lambda k: self._views[k][0]))
         return receive
 
     def _expire(self):
-        for key, missing in self._cache.expire():
-            _, cloud = self._clouds.pop(key, (None, None))
-            if cloud is None:
-                continue   # a view whose cloud never came (no target, or a failed capture)
-            self._log.warn('noview', f'grasp: camera view of stamp {key[0]}.{key[1]:09d} '
-                                     f'incomplete after match_timeout (missing '
-                                     f'{", ".join(missing)}): planning from the cloud alone '
-                                     '(holes between stripe lines may be taken for sheet)')
-            self._on_cloud(cloud, None)
+        self._cache.expire()   # views that never all arrived: nothing waits on them yet
         now = time.monotonic()
-        for key in [k for k, (t, _) in self._clouds.items() if now - t > 2 * self._timeout]:
-            del self._clouds[key]   # the cache had finished this stamp: a repeated cloud
-            self._log.warn('repeat', f'grasp: a second cloud of stamp {key[0]}.{key[1]:09d} '
-                                     'ignored (its stamp was planned already)')
+        for key, (t, cloud) in list(self._clouds.items()):
+            if now - t > self._timeout:
+                del self._clouds[key]
+                self._log.warn('noview', f'grasp: no complete camera view (mask, camera_info, '
+                                         f'camera_pose) of stamp {key[0]}.{key[1]:09d} within '
+                                         'match_timeout: planning from the cloud alone (holes '
+                                         'between stripe lines may be taken for sheet)')
+                self._on_cloud(cloud, None)
+        for key in [k for k, (t, _) in self._views.items() if now - t > self._view_hold]:
+            del self._views[key]   # a view whose cloud never came (no target, say)
 
     def _view(self, msgs):
         """CameraView of a stamp's mask, camera_info and camera_pose; None (with a warning)
