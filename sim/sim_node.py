@@ -169,10 +169,16 @@ class SimNode(Node):
             self.sim.cell.step()
             event = self.cup.update(self.sim_time)
             if event:
-                log = self.get_logger()
-                (log.info if self.cup.state.sealed else log.warning)(f'suction: {event}')
+                self._log_suction(event)
         self._publish_joints()
         self.pub_suction.publish(Bool(data=self.cup.state.sealed))
+
+    def _log_suction(self, event):
+        # rclpy refuses one call site logging at two severities: one site per severity.
+        if self.cup.state.sealed:
+            self.get_logger().info(f'suction: {event}')
+        else:
+            self.get_logger().warning(f'suction: {event}')
 
     def _publish_joints(self):
         arms = ('carry_arm', 'welding_arm')
