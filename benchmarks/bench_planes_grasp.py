@@ -4,11 +4,15 @@ Synthetic stripe clouds of about 20 000 points (plates with holes, bent parts at
 degrees, a part with a notched outline; noise 0.05 to 0.2 mm, 0.5 % wrong points), seeded.
 Prints per kind: the normal error against the true faces, inlier precision and recall, both
 planes of the bent parts found, the grasp's true boundary clearance against the cup's inner
-radius, and the median times of planes, grasp and RANSAC. With ``--scenes DIR`` it also reads
-``DIR/NAME.ply`` clouds (``workpiece-grasp cloud``) beside ``DIR/NAME_scene.json`` and
-compares the planes with the scene's target planes.
+and outer radius (the grasp planned with the camera view of a 1280 x 1024 camera 0.4 m
+above), and the median times of planes, grasp and RANSAC. With ``--scenes DIR --sim N`` it
+reads ``DIR/NAME.ply`` clouds (``workpiece-grasp cloud``) beside the sim-dataset scenes and
+compares planes and grasps with the sim's part model; ``--suction N`` compares the seal and
+wrench verdicts with the sim's suction cup (seal test and a short lift).
 
-    python benchmarks/bench_planes_grasp.py [--count 10] [--scenes DIR]
+    python benchmarks/bench_planes_grasp.py [--count 10]
+    python benchmarks/bench_planes_grasp.py --scenes DIR --sim 30 [--no-mask]
+    python benchmarks/bench_planes_grasp.py --scenes DIR --suction 30 [--pressure PA]
 """
 import argparse
 import dataclasses
@@ -20,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
-from stripe_clouds import bent_part, plate, posed, stripe_cloud  # noqa: E402
+from stripe_clouds import bent_part, camera_view, plate, posed, stripe_cloud  # noqa: E402
 
 from workpiece_grasp.core.geometry import make_transform  # noqa: E402
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, grasp_frame,  # noqa: E402
@@ -70,7 +74,8 @@ def synthetic(count, params):
             points, stripe, face = stripe_cloud(faces, step=3e-5, noise=rng.uniform(5e-5, 2e-4),
                                                 stripes=int(rng.integers(7, 12)), seed=i)
             seg, t_planes = _timed(lambda: segment_planes(points, stripe))
-            res, t_grasp = _timed(lambda: plan_grasp(points, seg, stripe, params))
+            view = CameraView(*camera_view(faces, shape=(1024, 1280), f=1400.0))
+            res, t_grasp = _timed(lambda: plan_grasp(points, seg, stripe, params, view))
             _, t_ransac = _timed(lambda: ransac_planes(points, 0.001, 200), repeat=1)
             errs, prec, rec = [], [], []
             for k, f in enumerate(faces):
@@ -221,6 +226,7 @@ def report_sim(rows, params):
     admit = [x for x in rows if x['admits']]
     good = [x for x in admit if x['clearance'] is not None and
             x['clearance'] > params.inner_radius]
+    sealing = [x for x in good if x['clearance'] >= params.outer_radius]
     print(f'sim scenes: {len(rows)}; normal error <= 0.3 deg in {(errs <= 0.3).sum()}, '
           f'max {errs.max():.3f} deg, median {np.median(errs):.3f}; precision >= 0.99 in '
           f'{(prec >= 0.99).sum()} (min {prec.min():.4f}); recall >= 0.99 in '
@@ -232,7 +238,8 @@ def report_sim(rows, params):
           f'({sum(x["seen"] >= 2 for x in rows if x["kind"] == "bent")} with both seen)')
     least = min([x['clearance'] for x in rows if x['clearance'] is not None] or [np.nan])
     print(f'grasp with true clearance > inner radius {params.inner_radius * 1e3:.0f} mm: '
-          f'{len(good)} of {len(admit)} scenes whose part admits one '
+          f'{len(good)} (>= the outer radius, the whole cup on sheet: {len(sealing)}) of '
+          f'{len(admit)} scenes whose part admits one '
           f'({sum(x["clearance"] is None for x in admit)} without a grasp); min true clearance '
           f'{least * 1e3:.1f} mm; median times: planes '
           f'{np.median([x["t_planes"] for x in rows]) * 1e3:.1f} ms, '
@@ -455,10 +462,10 @@ def main():
     for x in rows:
         if x['clearance'] is None:
             print(f'  no grasp ({x["kind"]}): {x["reason"]}')
-    bad = [x for x in rows if x['clearance'] is not None and
-           x['clearance'] <= params.inner_radius]
-    print(f'grasps with true clearance <= inner radius {params.inner_radius * 1e3:.0f} mm: '
-          f'{len(bad)} of {sum(x["clearance"] is not None for x in rows)}')
+    for radius, what in ((params.inner_radius, 'inner'), (params.outer_radius, 'outer')):
+        bad = [x for x in rows if x['clearance'] is not None and x['clearance'] <= radius]
+        print(f'grasps with true clearance <= {what} radius {radius * 1e3:.0f} mm: '
+              f'{len(bad)} of {sum(x["clearance"] is not None for x in rows)}')
 
 
 if __name__ == '__main__':
