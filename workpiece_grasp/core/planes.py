@@ -659,15 +659,17 @@ def _assign_points(points, valid, labels, members, params, stripe=None):
         probe = np.flatnonzero(np.isfinite(dist[:, k]) & (labels[cand] != k))
         if probe.size == 0:
             continue
+        # Every few points of the plane are enough for its stripe spacing and to say "near"
+        # at a reach of millimetres (a stripe line carries hundreds of points).
+        few = idx[::max(1, idx.size // 4000)]
         reach = params.gap
         if stripe is not None:
-            q = points[idx] - centroid
+            q = points[few] - centroid
             flat = q - np.outer(q @ normal, normal)
             u = np.linalg.eigh(flat.T @ flat)[1][:, -1]
-            spacing = stripe_geometry(flat, stripe[idx], np.stack([u, np.cross(normal, u)]))[1]
+            spacing = stripe_geometry(flat, stripe[few], np.stack([u, np.cross(normal, u)]))[1]
             reach = max(reach, 1.6 * (spacing or 0.0))
-        # Every few points of the plane are enough to say "near" at a reach of millimetres.
-        tree = cKDTree(points[idx[::max(1, idx.size // 4000)]])
+        tree = cKDTree(points[few])
         far = tree.query(points[cand[probe]], k=1, distance_upper_bound=reach)[0]
         dist[probe[~np.isfinite(far)], k] = np.inf
     best = np.argmin(dist, axis=1)
