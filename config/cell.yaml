@@ -24,5 +24,10 @@ motion:
   approach: 0.03             # pre-grasp distance along the normal, m
   lift: 0.04                 # lift after the seal, m
   place_approach: 0.03       # descent onto the jig, m
+  place_clearance: 0.001     # the part is let go this far above the jig (a rigid lip pressing
+                             # it down would fight the contact; it settles by gravity)
   speed_scale: 1.0           # fraction of the URDF joint velocity limits
+  carry_speed_scale: 0.35    # the same while a part hangs on the cup: its inertia must stay
+                             # below the lip's friction and the vacuum's pull
+  carry_linear_speed: 0.15   # Cartesian speed with a part on the cup, m/s
   linear_speed: 0.5          # Cartesian approach and lift speed, m/s

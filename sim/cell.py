@@ -84,12 +84,12 @@ class Cell:
         sx, sy, sz = j['size']
         jig = self._box([sx / 2, sy / 2, sz / 2], [j['position'][0], j['position'][1], sz / 2],
                         [0.35, 0.3, 0.25, 1])
-        # Two stops along the jig's -x and -y edges locate a placed part (an L-shaped fence).
+        # Two stops just outside the jig's -x and -y edges (an L-shaped fence) frame the place.
         stop_x = self._box([0.005, sy / 2, 0.01],
-                           [j['position'][0] - sx / 2 + 0.005, j['position'][1], sz + 0.01],
+                           [j['position'][0] - sx / 2 - 0.005, j['position'][1], sz + 0.01],
                            [0.6, 0.5, 0.1, 1])
         stop_y = self._box([sx / 2, 0.005, 0.01],
-                           [j['position'][0], j['position'][1] - sy / 2 + 0.005, sz + 0.01],
+                           [j['position'][0], j['position'][1] - sy / 2 - 0.005, sz + 0.01],
                            [0.6, 0.5, 0.1, 1])
         return {'table': table, 'bench': bench, 'jig': jig, 'jig_stop_x': stop_x,
                 'jig_stop_y': stop_y}

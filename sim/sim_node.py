@@ -163,7 +163,10 @@ class SimNode(Node):
             self.sim_time += self.sim.cell.time_step
             for arm, plan in list(self.plans.items()):
                 t = self.sim_time - plan.start
-                self.sim.cell.set_joints(arm, _interpolate(plan, t))
+                # With its velocity, so that a held part is carried, not yanked, each step.
+                dt = self.sim.cell.time_step
+                q = _interpolate(plan, t)
+                self.sim.cell.set_joints(arm, q, (_interpolate(plan, t + dt) - q) / dt)
                 if t > plan.times[-1]:
                     del self.plans[arm]
             self.sim.cell.step()

@@ -66,7 +66,11 @@ def test_plan_pick_and_weld_reach_their_targets(geom):
     assert np.allclose(lip_at_grasp[:3, 3], T_grasp[:3, 3], atol=1e-4)
     assert np.allclose(lip_at_grasp[:3, 2], -T_grasp[:3, 2], atol=1e-4)
     lip_at_place = geom.carry.fk(plan.transfer.positions[-1]) @ geom.T_tool0_lip
-    assert np.allclose(lip_at_place[:3, 3], (plan.T_shift @ T_grasp)[:3, 3], atol=1e-4)
+    expected = (plan.T_shift @ T_grasp)[:3, 3] + [0, 0, geom.cfg['motion']['place_clearance']]
+    assert np.allclose(lip_at_place[:3, 3], expected, atol=1e-4)
+    # The plane lies centred on the jig.
+    centre = (plan.T_shift @ np.r_[plane.mean(axis=0), 1.0])[:2]
+    assert np.allclose(centre, geom.cfg['jig']['position'][:2], atol=1e-9)
     assert np.allclose(plan.retreat.positions[-1], geom.home['carry_arm'], atol=1e-3)
     weld = plan_weld(geom, geom.home['welding_arm'], plan.seam)
     assert weld.duration > 0 and np.allclose(weld.positions[-1], geom.home['welding_arm'],

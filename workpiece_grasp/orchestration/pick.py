@@ -86,10 +86,11 @@ class PickPlan:
         return self.approach.duration + self.transfer.duration + self.retreat.duration
 
 
-def placement_transform(geom: CellGeometry, T_world_grasp) -> np.ndarray:
+def placement_transform(geom: CellGeometry, T_world_grasp, centre=None) -> np.ndarray:
     """World transform taking the part from where it lies to its jig pose: a turn about the
-    vertical through the grasp point (grasp x along the jig's x) and a shift that puts the
-    grasp point over the jig's place point, raised by the jig's height."""
+    vertical through the grasp point (grasp x along the jig's x) and a shift that puts
+    ``centre`` (world, default the grasp point: e.g. the grasped plane's centroid, so that the
+    part lies centred on the jig) over the jig's place point, raised by the jig's height."""
     T_g = np.asarray(T_world_grasp, float)
     j = geom.cfg['jig']
     x = T_g[:3, 0].copy()
@@ -105,8 +106,11 @@ def placement_transform(geom: CellGeometry, T_world_grasp) -> np.ndarray:
     place = np.asarray(j['position'][:2], float) + _yaw(j.get('yaw', 0.0))[:2, :2] @ \
         np.asarray(j.get('place_offset', [0.0, 0.0]), float)
     p = T_g[:3, 3]
-    goal = np.array([place[0], place[1], p[2] + j['size'][2]])
-    return make_transform(None, goal) @ make_transform(R) @ make_transform(None, -p)
+    c = p if centre is None else np.asarray(centre, float)
+    turned = R @ (c - p) + p   # where the centre is after the turn about the grasp point
+    shift = np.array([place[0] - turned[0], place[1] - turned[1], j['size'][2]])
+    return make_transform(None, shift) @ make_transform(None, p) @ make_transform(R) \
+        @ make_transform(None, -p)
 
 
 def _seam(T_shift, plane_points, T_world_grasp) -> np.ndarray:
@@ -135,8 +139,9 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points) -> PickPla
                 obstacles=geom.obstacles())
     lip = geom.T_tool0_lip[:3, 3]
     approach = plan_joint_path(kin, q_now, wps.waypoints()[:2], tool_points=lip[None], **opts)
-    T_shift = placement_transform(geom, T_world_grasp)
+    T_shift = placement_transform(geom, T_world_grasp, centre=plane_points.mean(axis=0))
     T_tool0_place = T_shift @ wps.grasp
+    T_tool0_place[2, 3] += m.get('place_clearance', 0.0)
     # The held part's extent in tool0 (the plane's points, a few, through the grasp).
     sample = plane_points[np.linspace(0, len(plane_points) - 1, min(60, len(plane_points)))
                           .astype(int)]
@@ -146,9 +151,10 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points) -> PickPla
     transfer_wps = [Waypoint(wps.lift, linear=True, contact=True, label='lift')]
     transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'])
     transfer_wps += place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
+    loaded = dict(opts, obstacles=opts['obstacles'][:1], speed_scale=m['carry_speed_scale'],
+                  linear_speed=m['carry_linear_speed'])
     transfer = plan_joint_path(kin, approach.positions[-1], transfer_wps,
-                               tool_points=held_points, **dict(opts, obstacles=opts[
-                                   'obstacles'][:1]))
+                               tool_points=held_points, **loaded)
     retreat_start = transfer.positions[-1]
     above = T_tool0_place.copy()
     above[2, 3] += m['place_approach']
