@@ -9,7 +9,7 @@ grasp_node:
     clearance_margin: 0.002      # m; criterion: boundary clearance > outer radius + margin
     vacuum_pressure: 60000.0     # Pa below ambient
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
-    areal_density: 15.7          # kg/m^2
+    areal_density: 23.55         # kg/m^2: 3 mm steel, the heaviest sheet the cell takes (set the job's)
     friction: 0.5                # cup-to-part friction coefficient
     safety_factor: 1.5           # on the loads: the carry's accelerations, the mass estimate
     # Algorithm 1
