@@ -12,7 +12,7 @@ from test_stripes import D, K, PLANES, render_scene  # noqa: E402
 
 from workpiece_grasp.core.calibration import Calibration, save_calibration  # noqa: E402
 from workpiece_grasp.core.geometry import make_transform, transform_points  # noqa: E402
-from workpiece_grasp.nodes.cloud_node import StampCache  # noqa: E402
+from workpiece_grasp.nodes.common import StampCache  # noqa: E402
 
 _TOPICS = ('capture/stripes', 'capture/ambient', 'segmentation/mask', 'capture/camera_info',
            'capture/camera_pose')

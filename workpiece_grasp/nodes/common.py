@@ -8,7 +8,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog']
+__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache']
 
 # Reliable, keep-last: a stripe/ambient pair is useless when one frame of it is lost, so the
 # pipeline's topics are reliable (README: QoS).
@@ -36,6 +36,50 @@ def declare(node, name, default, description, low=None, high=None, read_only=Fal
 def accept_all(_params):
     """A parameter callback that accepts every change (ranges are checked by rclpy)."""
     return SetParametersResult(successful=True)
+
+
+class StampCache:
+    """Messages of several inputs keyed by stamp, until one stamp has all of them.
+
+    ``add`` returns the complete dict (input name -> message) the moment the last input of a
+    stamp arrives; ``expire`` removes and returns ``(stamp_key, missing names)`` of stamps
+    older than ``timeout`` seconds (or beyond ``size`` stamps). Stamps already completed are
+    remembered for a while so that a late duplicate does not start a new entry.
+    """
+
+    def __init__(self, names, timeout, size, clock=time.monotonic):
+        self.names = tuple(names)
+        self.timeout = float(timeout)
+        self.size = int(size)
+        self._clock = clock
+        self._entries = {}   # key -> (first arrival, {name: msg})
+        self._done = {}      # key -> completion time
+
+    def add(self, key, name, msg):
+        """File ``msg`` as input ``name`` of stamp ``key``; the full dict once complete."""
+        if key in self._done:
+            return None
+        now = self._clock()
+        _, msgs = self._entries.setdefault(key, (now, {}))
+        msgs[name] = msg
+        if len(msgs) < len(self.names):
+            return None
+        del self._entries[key]
+        self._done[key] = now
+        return msgs
+
+    def expire(self):
+        """Drop and return ``[(key, missing names)]`` of stale or surplus incomplete stamps."""
+        now = self._clock()
+        self._done = {k: t for k, t in self._done.items() if now - t < 10 * self.timeout}
+        by_age = sorted(self._entries.items(), key=lambda kv: kv[1][0])
+        surplus = max(0, len(by_age) - self.size)
+        out = []
+        for i, (key, (first, msgs)) in enumerate(by_age):
+            if i < surplus or now - first > self.timeout:
+                del self._entries[key]
+                out.append((key, [n for n in self.names if n not in msgs]))
+        return out
 
 
 class ThrottledLog:

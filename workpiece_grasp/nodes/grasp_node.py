@@ -5,7 +5,7 @@ int32 ``stripe``) and, for the camera view (core.grasp.CameraView: the plane sup
 where the camera saw no part, so that a hole between two stripe lines is not filled), the
 capture's ``segmentation/mask`` (mono8), ``capture/camera_info`` (K and plumb_bob D) and
 ``capture/camera_pose`` (PoseStamped, world <- camera optical frame). Inputs are matched by
-stamp (cloud_node's StampCache for the three view inputs): a complete view waits up to
+stamp (nodes.common.StampCache for the three view inputs): a complete view waits up to
 ``view_hold`` for its cloud (which comes later, after segmentation and triangulation); a
 cloud whose view is not complete waits ``match_timeout`` and is then planned without it,
 with a warning that says so (``camera_view`` false: the cloud alone, at once). Publishes
@@ -34,8 +34,8 @@ from workpiece_grasp.conversions import (camera_info_to_numpy, cloud_to_numpy, i
 from workpiece_grasp.core.grasp import (BASELINES, CameraView, GraspParams, baseline_grasp,
                                         plan_grasp)
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
-from workpiece_grasp.nodes.cloud_node import StampCache
-from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
+                                          run_node)
 
 VIEW_INPUTS = ('mask', 'camera_info', 'camera_pose')
 
