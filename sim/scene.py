@@ -302,14 +302,6 @@ class SimCell:
         return (self._version, tuple(np.round(T_world_cam.ravel(), 6)),
                 tuple(np.round(flat, 5)))
 
-    def cup_touching_part(self, reach=0.003) -> bool:
-        """Whether a workpiece lies within ``reach`` (m) in front of the cup's lip."""
-        T = self.cell.link_pose('carry_arm', 'cup_lip')
-        start = T[:3, 3]
-        end = start + T[:3, 2] * reach
-        hit = p.rayTest(start.tolist(), end.tolist(), physicsClientId=self.cell.client)[0]
-        return hit[0] in {part.body for part in self.parts}
-
     def capture(self, rng=None, projector_on=None) -> Capture:
         """One sensor frame of the current view, with the projector as set (or as given)."""
         t0 = time.perf_counter()

@@ -3,8 +3,7 @@ and ranges, the QoS profile, and throttled warnings."""
 import time
 
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -31,11 +30,6 @@ def declare(node, name, default, description, low=None, high=None, read_only=Fal
             desc.floating_point_range = [FloatingPointRange(
                 from_value=float(low), to_value=float(high), step=float(step or 0.0))]
     return node.declare_parameter(name, default, desc).value
-
-
-def accept_all(_params):
-    """A parameter callback that accepts every change (ranges are checked by rclpy)."""
-    return SetParametersResult(successful=True)
 
 
 class StampCache:
