@@ -316,7 +316,9 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
     cmd.wait_suction(False, 3.0)
     cmd.spin_until(lambda: False, RELEASE_WAIT)  # the part settles on the jig
     after = cmd.get_truth(timeout)
-    record['seal_held'] = bool(held and not after['suction'].get('lost_at'))
+    # The cup keeps the time of its last loss: a loss in this cycle is a newer one.
+    lost_before = before['suction'].get('lost_at')
+    record['seal_held'] = bool(held and after['suction'].get('lost_at') == lost_before)
     T_final = np.asarray(after['target']['T_world_part']).reshape(4, 4)
     err_m, err_deg = pose_error(T_final, plan.T_shift @ T_pick)
     record['placement_error'] = {'m': round(err_m, 6), 'deg': round(err_deg, 4)}
