@@ -14,7 +14,7 @@ from workpiece_grasp_sim.dataset import truth_calibration
 from workpiece_grasp_sim.demo import node_specs
 from workpiece_grasp_sim.scene import SimCell
 
-TIMEOUT = 120.0  # s, per stage: generous for a loaded 2-core machine; nothing is timed
+TIMEOUT = 300.0  # s, per stage: the first capture compiles numba kernels; nothing is timed
 SEED = 2         # a plate that admits a grasp
 
 

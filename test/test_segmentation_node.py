@@ -20,7 +20,7 @@ from sensor_msgs.msg import Image  # noqa: E402
 from workpiece_grasp.conversions import image_to_numpy, numpy_to_image  # noqa: E402
 from test_segmentation import plate_scene  # noqa: E402
 
-DEADLINE = 30.0
+DEADLINE = 180.0  # s per wait: start-up and numba compilation on a loaded 2-core machine
 
 
 def _polygon(points, sec):
