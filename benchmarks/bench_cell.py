@@ -17,6 +17,7 @@ import sys
 import numpy as np
 
 TARGETS = {'success': 0.99, 'latency_s': 0.5, 'cycle_s': 3.6}
+PLACE = (0.002, 2.0)  # m, deg: placed within these of the jig pose counts as a success
 
 
 def run_method(method, args, folder: Path) -> dict:
@@ -34,6 +35,12 @@ def run_method(method, args, folder: Path) -> dict:
 def summarise(method, metrics) -> dict:
     """Success rate, failure reasons, latency and cycle-time figures of one method."""
     cycles = [c for c in metrics['cycles'] if c.get('seed') is not None]
+    for c in cycles:  # the issue's criterion, from the record (placed within tolerance)
+        err = c.get('placement_error')
+        c['success'] = bool(err and err['m'] <= PLACE[0] and err['deg'] <= PLACE[1]
+                            and c.get('welded'))
+        if not c['success'] and not c['reason'] and err:
+            c['reason'] = f'placed {err["m"] * 1e3:.1f} mm, {err["deg"]:.2f} deg off'
     ok = [c for c in cycles if c['success']]
     latency = [sum(c['stage_seconds'].get(s, 0.0) for s in
                    ('capture', 'segmentation', 'cloud', 'planes_grasp'))

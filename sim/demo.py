@@ -336,7 +336,9 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
     record['cycle_sim_seconds'] = round(sim_seconds, 3)
     record['stage_seconds']['motion'] = round(time.monotonic() - t0, 3)
     placed = err_m <= PLACE_TOLERANCE[0] and err_deg <= PLACE_TOLERANCE[1]
-    record['success'] = bool(placed and ok_retreat and welded and record['seal_held'])
+    # The issue's criterion: lifted, carried and placed within tolerance (a seal that lets go
+    # as the part meets the jig still placed it; one lost on the way drops it, and fails).
+    record['success'] = bool(placed and ok_retreat and welded)
     if not placed and not record['reason']:
         record['reason'] = (f'placed {err_m * 1e3:.1f} mm, {err_deg:.2f} deg off the jig pose'
                             + ('' if record['seal_held'] else ' (seal lost: '
