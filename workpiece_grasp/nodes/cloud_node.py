@@ -24,9 +24,9 @@ from std_msgs.msg import Header
 from workpiece_grasp.conversions import (camera_info_to_numpy, image_to_numpy, numpy_to_cloud,
                                          pose_to_matrix)
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
-from workpiece_grasp.core.stripes import StripeOptions, stripe_cloud
+from workpiece_grasp.core.stripes import StripeOptions, extract_stripes, stripe_cloud
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
-                                          run_node)
+                                          run_node, warm_up)
 
 __all__ = ['CloudNode', 'main']
 
@@ -77,6 +77,7 @@ class CloudNode(Node):
         for name, (text, low, high) in _TUNING.items():
             declare(self, name, defaults[name], text, low, high)
         self._log = ThrottledLog(self.get_logger())
+        warm_up(self, 'stripe extraction', self._warm_up)
         self._calibration, self._calibration_error = None, None
         try:
             self._calibration = load_calibration(path)
@@ -104,6 +105,14 @@ class CloudNode(Node):
         for (sec, nsec), missing in self._cache.expire():
             self._log.warn('unmatched', f'cloud: inputs of stamp {sec}.{nsec:09d} never all '
                                         f'arrived (missing {", ".join(missing)}): dropped')
+
+    def _warm_up(self):
+        # A 96 x 96 frame with one red stripe, 2 px wide, down its middle.
+        ambient = np.full((96, 96, 3), 60, np.uint8)
+        stripes = ambient.copy()
+        profile = np.exp(-0.5 * ((np.arange(96) - 47.3) / 1.5) ** 2)
+        stripes[..., 0] = np.clip(60 + 150 * profile, 0, 255).astype(np.uint8)[None, :]
+        extract_stripes(stripes, ambient, np.full((96, 96), 255, np.uint8), self._options())
 
     def _options(self) -> StripeOptions:
         return StripeOptions.from_mapping(

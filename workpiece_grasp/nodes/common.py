@@ -7,7 +7,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache']
+__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache', 'warm_up']
 
 # Reliable, keep-last: a stripe/ambient pair is useless when one frame of it is lost, so the
 # pipeline's topics are reliable (README: QoS).
@@ -94,6 +94,19 @@ class ThrottledLog:
         extra = self._suppressed.pop(key, 0)
         self._last[key] = now
         self._logger.warning(text + (f' (+{extra} similar suppressed)' if extra else ''))
+
+
+def warm_up(node, what, fn) -> None:
+    """Run ``fn()`` once at start-up (on a small synthetic input) so that the compiled
+    kernels are loaded, or compiled on a fresh install, before the first real request: it
+    would otherwise wait seconds. A failure is logged, never fatal."""
+    t0 = time.perf_counter()
+    try:
+        fn()
+    except Exception as exc:  # a warm-up problem must not stop the node
+        node.get_logger().warning(f'{what} warm-up failed: {exc!r}')
+        return
+    node.get_logger().info(f'{what} kernels ready in {(time.perf_counter() - t0) * 1e3:.0f} ms')
 
 
 def run_node(node_factory, args=None, executor_factory=None):

@@ -35,7 +35,7 @@ from workpiece_grasp.core.grasp import (BASELINES, CameraView, GraspParams, base
                                         plan_grasp)
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
-                                          run_node)
+                                          run_node, warm_up)
 
 VIEW_INPUTS = ('mask', 'camera_info', 'camera_pose')
 
@@ -112,6 +112,7 @@ class GraspNode(Node):
         size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100,
                        read_only=True)
         self._log = ThrottledLog(self.get_logger())
+        warm_up(self, 'planes and grasp', self._warm_up)
         if self._method not in ('paper', *BASELINES):
             self.get_logger().error(f"grasp: unknown method {self._method!r}: using 'paper'")
             self._method = 'paper'
@@ -185,6 +186,18 @@ class GraspNode(Node):
             self._log.warn('view', f'grasp: camera view unusable ({exc}): planning from the '
                                    'cloud alone')
             return None
+
+    def _warm_up(self):
+        # A 100 x 80 mm plate crossed by four stripe lines, 30 mm apart.
+        rng = np.random.default_rng(0)
+        ys = np.arange(-0.04, 0.04, 0.0005)
+        pts = np.vstack([np.column_stack([np.full(ys.size, x), ys, np.full(ys.size, 0.002)])
+                         for x in (-0.045, -0.015, 0.015, 0.045)])
+        pts += rng.normal(0.0, 1e-4, pts.shape)
+        stripe = np.repeat(np.arange(4, dtype=np.int32), ys.size)
+        plane_params, grasp_params, up = self._params()
+        seg = segment_planes(pts, stripe, plane_params, up=up)
+        plan_grasp(pts, seg, stripe, grasp_params, None)
 
     def _params(self):
         values = {name: self.get_parameter(name).value for name in [*_PARAMETERS, 'up']}

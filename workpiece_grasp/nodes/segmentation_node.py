@@ -24,7 +24,8 @@ from sensor_msgs.msg import Image
 from workpiece_grasp.conversions import ConversionError, image_to_numpy, numpy_to_image
 from workpiece_grasp.core.segmentation import (FEATURES, METHODS, SegmentationParams,
                                                check_polygon, mask_boundary, segment)
-from workpiece_grasp.nodes.common import RELIABLE_QOS, ThrottledLog, declare, run_node
+from workpiece_grasp.nodes.common import (RELIABLE_QOS, ThrottledLog, declare, run_node,
+                                          warm_up)
 
 # name: (description with units, low, high); the defaults are SegmentationParams'.
 PARAMETERS = {
@@ -79,6 +80,7 @@ class SegmentationNode(Node):
                                   read_only=True)
         self.add_on_set_parameters_callback(self._on_parameters)
         self.warn = ThrottledLog(self.get_logger())
+        warm_up(self, 'segmentation', self._warm_up)
         self.polygon = None          # (stamp, N x 2 float array)
         self.pending = None          # the latest image not yet segmented: (msg, rgb array)
         self.mask_pub = self.create_publisher(Image, 'segmentation/mask', RELIABLE_QOS)
@@ -86,6 +88,13 @@ class SegmentationNode(Node):
         self.create_subscription(Image, 'capture/ambient', self._on_image, RELIABLE_QOS)
         self.create_subscription(PolygonStamped, 'workpiece/roi', self._on_polygon,
                                  RELIABLE_QOS)
+
+    def _warm_up(self):
+        rng = np.random.default_rng(0)
+        image = np.clip(rng.normal(90, 3, (120, 120, 3)), 0, 255).astype(np.uint8)
+        image[40:80, 40:80] = 160
+        segment(image, np.array([[30.0, 30.0], [90.0, 30.0], [90.0, 90.0], [30.0, 90.0]]),
+                self.params)
 
     def _on_parameters(self, params):
         changes = {p.name: p.value for p in params if p.name in PARAMETERS}
