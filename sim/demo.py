@@ -387,7 +387,7 @@ def run(args) -> int:
             seed = args.seed + k
             for attempt in range(3):
                 record = _cycle(cmd, twin, geom, seed, args, report, k, calibration)
-                restarted = group.restart_dead()
+                restarted = group.restart_dead(cmd.node)
                 if not restarted:
                     break
                 record['restarted'] = restarted

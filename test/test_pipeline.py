@@ -67,7 +67,7 @@ def test_node_killed_mid_cycle_is_restarted_and_cycle_completes(cell):
     assert stamp is not None, reason
     os.killpg(group.pid('cloud_node'), signal.SIGKILL)  # dies before it can finish the cloud
     assert cmd.spin_until(lambda: group.dead() == ['cloud_node'], TIMEOUT)
-    assert group.restart_dead() == ['cloud_node']
+    assert group.restart_dead(cmd.node) == ['cloud_node']
     group.wait_until_up(cmd.node, timeout=TIMEOUT, spin=cmd.spin)
     stamp, _, reason = cmd.capture(TIMEOUT)  # the cycle, retried
     assert stamp is not None, reason

@@ -48,6 +48,7 @@ class ProcessGroup:
         self.env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.env.setdefault('PYTHONUNBUFFERED', '1')
         self.running = {}
+        self._ghosts = {}   # name -> entries of a dead node still in the graph at restart
 
     def _spawn(self, spec: NodeSpec, starts=1) -> _Running:
         log = self.log_dir / f'{spec.name}.log'
@@ -74,10 +75,14 @@ class ProcessGroup:
         """Names of nodes whose process has exited."""
         return [n for n, r in self.running.items() if r.proc.poll() is not None]
 
-    def restart_dead(self) -> list:
-        """Start again every node whose process exited; returns their names."""
+    def restart_dead(self, graph_node=None) -> list:
+        """Start again every node whose process exited; returns their names. With
+        ``graph_node``, the dead node's entry that lingers in the ROS graph (until its DDS
+        lease runs out) is counted, so that ``wait_until_up`` waits for the new process and
+        not for the ghost of the old one."""
         names = self.dead()
         for name in names:
+            self._ghosts[name] = graph_node.get_node_names().count(name) if graph_node else 0
             old = self.running[name]
             with open(old.log, 'a') as f:
                 f.write(f'\n--- exited with {old.proc.returncode}; restarting ---\n')
@@ -106,9 +111,15 @@ class ProcessGroup:
                 raise NodeStartError(f'{dead[0]} exited with '
                                      f'{self.running[dead[0]].proc.returncode}:\n'
                                      + self.tail(dead[0]))
-            up = {n for n in set(graph_node.get_node_names()) & wanted
-                  if _has_endpoints(graph_node, n)}
+            listed = graph_node.get_node_names()
+            for n, ghosts in list(self._ghosts.items()):
+                # A ghost that expires lowers the count a new process must reach.
+                self._ghosts[n] = min(ghosts, listed.count(n))
+            up = {n for n in set(listed) & wanted if _has_endpoints(graph_node, n)
+                  and listed.count(n) > self._ghosts.get(n, 0)}
             if wanted <= up:
+                for n in wanted:
+                    self._ghosts.pop(n, None)
                 end = time.monotonic() + settle
                 while time.monotonic() < end:
                     spin() if spin else time.sleep(0.05)
