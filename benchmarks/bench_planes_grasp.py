@@ -155,16 +155,21 @@ def _view(folder, name, record):
     return CameraView(mask, cal.K, cal.D, np.reshape(record['T_world_camera'], (4, 4)))
 
 
+def _scenes_with_clouds(folder, limit):
+    """(name, NAME.ply path, NAME_scene.json record) of the first ``limit`` scenes of a
+    sim-dataset folder that have a cloud beside them."""
+    for scene in sorted(Path(folder).glob('*_scene.json'))[:limit]:
+        name = scene.name[:-len('_scene.json')]
+        ply = scene.with_name(name + '.ply')
+        if ply.exists():
+            yield name, ply, json.loads(scene.read_text())
+
+
 def sim_scenes(folder, limit, params, use_mask=True):
     """Planes and grasps on sim-dataset scenes that have a NAME.ply cloud beside them."""
     from workpiece_grasp_sim import workpieces as wpl
     rows = []
-    for scene in sorted(Path(folder).glob('*_scene.json'))[:limit]:
-        name = scene.name[:-len('_scene.json')]
-        ply = scene.with_name(name + '.ply')
-        if not ply.exists():
-            continue
-        record = json.loads(scene.read_text())
+    for name, ply, record in _scenes_with_clouds(folder, limit):
         part = _part_of(record)
         points, props = read_ply(ply)
         stripe = props.get('stripe')
@@ -326,12 +331,7 @@ def suction_agreement(folder, limit, params, probes=40):
     sim = SimCell(seed=0, width=64, height=48)
     rows = []
     try:
-        for scene in sorted(Path(folder).glob('*_scene.json'))[:limit]:
-            name = scene.name[:-len('_scene.json')]
-            ply = scene.with_name(name + '.ply')
-            if not ply.exists():
-                continue
-            record = json.loads(scene.read_text())
+        for name, ply, record in _scenes_with_clouds(folder, limit):
             info = sim.new_scene(record['seed'])
             T_true = np.reshape(record['target']['T_world_part'], (4, 4))
             drift = float(np.abs(info.target.T_world_part[:3, 3] - T_true[:3, 3]).max())
