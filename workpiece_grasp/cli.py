@@ -19,26 +19,25 @@ COMMANDS = {
 }
 
 
-def build_parser(available_only=True) -> argparse.ArgumentParser:
-    """The argument parser with every sub-command whose module can be imported."""
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The argument parser. Only the chosen sub-command's module is imported (for its
+    options); the others appear in --help by name and help text."""
     parser = argparse.ArgumentParser(prog='workpiece-grasp', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    chosen = next((a for a in argv if not a.startswith('-')), None)
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if not available_only or exc.name != module_name:
-                raise
-            continue  # not built yet: it does not appear in --help
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(run=module.run)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(run=module.run)
     return parser
 
 
 def main(argv=None) -> int:
     """Entry point of the `workpiece-grasp` console script."""
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:
