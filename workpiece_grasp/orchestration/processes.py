@@ -78,8 +78,9 @@ class ProcessGroup:
     def restart_dead(self, graph_node=None) -> list:
         """Start again every node whose process exited; returns their names. With
         ``graph_node``, the dead node's entry that lingers in the ROS graph (until its DDS
-        lease runs out) is counted, so that ``wait_until_up`` waits for the new process and
-        not for the ghost of the old one."""
+        lease runs out) is noted, and ``wait_until_up`` waits until the ghost has left and the
+        new process alone is listed: publishers then talk to the new subscriptions, not to
+        the ghost's (a capture sent before that was missed by the restarted node)."""
         names = self.dead()
         for name in names:
             self._ghosts[name] = graph_node.get_node_names().count(name) if graph_node else 0
@@ -112,11 +113,13 @@ class ProcessGroup:
                                      f'{self.running[dead[0]].proc.returncode}:\n'
                                      + self.tail(dead[0]))
             listed = graph_node.get_node_names()
-            for n, ghosts in list(self._ghosts.items()):
-                # A ghost that expires lowers the count a new process must reach.
-                self._ghosts[n] = min(ghosts, listed.count(n))
+            for n in list(self._ghosts):
+                # The ghost is gone (0 listed) or both are listed (2): from then on a single
+                # entry is the new process; until then it may be the ghost alone.
+                if listed.count(n) != 1:
+                    self._ghosts[n] = 0
             up = {n for n in set(listed) & wanted if _has_endpoints(graph_node, n)
-                  and listed.count(n) > self._ghosts.get(n, 0)}
+                  and listed.count(n) == 1 and not self._ghosts.get(n, 0)}
             if wanted <= up:
                 for n in wanted:
                     self._ghosts.pop(n, None)
