@@ -203,7 +203,7 @@ def _plane_picture(path: Path, markers, pose, size=640) -> str:
     return path.name
 
 
-def _cycle(cmd, twin, geom, seed, args, folder, k, calibration) -> dict:
+def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     record = {'seed': seed, 'success': False, 'stage_seconds': {}, 'reason': ''}
     t = args.timeout
     if not _set_scene_seed(cmd, seed, t):
@@ -226,9 +226,20 @@ def _cycle(cmd, twin, geom, seed, args, folder, k, calibration) -> dict:
              ('planes_grasp', 'grasp/pose')]
     previous = got['capture/ambient'].arrived if got['capture/ambient'] else time.monotonic()
     for stage, topic in chain:
-        got[topic] = cmd.wait_for(topic, stamp, t)
+        if topic == 'grasp/pose':
+            # grasp_node publishes its candidates first, then the pose when there is one:
+            # candidates without a pose are its "no grasp", not a lost message.
+            cmd.wait_for_any(('grasp/pose', 'grasp/candidates'), stamp, t)
+            got[topic] = cmd.wait_for(topic, stamp, 1.0)
+            if got[topic] is None and cmd.wait_for('grasp/candidates', stamp, 0.0):
+                why = _last_warning(group, 'grasp_node')
+                record['reason'] = f'{stage}: no admissible grasp {why}'
+                break
+        else:
+            got[topic] = cmd.wait_for(topic, stamp, t)
         if got[topic] is None:
             record['reason'] = f'{stage}: no {topic} for the capture within {t:.0f} s'
+            record['lost'] = topic
             break
         record['stage_seconds'][stage] = round(got[topic].arrived - previous, 3)
         previous = got[topic].arrived
@@ -253,6 +264,12 @@ def _cycle(cmd, twin, geom, seed, args, folder, k, calibration) -> dict:
         return record
     _pick(cmd, geom, T, got['grasp/markers'], record, t)
     return record
+
+
+def _last_warning(group, name) -> str:
+    """The node's last warning line, in brackets ('' when it logged none)."""
+    lines = [line for line in group.tail(name, 40).splitlines() if '[WARN]' in line]
+    return f'[{name}: {lines[-1].split("]: ", 1)[-1]}]' if lines else ''
 
 
 def _largest_plane(markers) -> np.ndarray:
@@ -386,14 +403,20 @@ def run(args) -> int:
         for k in range(args.cycles):
             seed = args.seed + k
             for attempt in range(3):
-                record = _cycle(cmd, twin, geom, seed, args, report, k, calibration)
+                record = _cycle(cmd, group, twin, geom, seed, args, report, k, calibration)
+                record['attempts'] = attempt + 1
                 restarted = group.restart_dead(cmd.node)
-                if not restarted:
+                if restarted:
+                    record['restarted'] = restarted
+                    print(f'  {restarted} died during the cycle: restarted, trying again',
+                          flush=True)
+                    group.wait_until_up(cmd.node, timeout=180, spin=cmd.spin)
+                elif record.get('lost') and attempt < 2:
+                    # Every node alive, yet a stage's output never came (a message lost to
+                    # a late endpoint match, say): the cycle is run again, once or twice.
+                    print(f'  {record["reason"]}: trying the cycle again', flush=True)
+                else:
                     break
-                record['restarted'] = restarted
-                print(f'  {restarted} died during the cycle: restarted, trying again',
-                      flush=True)
-                group.wait_until_up(cmd.node, timeout=180, spin=cmd.spin)
             records.append(record)
             _print_row(record)
     except KeyboardInterrupt:

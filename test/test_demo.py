@@ -15,7 +15,9 @@ def test_demo_one_cycle_picks_places_and_welds(tmp_path):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = json.loads((report / 'metrics.json').read_text())
     cycle = metrics['cycles'][0]
-    assert cycle['success'], cycle
+    logs = ''.join(f'--- {log.name}\n' + '\n'.join(log.read_text().splitlines()[-12:])
+                   for log in sorted((report / 'logs').glob('*.log')))
+    assert cycle['success'], f'{cycle}\n{result.stdout[-2000:]}\n{logs}'
     assert cycle['seal_held'] and cycle['welded']
     assert cycle['placement_error']['m'] <= 0.002 and cycle['placement_error']['deg'] <= 2.0
     assert set(cycle['stage_seconds']) >= {'capture', 'segmentation', 'cloud',

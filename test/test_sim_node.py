@@ -28,6 +28,25 @@ def _latest(node, topic, msg_type):
     return box
 
 
+def _stamp_of(reply_message):
+    # capture_node's reply: "capture SEC.NANOSEC: ..."
+    sec, nsec = reply_message.split()[1].rstrip(':').split('.')
+    return int(sec), int(nsec)
+
+
+def _with_stamp(messages, stamp):
+    return [m for m in messages if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp]
+
+
+def _truth_of(truth, stamp):
+    # The sim's truth records of a capture: its ambient frame (the capture's stamp) and the
+    # stripe frame after it, in order.
+    records = [json.loads(m.data) for m in truth]
+    first = [i for i, r in enumerate(records)
+             if (r['stamp']['sec'], r['stamp']['nanosec']) == stamp]
+    return records[first[0]:first[0] + 2] if first else []
+
+
 def test_trigger_gives_image_and_info_with_one_stamp(node, tmp_path):
     from sensor_msgs.msg import CameraInfo, Image, JointState
     from std_srvs.srv import SetBool, Trigger
@@ -112,16 +131,26 @@ def test_capture_sequence_one_stamp_and_true_camera_pose(node, tmp_path):
             ('capture/ambient', Image), ('capture/stripes', Image),
             ('capture/camera_info', CameraInfo), ('capture/camera_pose', PoseStamped)]}
         truth = _latest(n, 'sim/ground_truth', String)
-        reply = call(ex, n.create_client(Trigger, 'capture'), Trigger.Request(), TIMEOUT)
-        assert reply is not None and reply.success, (tmp_path / 'capture.log').read_text()
-        assert spin_until(ex, lambda: all(got.values()) and len(truth) >= 2, TIMEOUT)
-        stamps = {(m[-1].header.stamp.sec, m[-1].header.stamp.nanosec) for m in got.values()}
-        assert len(stamps) == 1
+        client = n.create_client(Trigger, 'capture')
+        # Publishers discovered first; a message sent before the endpoints matched is still
+        # lost on a loaded machine, so the capture is called again (at most 3 times) until
+        # one capture's four messages and its two frames' truth have all arrived.
+        assert spin_until(ex, lambda: all(n.count_publishers(t) for t in [
+            *got, 'sim/ground_truth']), TIMEOUT)
+        for _ in range(3):
+            reply = call(ex, client, Trigger.Request(), TIMEOUT)
+            assert reply is not None and reply.success, (tmp_path / 'capture.log').read_text()
+            stamp = _stamp_of(reply.message)
+            if spin_until(ex, lambda: all(_with_stamp(m, stamp) for m in got.values())
+                          and len(_truth_of(truth, stamp)) >= 2, 20.0):
+                break
+        else:
+            pytest.fail('three captures, none complete: ' + (tmp_path / 'capture.log').read_text())
         assert got['capture/camera_pose'][-1].header.frame_id == 'world'
-        records = [json.loads(m.data) for m in truth]
+        records = _truth_of(truth, stamp)
         assert [r['projector_on'] for r in records[:2]] == [False, True]
         T_true = np.asarray(records[0]['T_world_camera']).reshape(4, 4)
-        T_pub = pose_to_matrix(got['capture/camera_pose'][-1].pose)
+        T_pub = pose_to_matrix(_with_stamp(got['capture/camera_pose'], stamp)[0].pose)
         assert np.allclose(T_pub, T_true, atol=1e-6)
     finally:
         assert [stop_node(p) for p in procs] == [0, 0]

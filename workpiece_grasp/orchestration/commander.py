@@ -157,6 +157,10 @@ class CellCommander:
         self.spin_until(lambda: stamp in box, timeout)
         return box.get(stamp)
 
+    def wait_for_any(self, topics, stamp, timeout) -> bool:
+        """Wait up to ``timeout`` s until a message with ``stamp`` is on any of ``topics``."""
+        return self.spin_until(lambda: any(stamp in self.by_stamp[t] for t in topics), timeout)
+
     def truth_for(self, stamp, timeout=5.0):
         """The sim's ground truth record of a frame (the sim only), or None."""
         self.spin_until(lambda: stamp in self.truth, timeout)
