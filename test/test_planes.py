@@ -64,6 +64,27 @@ def test_parallel_planes_of_a_step_come_out_separately():
         assert precision >= 0.99
 
 
+def test_bent_part_planes_pinned():
+    # The plane set and inliers of one bent cloud as the uncompiled growing gave them: a
+    # faster kernel must not move a single point (confusion of true face against label,
+    # -1 first; index sums; stripe lines per plane).
+    faces = posed(bent_part(angle_deg=35.0, holes=[(0.05, 0.06, 0.01)]), yaw=0.4, tilt=0.05)
+    points, stripe, face = stripe_cloud(faces, noise=1.5e-4, outliers=0.005, seed=3)
+    seg = segment_planes(points, stripe)
+    confusion = np.zeros((3, 3), int)
+    np.add.at(confusion, (face + 1, seg.labels + 1), 1)
+    assert confusion.tolist() == [[8, 0, 0], [0, 956, 4], [0, 1, 883]]
+    assert [int(p.indices.sum()) for p in seg.planes] == [461306, 1246675]
+    assert [p.lines for p in seg.planes] == [4, 3] and seg.directions == 2
+    assert int(seg.dropped.sum()) == 8
+    assert np.allclose(seg.planes[1].normal, [-0.528568, -0.264272, 0.806707], atol=2e-6)
+    dense, _ = dense_cloud(faces, count=6000, noise=1e-4)
+    seg = segment_planes(dense)
+    assert [(p.size, int(p.indices.sum())) for p in seg.planes] == [(4001, 8020615),
+                                                                    (3693, 21574356)]
+    assert seg.directions == 5
+
+
 def test_unorganised_cloud_of_a_bent_part():
     faces = posed(bent_part(angle_deg=45.0), yaw=-0.3)
     points, face = dense_cloud(faces, count=6000, noise=1e-4)
@@ -117,7 +138,7 @@ def test_fit_plane_and_table():
     pts = np.column_stack([uv, 0.5 * uv[:, 0] + 0.2])
     normal, centroid, sig = fit_plane(pts)
     assert abs(abs(normal @ np.array([-0.5, 0, 1]) / np.sqrt(1.25)) - 1) < 1e-9
-    assert sig[2] < 1e-9 and sig[0] >= sig[1] > 0
+    assert sig[2] < 1e-8 and sig[0] >= sig[1] > 0  # rounding: sqrt of ~1e-17 m^2
     faces = posed(plate())
     points, stripe, _ = stripe_cloud(faces)
     table = format_planes_table(segment_planes(points, stripe).planes)

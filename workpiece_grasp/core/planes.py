@@ -121,10 +121,66 @@ def fit_plane(points):
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
         raise ValueError(f'fit_plane needs N >= 3 points of shape N x 3, got {points.shape}')
-    centroid = points.mean(axis=0)
-    q = points - centroid
-    w, v = np.linalg.eigh(q.T @ q / points.shape[0])
+    return _fit_rows(np.ascontiguousarray(points), np.arange(points.shape[0]))
+
+
+@njit(cache=True)
+def _mean_rows(p, rows):
+    """Mean (3,) of rows ``rows`` (k,), k >= 1, of p (n x 3)."""
+    centre = np.zeros(3)
+    for i in rows:
+        for k in range(3):
+            centre[k] += p[i, k]
+    return centre / rows.size
+
+
+@njit(cache=True)
+def _moments(p, rows):
+    """Centroid (3,) and covariance (3 x 3, over the count) of rows ``rows`` (k,) of p
+    (n x 3): two passes, the second over centred coordinates (no cancellation)."""
+    centre = _mean_rows(p, rows)
+    cov = np.zeros((3, 3))
+    for i in rows:
+        d0, d1, d2 = p[i, 0] - centre[0], p[i, 1] - centre[1], p[i, 2] - centre[2]
+        cov[0, 0] += d0 * d0
+        cov[0, 1] += d0 * d1
+        cov[0, 2] += d0 * d2
+        cov[1, 1] += d1 * d1
+        cov[1, 2] += d1 * d2
+        cov[2, 2] += d2 * d2
+    cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
+    return centre, cov / rows.size
+
+
+def _fit_rows(p, rows):
+    """:func:`fit_plane` of rows ``rows`` (k,) int64, k >= 3, of p (n x 3, C-contiguous),
+    without gathering them."""
+    centroid, cov = _moments(p, rows)
+    w, v = np.linalg.eigh(cov)
     return v[:, 0].copy(), centroid, np.sqrt(np.maximum(w[::-1], 0.0))
+
+
+@njit(cache=True)
+def _plane_distances(p, rows, centre, normal):
+    """Distances (k,) m of rows ``rows`` (k,) of p (n x 3) to the plane through centre (3,)
+    with unit normal (3,)."""
+    out = np.empty(rows.size)
+    for j in range(rows.size):
+        i = rows[j]
+        out[j] = abs((p[i, 0] - centre[0]) * normal[0] + (p[i, 1] - centre[1]) * normal[1] +
+                     (p[i, 2] - centre[2]) * normal[2])
+    return out
+
+
+def _distinct(values):
+    """Sorted distinct values of an int64 array (k,): a count per value where their range is
+    small (stripe indices), else a sort."""
+    if values.size == 0:
+        return values
+    lo, hi = int(values.min()), int(values.max())
+    if hi - lo > 4 * values.size + 1024:
+        return np.unique(values)
+    return lo + np.flatnonzero(np.bincount(values - lo))
 
 
 def _batch_normals(groups):
@@ -133,7 +189,7 @@ def _batch_normals(groups):
     q = groups - groups.mean(axis=1, keepdims=True)
     cov = np.einsum('bki,bkj->bij', q, q) / groups.shape[1]
     w, v = np.linalg.eigh(cov)
-    return v[:, :, 0], np.sqrt(np.maximum(w[:, ::-1], 0.0))
+    return np.ascontiguousarray(v[:, :, 0]), np.sqrt(np.maximum(w[:, ::-1], 0.0))
 
 
 @njit(cache=True)
@@ -452,11 +508,43 @@ def _orient(normal, centroid, viewpoint, up):
     return -normal if float(normal @ toward) < 0 else normal
 
 
+@njit(cache=True)
+def _sq_distances(p, rows, point):
+    """Squared distances (k,) m^2 of rows ``rows`` (k,) of p (n x 3) to point (3,)."""
+    out = np.empty(rows.size)
+    for j in range(rows.size):
+        i = rows[j]
+        out[j] = (p[i, 0] - point[0]) ** 2 + (p[i, 1] - point[1]) ** 2 + \
+            (p[i, 2] - point[2]) ** 2
+    return out
+
+
+@njit(cache=True)
+def _element_fit(p, starts, centre, normal, threshold):
+    """S6 over elements, the runs of rows starts[e]..starts[e + 1] of p (n x 3): per element
+    (E,) the number of its points further than ``threshold`` (m) from the plane through
+    centre (3,) with unit normal (3,), and its points' largest distance to it (m)."""
+    n_elem = starts.size
+    outside = np.zeros(n_elem, np.int64)
+    far = np.zeros(n_elem)
+    for e in range(n_elem):
+        end = starts[e + 1] if e + 1 < n_elem else p.shape[0]
+        for i in range(starts[e], end):
+            d = abs((p[i, 0] - centre[0]) * normal[0] + (p[i, 1] - centre[1]) * normal[1] +
+                    (p[i, 2] - centre[2]) * normal[2])
+            if d > threshold:
+                outside[e] += 1
+            if d > far[e]:
+                far[e] = d
+    return outside, far
+
+
 class _Grower:
     """S2 to S8 over elements (stripe lines or single points) of the kept points.
 
     The kept points are held ordered by element (each element a contiguous run), so that
-    per-element reductions are one ``reduceat``; a KD-tree over them answers S2's query."""
+    per-element reductions are one compiled pass; S2's neighbours are a partial sort of the
+    distances (one query per seed: cheaper than building a KD-tree)."""
 
     def __init__(self, points, elem_of, normals, nvalid, params, stripe=None):
         self.p = params
@@ -468,7 +556,6 @@ class _Grower:
         n_elem = normals.shape[0]
         self.starts = np.searchsorted(self.elem, np.arange(n_elem))
         self.size = np.diff(np.append(self.starts, self.elem.size))
-        self.tree = cKDTree(self.xyz, balanced_tree=False, compact_nodes=False)
         self.normals, self.nvalid = normals, nvalid
         self.avail = np.ones(n_elem, bool)
         self.tried = np.zeros(n_elem, bool)
@@ -479,52 +566,46 @@ class _Grower:
     def seed_point(self, elem_mask):
         """S2: the available point of a seedable element nearest the available centroid
         (its position in the element order), or None."""
-        on = self.avail[self.elem]
-        if not on.any():
+        on = np.flatnonzero(self.avail[self.elem])
+        if on.size == 0:
             return None
-        centre = self.xyz[on].mean(0)
         cand = np.flatnonzero((elem_mask & self.avail & ~self.tried & self.nvalid)[self.elem])
         if cand.size == 0:
             return None
-        return int(cand[np.argmin(((self.xyz[cand] - centre) ** 2).sum(1))])
+        return int(cand[np.argmin(_sq_distances(self.xyz, cand, _mean_rows(self.xyz, on)))])
 
     def _nearest_available(self, seed):
-        """S2: the seed's M + 1 nearest available points (KD-tree; the query widens until
-        enough of the nearest are available)."""
-        on = self.avail[self.elem]
-        m = min(self.p.seed_neighbours + 1, int(on.sum()))
-        k = min(2 * m, self.xyz.shape[0])
-        while True:
-            nn = np.atleast_1d(self.tree.query(self.xyz[seed], k=k)[1])
-            near = nn[on[nn]]
-            if near.size >= m or k == self.xyz.shape[0]:
-                return near[:m]
-            k = min(4 * k, self.xyz.shape[0])
+        """S2: the seed's M + 1 nearest available points (rows, in no particular order)."""
+        on = np.flatnonzero(self.avail[self.elem])
+        m = min(self.p.seed_neighbours + 1, on.size)
+        if m == on.size:
+            return on
+        return on[np.argpartition(_sq_distances(self.xyz, on, self.xyz[seed]), m - 1)[:m]]
 
     def _fits(self, normal, centre):
         """S6: elements whose points lie on the plane (all but ``line_outliers`` of them
         within th) and whose local normal, if any, agrees with its normal (for stripe lines,
         or that lie wholly within th / 2 of it)."""
-        dist = np.abs((self.xyz - centre) @ normal)
-        outside = np.add.reduceat((dist > self.p.distance_threshold).astype(np.int64),
-                                  self.starts)
+        outside, far = _element_fit(self.xyz, self.starts, centre, normal,
+                                    self.p.distance_threshold)
         agree = ~self.nvalid | (np.abs(self.normals @ normal) >= self.cos_th)
         if self.stripe is not None:
             # A straight line lying wholly within th / 2 of the plane lies in it, whatever the
             # pairing of S5 gave it for a normal (a partner across a bend, say).
-            agree |= np.maximum.reduceat(dist, self.starts) <= self.p.distance_threshold / 2
+            agree |= far <= self.p.distance_threshold / 2
         return self.avail & (outside <= self.p.line_outliers * self.size) & agree
 
     def grow(self, seed):
         """S3, S4, S6 from one seed point; True when a plane came out."""
         seed_mask = np.zeros(self.avail.size, bool)
         seed_mask[self.elem[self._nearest_available(seed)]] = True
-        in_seed = seed_mask[self.elem]
-        if in_seed.sum() < 3:
+        rows = np.flatnonzero(seed_mask[self.elem])
+        if rows.size < 3:
             self.tried[seed_mask] = True
             return False
-        normal, centre, sig = fit_plane(self.xyz[in_seed])
-        if sig[1] < max(3 * sig[2], self.p.min_width):  # one line: S3 from its local normal
+        fit = _fit_rows(self.xyz, rows)
+        normal, centre = fit[0], fit[1]
+        if fit[2][1] < max(3 * fit[2][2], self.p.min_width):  # one line: S3 from its normal
             normal = self.normals[self.elem[seed]]
         ok = seed_mask
         for _ in range(4):
@@ -533,26 +614,28 @@ class _Grower:
                 ok = new
                 break
             ok = new
-            sel = ok[self.elem]
-            if sel.sum() < 3:
+            rows = np.flatnonzero(ok[self.elem])
+            if rows.size < 3:
                 break
-            normal, centre, sig = fit_plane(self.xyz[sel])
-        sel = ok[self.elem]
-        good = sel.sum() >= max(3, self.p.min_points)
-        if good:
-            sig = fit_plane(self.xyz[sel])[2]
-            # A plane, not one line nor a sliver along a bend.
-            good = sig[1] > max(3 * sig[2], self.p.min_width)
+            fit = _fit_rows(self.xyz, rows)
+            normal, centre = fit[0], fit[1]
+        rows = np.flatnonzero(ok[self.elem])
+        # Where rows can make a plane, ``fit`` is theirs: the loop ended on a settled
+        # membership or right after fitting it.
+        sig = fit[2]
+        # A plane, not one line nor a sliver along a bend.
+        good = rows.size >= max(3, self.p.min_points) and \
+            sig[1] > max(3 * sig[2], self.p.min_width)
         if good and self.stripe is not None:
-            good = np.unique(self.stripe[sel]).size >= self.p.min_lines
+            good = _distinct(self.stripe[rows]).size >= self.p.min_lines
         if not good:
             self.tried[self.elem[seed]] = True
             if self.stripe is None:
                 self.tried[seed_mask] = True
             return False
         self.avail[ok] = False
-        idx = self.index[sel]
-        normal, centre, _ = fit_plane(self.points[idx])
+        idx = self.index[rows]
+        normal, centre = fit[0], fit[1]
         for k, (other, elems, n_k, c_k) in enumerate(self.members):
             # A plane that coincides with an earlier one (its leftovers, whose local normals
             # were blurred at an edge) joins it rather than counting twice.
@@ -560,7 +643,7 @@ class _Grower:
                     abs((centre - c_k) @ n_k) <= self.p.distance_threshold:
                 both = np.concatenate([other, idx])
                 self.members[k] = (both, np.concatenate([elems, np.flatnonzero(ok)]),
-                                   *fit_plane(self.points[both])[:2])
+                                   *_fit_rows(self.points, both)[:2])
                 return True
         self.members.append((idx, np.flatnonzero(ok), normal, centre))
         return True
@@ -577,7 +660,7 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
     planeless cloud gives no planes). Raises ValueError for inconsistent shapes or params.
     """
     params.validate()
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f'points must be N x 3, got shape {points.shape}')
     n = points.shape[0]
@@ -669,7 +752,7 @@ def _assign_points(points, valid, labels, members, params, stripe=None):
             u = np.linalg.eigh(flat.T @ flat)[1][:, -1]
             spacing = stripe_geometry(flat, stripe[few], np.stack([u, np.cross(normal, u)]))[1]
             reach = max(reach, 1.6 * (spacing or 0.0))
-        tree = cKDTree(points[few])
+        tree = cKDTree(points[few], balanced_tree=False, compact_nodes=False)
         far = tree.query(points[cand[probe]], k=1, distance_upper_bound=reach)[0]
         dist[probe[~np.isfinite(far)], k] = np.inf
     best = np.argmin(dist, axis=1)
@@ -716,17 +799,17 @@ def _finish(points, members, labels, stripe, viewpoint, up, threshold):
     trimmed = []
     for idx, elems, _, _ in members:
         idx = np.sort(idx)
-        normal, centroid, _ = fit_plane(points[idx])
-        keep = idx[np.abs((points[idx] - centroid) @ normal) <= threshold]
+        normal, centroid, _ = _fit_rows(points, idx)
+        keep = idx[_plane_distances(points, idx, centroid, normal) <= threshold]
         trimmed.append((keep if keep.size >= 3 else idx, elems))
     trimmed.sort(key=lambda m: (-m[0].size, int(m[0].min())))
     labels[:] = -1
     planes = []
     for i, (idx, elems) in enumerate(trimmed):
-        normal, centroid, _ = fit_plane(points[idx])
+        normal, centroid, _ = _fit_rows(points, idx)
         normal = _orient(normal, centroid, viewpoint, up)
-        dist = np.abs((points[idx] - centroid) @ normal)
-        stripes = np.unique(stripe[idx]) if stripe is not None else np.zeros(0, np.int64)
+        dist = _plane_distances(points, idx, centroid, normal)
+        stripes = _distinct(stripe[idx]) if stripe is not None else np.zeros(0, np.int64)
         planes.append(Plane(normal=normal, offset=float(normal @ centroid), indices=idx,
                             centroid=centroid, rms=float(np.sqrt((dist ** 2).mean())),
                             error=float(dist.sum()),
