@@ -1,6 +1,7 @@
 # Tuned: workpiece-grasp segment --tune (coordinate search, one pass) on the 25 odd scenes of
 # sim-dataset --count 50 --seed 1; then enclosed_weight 1.0 and hole_level 0.2, chosen by the
-# mean error on all 50 scenes and checked on 20 held-out scenes (--seed 1000).
+# mean error on all 50 scenes and checked on 20 held-out scenes (--seed 1000). The rim check
+# (rim_level 4, rim_width 7, rim_share 0.5) chosen the same way, on the 50 scenes' masks.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -23,6 +24,9 @@ segmentation_node:
     smoothing: 3.0
     scale: 2
     band_radius: 3
+    rim_level: 4.0
+    rim_width: 7
+    rim_share: 0.5
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

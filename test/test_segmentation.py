@@ -302,7 +302,8 @@ def test_image_far_too_large(monkeypatch):
     dict(k_tolerance=-0.1), dict(seed_core=1.0), dict(k_steps=0),
     dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0), dict(enclosed_weight=1.5),
     dict(seed_share=0.0), dict(shading_scale=-1.0),
-    dict(lightness_weight=np.nan),
+    dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
+    dict(rim_share=0.0),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):
@@ -321,3 +322,37 @@ def test_tuned_yaml_equals_the_defaults_the_node_declares():
     # both must hold the same values, so the node runs tuned with or without the file.
     from workpiece_grasp.commands.segment import DEFAULT_PARAMS, load_params
     assert load_params(DEFAULT_PARAMS) == SegmentationParams()
+
+
+def _rimmed_plate():
+    # A grey plate on a table of the same grey, outlined by a 2-pixel dark rim, with a hole
+    # whose rim is drawn the same way; a mild noise.
+    rng = np.random.default_rng(3)
+    img = np.full((120, 160, 3), 150.0)
+    cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
+    cv2.circle(img, (60, 60), 12, (80, 80, 80), 2)
+    img += rng.normal(0.0, 2.0, img.shape)
+    plate = np.zeros((120, 160), np.uint8)
+    cv2.rectangle(plate, (21, 21), (139, 99), 1, -1)
+    hole = np.zeros_like(plate)
+    cv2.circle(hole, (60, 60), 11, 1, -1)
+    return np.clip(img, 0, 255).astype(np.uint8), plate.astype(bool), hole.astype(bool)
+
+
+def test_rim_check_drops_a_hole_ringed_by_a_dark_line():
+    img, plate, hole = _rimmed_plate()
+    out = seg.rim_check(img, plate, level=4.0, width=7, share=0.5)
+    inner = cv2.erode(hole.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert not out[inner].any()                      # the hole is gone
+    body = cv2.erode((plate & ~hole).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert out[body].all()                           # the plate is kept
+    assert not (out & ~plate).any()                  # nothing is added
+
+
+def test_rim_check_keeps_a_mask_without_dark_lines():
+    rng = np.random.default_rng(4)
+    img = np.clip(rng.normal(150, 2.0, (80, 100, 3)), 0, 255).astype(np.uint8)
+    mask = np.zeros((80, 100), bool)
+    mask[10:70, 10:90] = True
+    assert np.array_equal(seg.rim_check(img, mask), mask)
+    assert not seg.rim_check(img, np.zeros_like(mask)).any()

@@ -44,6 +44,14 @@ Choices of ours (METHOD.md marks them **(ours)**):
   fixed neighbours (object side, background side) along paths inside the band, the Potts
   terms to fixed neighbours become t-links, and BK gives the exact minimum of that restricted
   energy. ``rfc_energy`` measures the result against the single full-resolution cut.
+- Rim check, after the cut: a sheet part's outline and the rims of its holes image as thin
+  dark lines (the cut edge's flank and its shadow), while faces, glare and soft shadows do
+  not. The lines (morphological black-hat of L* over ``rim_width`` pixels, above
+  ``rim_level`` noise units) cut the mask into regions; the regions smaller than
+  ``rim_share`` of the largest are dropped (a hole, or a bit of table, that the cut gave to
+  the object), and so are the line pixels that border no kept region. Measured on the 50
+  tuning scenes: mean error 10.97 % -> 7.60 %, better in 28 scenes, worse in 3 (by at most
+  0.3 % of the target's area).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
@@ -65,7 +73,8 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, a
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
            'polygon_mask', 'object_seeds', 'image_features',
-           'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'error_rate', 'mask_boundary']
+           'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'rim_check', 'error_rate',
+           'mask_boundary']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
 FEATURES = ('intensity', 'lab')
@@ -102,6 +111,11 @@ class SegmentationParams:
     scale: int = 2                   # rfc: first cut at 1 / scale resolution
     band_radius: int = 3             # rfc: then a full-resolution cut this close (pixels) to
     #   its boundary (0: none)
+    rim_level: float = 4.0           # rfc: rim check, thin dark lines stronger than this many
+    #   noise units cut the mask into regions (0: no rim check)
+    rim_width: int = 7               # rfc: rim check, widest such line (pixels, odd)
+    rim_share: float = 0.5           # rfc: rim check, keep the regions of at least this
+    #   fraction of the largest one's area
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -134,6 +148,12 @@ class SegmentationParams:
             raise ValueError('shading_scale must be a number >= 0')
         if int(self.band_radius) < 0:
             raise ValueError('band_radius must be at least 0')
+        if not np.isfinite(self.rim_level) or self.rim_level < 0:
+            raise ValueError('rim_level must be a number >= 0')
+        if int(self.rim_width) < 3 or int(self.rim_width) % 2 == 0:
+            raise ValueError('rim_width must be an odd number of at least 3')
+        if not 0.0 < self.rim_share <= 1.0:
+            raise ValueError('rim_share must lie in (0, 1]')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -564,7 +584,42 @@ def _rfc(crop, inside, params):
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1])
         timings['refine'] = time.perf_counter() - t
+    if params.rim_level > 0:
+        t = time.perf_counter()
+        mask = rim_check(crop, mask, params.rim_level, params.rim_width, params.rim_share)
+        timings['rim'] = time.perf_counter() - t
     return mask, result
+
+
+def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5):
+    """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
+    cut off and that are smaller than ``share`` of the largest such region.
+
+    image: H x W x 3 uint8 RGB; mask: H x W bool. level: line strength (black-hat of L*) in
+    noise units, the median difference of horizontal neighbours (at least 0.5 L* levels on
+    OpenCV's 0 to 255 scale); width: odd line width limit in pixels; connected line pieces
+    smaller than 3 * width pixels are noise. Returns H x W bool.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return mask
+    lightness = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)[:, :, 0]
+    lightness = lightness.astype(np.float32)
+    noise = float(np.median(np.abs(np.diff(lightness[::2], axis=1))))
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
+    rim = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element) > level * max(noise, 0.5)
+    # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
+                                                               connectivity=8)
+    rim = np.isin(labels, np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (mask & ~rim).astype(np.uint8), connectivity=4)
+    if count <= 2:
+        return mask
+    area = stats[1:, cv2.CC_STAT_AREA]
+    kept = np.isin(labels, np.flatnonzero(area >= share * area.max()) + 1)
+    near = cv2.dilate(kept.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    return kept | (mask & rim & near)
 
 
 def _refine(crop, inside, coarse, params, k):

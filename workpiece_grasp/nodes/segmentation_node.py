@@ -60,6 +60,11 @@ PARAMETERS = {
               8),
     'band_radius': ('rfc: full-resolution cut within this many pixels of the first cut\'s '
                     'boundary (0: none)', 0, 50),
+    'rim_level': ('rfc: rim check, thin dark lines stronger than this many noise units cut '
+                  'the mask into regions (0: no rim check)', 0.0, 100.0),
+    'rim_width': ('rfc: rim check, widest dark line in pixels (odd)', 3, 31),
+    'rim_share': ('rfc: rim check, keep regions of at least this fraction of the largest',
+                  0.001, 1.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
