@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from workpiece_grasp.core.geometry import make_transform, quat_from_matrix
@@ -400,8 +401,7 @@ def view_support(image, view, region=None):
     front = cam[..., 2] > 1e-6
     xy = np.full(cam.shape[:2] + (2,), -1e6)
     xy[front] = _project(cam[front], view.K, view.D)
-    map_x, map_y = (_upsample(xy[..., i], rows, cols, h, w).astype(np.float32)
-                    for i in (0, 1))
+    map_x, map_y = (_upsample(xy[..., i], rows, cols, h, w) for i in (0, 1))
     seen = cv2.remap(view.mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     return seen & (image.support if region is None else region)
@@ -411,19 +411,31 @@ _VIEW_STEP = 8   # plane-image pixels between exact projections in view_support
 
 
 def _upsample(coarse, rows, cols, h, w):
-    """(h, w) bilinear interpolation of ``coarse`` (R x C) known at integer ``rows`` (R,)
-    and ``cols`` (C,) (increasing, from 0 to h - 1 and w - 1); elementwise, no matrix
-    products (small BLAS calls are slow when the cores are busy)."""
+    """(h, w) float32 bilinear interpolation of ``coarse`` (R x C) known at integer ``rows``
+    (R,) and ``cols`` (C,) (increasing, from 0 to h - 1 and w - 1): along the rows first,
+    then along the columns (compiled; small BLAS calls are slow when the cores are busy)."""
     def weights(knots, n):
         at = np.arange(n)
         k = np.clip(np.searchsorted(knots, at, side='right') - 1, 0, max(knots.size - 2, 0))
         if knots.size == 1:
             return k, k, np.zeros(n)
         return k, k + 1, (at - knots[k]) / (knots[k + 1] - knots[k])
-    r0, r1, tr = weights(rows, h)
-    c0, c1, tc = weights(cols, w)
-    along = coarse[r0] * (1 - tr)[:, None] + coarse[r1] * tr[:, None]      # (h, C)
-    return along[:, c0] * (1 - tc) + along[:, c1] * tc
+    return _bilinear(np.ascontiguousarray(coarse, dtype=np.float64), *weights(rows, h),
+                     *weights(cols, w))
+
+
+@njit(cache=True)
+def _bilinear(coarse, r0, r1, tr, c0, c1, tc):
+    """(h, w) float32: rows r0 and r1 (h,) of coarse (R x C) mixed by tr (h,), then columns
+    c0 and c1 (w,) of that mixed by tc (w,)."""
+    out = np.empty((r0.size, c0.size), np.float32)
+    along = np.empty(coarse.shape[1])
+    for r in range(r0.size):
+        for c in range(coarse.shape[1]):
+            along[c] = coarse[r0[r], c] * (1 - tr[r]) + coarse[r1[r], c] * tr[r]
+        for c in range(c0.size):
+            out[r, c] = along[c0[c]] * (1 - tc[c]) + along[c1[c]] * tc[c]
+    return out
 
 
 def _project(cam, K, D):
@@ -484,14 +496,26 @@ def seal_check(image, centre_uv, cloud_uvh, params):
     if inside < params.outer_radius:
         return (f'seal: a hole or edge {inside * 1e3:.1f} mm from the centre, inside the '
                 f'{params.outer_radius * 1e3:.0f} mm rim (leak)')
-    near = ((cloud_uvh[:, :2] - centre_uv) ** 2).sum(1) <= params.outer_radius ** 2
-    near &= np.abs(cloud_uvh[:, 2]) <= params.seal_height
-    if near.any():
-        worst = float(np.abs(cloud_uvh[near, 2]).max())
-        if worst > params.seal_tolerance:
-            return (f'seal: surface under the cup {worst * 1e3:.2f} mm off the plane '
-                    f'(> {params.seal_tolerance * 1e3:.2f} mm)')
+    worst = _worst_height(np.ascontiguousarray(cloud_uvh, dtype=np.float64),
+                          np.asarray(centre_uv, float), params.outer_radius ** 2,
+                          params.seal_height)
+    if worst > params.seal_tolerance:
+        return (f'seal: surface under the cup {worst * 1e3:.2f} mm off the plane '
+                f'(> {params.seal_tolerance * 1e3:.2f} mm)')
     return ''
+
+
+@njit(cache=True)
+def _worst_height(uvh, centre, r2, height):
+    """Largest |h| (m) of the rows (u, v, h) of uvh (N x 3) within sqrt(r2) m of centre (2,)
+    in (u, v) and within ``height`` m of the plane; -1 when there is none."""
+    worst = -1.0
+    for i in range(uvh.shape[0]):
+        h = abs(uvh[i, 2])
+        if (uvh[i, 0] - centre[0]) ** 2 + (uvh[i, 1] - centre[1]) ** 2 <= r2 and \
+                h <= height and h > worst:
+            worst = h
+    return worst
 
 
 def sheet_mass(images, areal_density):
@@ -523,10 +547,15 @@ def view_mass(planes, view, areal_density, step=8):
     if u.size == 0 or not planes:
         return 0.0, None
     pix = (np.column_stack([u, v]) * step + half).astype(np.float64)    # cell centres
-    # The centre's ray, then three corners of the step x step cell (its area on the plane).
-    offsets = np.array([[0.0, 0.0], [-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5]]) * step
-    rays = [cv2.undistortPoints((pix + o).reshape(-1, 1, 2), view.K, view.D).reshape(-1, 2)
-            for o in offsets]
+    # The centre's ray, then three corners of the step x step cell (its area on the plane):
+    # the corners are shared between neighbouring cells, so each is undistorted once.
+    span = int(v.max()) + 2
+    key, which = np.unique(np.concatenate([(u + du) * span + v + dv for du, dv in
+                                           ((0, 0), (1, 0), (0, 1))]), return_inverse=True)
+    lattice = np.column_stack([key // span, key % span]).astype(np.float64) * step
+    ends = cv2.undistortPoints(lattice.reshape(-1, 1, 2), view.K, view.D).reshape(-1, 2)[which]
+    rays = [cv2.undistortPoints(pix.reshape(-1, 1, 2), view.K, view.D).reshape(-1, 2),
+            *np.split(ends, 3)]
     T = view.T_world_camera
     centre = T[:3, 3]
     best_t = np.full(u.size, np.inf)
@@ -660,13 +689,16 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     cloud_uvh = cloud_uvh[np.argsort(cloud_uvh[:, 0], kind='stable')]  # by u: a window each
     hidden = _hidden_hole_room(img, params)
     blocked = np.zeros(uv.shape[0], bool)
+    # Support pixels come row by row: only the rows within the spacing can be blocked.
+    band = int(np.ceil(params.candidate_spacing / img.pixel)) + 1
     checked = 0
     while len(result.candidates) < params.candidates and checked < params.max_checks:
         free = order[~blocked[order]]                                  # step 5
         if free.size == 0:
             break
         i = int(free[0])
-        blocked |= ((uv - uv[i]) ** 2).sum(1) < params.candidate_spacing ** 2
+        a, b = np.searchsorted(rows, [rows[i] - band, rows[i] + band + 1])
+        blocked[a:b] |= ((uv[a:b] - uv[i]) ** 2).sum(1) < params.candidate_spacing ** 2
         checked += 1
         position, quat = _pose(img, uv[i], x_axis)
         lo, hi = np.searchsorted(cloud_uvh[:, 0], uv[i, 0] + np.array(

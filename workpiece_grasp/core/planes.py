@@ -173,14 +173,39 @@ def _plane_distances(p, rows, centre, normal):
 
 
 def _distinct(values):
-    """Sorted distinct values of an int64 array (k,): a count per value where their range is
-    small (stripe indices), else a sort."""
+    """Sorted distinct values (d,) of an int64 array (k,) and the index (k,) of each value
+    among them: a count per value where their range is small (stripe indices), else a
+    sort."""
     if values.size == 0:
-        return values
+        return values, np.zeros(0, np.int64)
     lo, hi = int(values.min()), int(values.max())
     if hi - lo > 4 * values.size + 1024:
-        return np.unique(values)
-    return lo + np.flatnonzero(np.bincount(values - lo))
+        return np.unique(values, return_inverse=True)
+    present = np.bincount(values - lo) > 0
+    slot = np.cumsum(present) - 1
+    return lo + np.flatnonzero(present), slot[values - lo]
+
+
+@njit(cache=True)
+def _group_moments(p, group, n_groups):
+    """Per group (G = n_groups; ``group`` (n,) its index per row of p, n x 3): the count
+    (G,), the mean (G x 3) and the sums of outer products (G x 3 x 3) of the rows centred
+    on their overall mean (centred: the sums keep their precision)."""
+    centre = _mean_rows(p, np.arange(p.shape[0]))
+    count = np.zeros(n_groups, np.int64)
+    means = np.zeros((n_groups, 3))
+    outer = np.zeros((n_groups, 3, 3))
+    for i in range(p.shape[0]):
+        g = group[i]
+        count[g] += 1
+        for k in range(3):
+            d = p[i, k] - centre[k]
+            means[g, k] += d
+            for m in range(3):
+                outer[g, k, m] += d * (p[i, m] - centre[m])
+    for g in range(n_groups):
+        means[g] /= count[g]
+    return count, means, outer
 
 
 def _batch_normals(groups):
@@ -627,7 +652,7 @@ class _Grower:
         good = rows.size >= max(3, self.p.min_points) and \
             sig[1] > max(3 * sig[2], self.p.min_width)
         if good and self.stripe is not None:
-            good = _distinct(self.stripe[rows]).size >= self.p.min_lines
+            good = _distinct(self.stripe[rows])[0].size >= self.p.min_lines
         if not good:
             self.tried[self.elem[seed]] = True
             if self.stripe is None:
@@ -770,16 +795,12 @@ def stripe_geometry(flat, stripe, axes):
     stripes) of one plane's points: ``flat`` (N x 3, m) centred and projected onto the
     plane, ``stripe`` (N,) their stripe indices, ``axes`` (2 x 3) unit in-plane axes (the
     directions are signed along axes[0]); ``(None, None)`` when fewer than two stripes lie on
-    it. Per-stripe principal axes from grouped sums (one pass, no loop over stripes)."""
-    order = np.argsort(stripe, kind='stable')
-    ids = stripe[order]
-    starts = np.flatnonzero(np.diff(ids, prepend=ids[0] - 1))
-    if starts.size < 2:
+    it. Per-stripe principal axes from grouped sums (one compiled pass)."""
+    ids, group = _distinct(np.asarray(stripe).astype(np.int64, copy=False))
+    if ids.size < 2:
         return None, None
-    q = flat[order] - flat.mean(0)  # centred: the sums keep their precision
-    count = np.diff(np.append(starts, q.shape[0]))
-    means = np.add.reduceat(q, starts, axis=0) / count[:, None]
-    outer = np.add.reduceat(np.einsum('ni,nj->nij', q, q), starts, axis=0)
+    count, means, outer = _group_moments(np.ascontiguousarray(flat, dtype=np.float64), group,
+                                         ids.size)
     cov = outer / count[:, None, None] - np.einsum('si,sj->sij', means, means)
     dirs = np.linalg.eigh(cov)[1][:, :, -1]
     dirs *= np.where(dirs @ axes[0] >= 0, 1.0, -1.0)[:, None] * count[:, None]
@@ -809,7 +830,7 @@ def _finish(points, members, labels, stripe, viewpoint, up, threshold):
         normal, centroid, _ = _fit_rows(points, idx)
         normal = _orient(normal, centroid, viewpoint, up)
         dist = _plane_distances(points, idx, centroid, normal)
-        stripes = _distinct(stripe[idx]) if stripe is not None else np.zeros(0, np.int64)
+        stripes = _distinct(stripe[idx])[0] if stripe is not None else np.zeros(0, np.int64)
         planes.append(Plane(normal=normal, offset=float(normal @ centroid), indices=idx,
                             centroid=centroid, rms=float(np.sqrt((dist ** 2).mean())),
                             error=float(dist.sum()),
