@@ -641,13 +641,15 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
         return GraspResult(None, 'no plane in the cloud')
     stripe = None if stripe is None else np.asarray(stripe).ravel()
     kept = np.isfinite(points).all(axis=1) & ~segmentation.dropped
+    # Every plane's image weighs the sheet without a camera view; with one, the view does
+    # and only the largest plane's image is needed.
     images = [plane_image(points[p.indices], p.normal, p.offset,
                           None if stripe is None else stripe[p.indices], params.pixel,
                           params.gap_fill, view,
                           [(o.normal, o.offset) for o in segmentation.planes if o is not p],
                           params.bend_margin, points[kept & (np.abs(
                               points @ p.normal - p.offset) > params.bend_margin)])
-              for p in segmentation.planes]
+              for p in segmentation.planes[:1 if view is not None else None]]
     if view is not None:   # the sheet as the camera saw it, lit by stripes or not
         mass, com = view_mass([(p.normal, p.offset, points[p.indices])
                                for p in segmentation.planes], view, params.areal_density)
