@@ -402,8 +402,9 @@ def view_support(image, view, region=None):
     xy = np.full(cam.shape[:2] + (2,), -1e6)
     xy[front] = _project(cam[front], view.K, view.D)
     map_x, map_y = (_upsample(xy[..., i], rows, cols, h, w) for i in (0, 1))
-    seen = cv2.remap(view.mask.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    mask = np.ascontiguousarray(view.mask).view(np.uint8)   # bool as 0 / 1, not copied
+    seen = cv2.remap(mask, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0) > 0
     return seen & (image.support if region is None else region)
 
 
