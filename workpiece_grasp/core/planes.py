@@ -313,48 +313,57 @@ def _refine_splits(q, cuts):
     return out
 
 
+@njit(cache=True, inline='always')
+def _sort2(a, b):
+    """(min, max) of two numbers."""
+    return min(a, b), max(a, b)
+
+
 @njit(cache=True)
-def _running_median(p, half):
-    """Median per column over a window of 2 * half + 1 rows of p (m x 3), edge rows
-    repeated: a sorted window slides along (one removal and one insertion per row)."""
+def _running_median(p):
+    """Median per column over a window of 9 rows of p (m x 3) centred on each row, edge rows
+    repeated: the median-of-9 exchange network (19 min / max pairs, no branches; Paeth's,
+    as in Devillard's "Fast median search"), several times faster than a sliding sorted
+    window."""
     m = p.shape[0]
-    w = 2 * half + 1
     med = np.empty((m, 3))
-    window = np.empty(w)
     for k in range(3):
-        for j in range(w):
-            v = p[min(max(j - half, 0), m - 1), k]
-            t = j
-            while t > 0 and window[t - 1] > v:
-                window[t] = window[t - 1]
-                t -= 1
-            window[t] = v
-        med[0, k] = window[half]
-        for i in range(1, m):
-            out = p[max(i - 1 - half, 0), k]
-            v = p[min(i + half, m - 1), k]
-            t = 0
-            while window[t] != out:
-                t += 1
-            while t > 0 and window[t - 1] > v:   # the hole left by ``out`` moves to v's place
-                window[t] = window[t - 1]
-                t -= 1
-            while t < w - 1 and window[t + 1] < v:
-                window[t] = window[t + 1]
-                t += 1
-            window[t] = v
-            med[i, k] = window[half]
+        for i in range(m):
+            v0, v1, v2 = p[max(i - 4, 0), k], p[max(i - 3, 0), k], p[max(i - 2, 0), k]
+            v3, v4, v5 = p[max(i - 1, 0), k], p[i, k], p[min(i + 1, m - 1), k]
+            v6, v7 = p[min(i + 2, m - 1), k], p[min(i + 3, m - 1), k]
+            v8 = p[min(i + 4, m - 1), k]
+            v1, v2 = _sort2(v1, v2)
+            v4, v5 = _sort2(v4, v5)
+            v7, v8 = _sort2(v7, v8)
+            v0, v1 = _sort2(v0, v1)
+            v3, v4 = _sort2(v3, v4)
+            v6, v7 = _sort2(v6, v7)
+            v1, v2 = _sort2(v1, v2)
+            v4, v5 = _sort2(v4, v5)
+            v7, v8 = _sort2(v7, v8)
+            v0, v3 = _sort2(v0, v3)
+            v5, v8 = _sort2(v5, v8)
+            v4, v7 = _sort2(v4, v7)
+            v3, v6 = _sort2(v3, v6)
+            v1, v4 = _sort2(v1, v4)
+            v2, v5 = _sort2(v2, v5)
+            v4, v7 = _sort2(v4, v7)
+            v4, v2 = _sort2(v4, v2)
+            v6, v4 = _sort2(v6, v4)
+            v4, v2 = _sort2(v4, v2)
+            med[i, k] = v4
     return med
 
 
 @njit(cache=True)
 def _chunk_lines(p, a, b, line_of, dropped, n_lines, line_threshold, split_threshold,
-                 min_points, half):
+                 min_points):
     """S1 on rows a..b of p (one gap-free piece of one stripe, ordered along it): drop rows
     far from a running median, split the rest into straight lines, drop rows far from their
     line; writes line_of and dropped, returns the new number of lines."""
     m = b - a
-    med = _running_median(p[a:b], half)
+    med = _running_median(p[a:b])
     keep = np.empty(m, np.int64)
     kept = 0
     for i in range(m):
@@ -393,20 +402,25 @@ def _chunk_lines(p, a, b, line_of, dropped, n_lines, line_threshold, split_thres
 
 
 @njit(cache=True)
-def _stripe_kernel(p, starts, gap, line_threshold, split_threshold, min_points, half):
-    """S1 over stripes: rows starts[s]..starts[s + 1] of p (n x 3) are stripe s. Each
-    stripe is ordered along its principal axis, cut at gaps, cleaned and split into lines.
-    Returns (order (n,): rows of p stripe by stripe along their axes; line index per
-    ordered row, -1 none; dropped per ordered row)."""
+def _stripe_positions(p, starts):
+    """Signed position (n,) m of every row of p (n x 3) along the principal axis of its
+    stripe (rows starts[s]..starts[s + 1] are stripe s); 0 in stripes of under 3 rows."""
     n = p.shape[0]
-    order = np.arange(n)
+    out = np.zeros(n)
     for s in range(starts.size):
         a0 = starts[s]
         b0 = starts[s + 1] if s + 1 < starts.size else n
         if b0 - a0 >= 3:
-            along = _line_distances(p, a0, b0, a0, b0, True)
-            order[a0:b0] = a0 + np.argsort(along, kind='mergesort')
-    q = p[order]
+            out[a0:b0] = _line_distances(p, a0, b0, a0, b0, True)
+    return out
+
+
+@njit(cache=True)
+def _stripe_kernel(q, starts, gap, line_threshold, split_threshold, min_points):
+    """S1 over stripes: rows starts[s]..starts[s + 1] of q (n x 3) are stripe s, ordered
+    along its principal axis. Each stripe is cut at gaps, cleaned and split into lines.
+    Returns (line index per row, -1 none; dropped per row)."""
+    n = q.shape[0]
     line_of = np.full(n, -1, np.int64)
     dropped = np.zeros(n, np.bool_)
     n_lines = 0
@@ -424,9 +438,9 @@ def _stripe_kernel(p, starts, gap, line_threshold, split_threshold, min_points, 
                 dropped[start:i] = True
             else:
                 n_lines = _chunk_lines(q, start, i, line_of, dropped, n_lines, line_threshold,
-                                       split_threshold, min_points, half)
+                                       split_threshold, min_points)
             start = i
-    return order, line_of, dropped
+    return line_of, dropped
 
 
 def _stripe_lines(points, stripe, valid, params):
@@ -442,9 +456,16 @@ def _stripe_lines(points, stripe, valid, params):
         return line_of, dropped, []
     idx = idx[np.argsort(stripe[idx], kind='stable')]
     starts = np.flatnonzero(np.diff(stripe[idx], prepend=stripe[idx[0]] - 1))
-    order, lines_sorted, drop_sorted = _stripe_kernel(
-        points[idx], starts, params.gap, params.line_threshold, params.split_threshold,
-        params.min_line_points, 4)
+    p = points[idx]
+    # Each stripe ordered along its axis by a stable sort (numpy's, per stripe: a few times
+    # faster than a compiled merge sort or a lexsort of all of them).
+    along = _stripe_positions(p, starts)
+    bounds = np.append(starts, idx.size)
+    order = np.concatenate([a + np.argsort(along[a:b], kind='stable')
+                            for a, b in zip(bounds[:-1], bounds[1:])])
+    lines_sorted, drop_sorted = _stripe_kernel(
+        p[order], starts, params.gap, params.line_threshold, params.split_threshold,
+        params.min_line_points)
     idx = idx[order]
     dropped[idx[drop_sorted]] = True
     line_of[idx] = lines_sorted
@@ -466,9 +487,7 @@ def _line_normals(points, lines, line_stripe, params):
     per = int(np.clip(2400 // n_lines, 4, 16))  # samples per line: bounded pairwise matrix
     samples = np.stack([points[ln[np.linspace(0, ln.size - 1, per).round().astype(int)]]
                         for ln in lines])
-    flat = samples.reshape(-1, 3)
-    d2 = ((flat[:, None, :] - flat[None, :, :]) ** 2).sum(-1).reshape(n_lines, per, n_lines, per)
-    dist = d2.min(axis=(1, 3))
+    dist = _line_gaps(samples)
     dist[line_stripe[:, None] == line_stripe[None, :]] = np.inf  # collinear: no normal
     k = min(3, n_lines - 1)
     partners = np.argsort(dist, axis=1, kind='stable')[:, :k]
@@ -485,6 +504,26 @@ def _line_normals(points, lines, line_stripe, params):
     valid = ok[np.arange(n_lines), best]
     normals = pair_normals.reshape(n_lines, k, 3)[np.arange(n_lines), best]
     return normals, valid
+
+
+@njit(cache=True)
+def _line_gaps(samples):
+    """Smallest squared distance (L x L, m^2) between the samples (L x S x 3) of every two
+    lines (0 on the diagonal)."""
+    n, m = samples.shape[0], samples.shape[1]
+    out = np.zeros((n, n))
+    for a in range(n):
+        for b in range(a + 1, n):
+            best = np.inf
+            for i in range(m):
+                for j in range(m):
+                    d = (samples[a, i, 0] - samples[b, j, 0]) ** 2 + \
+                        (samples[a, i, 1] - samples[b, j, 1]) ** 2 + \
+                        (samples[a, i, 2] - samples[b, j, 2]) ** 2
+                    if d < best:
+                        best = d
+            out[a, b] = out[b, a] = best
+    return out
 
 
 def _point_normals(tree, points, params):
