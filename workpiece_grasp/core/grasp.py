@@ -657,7 +657,6 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     else:
         mass, com = sheet_mass(images, params.areal_density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
-    idx = plane.indices
     # The plane's points c_i are the support pixels' centres: measured on the stripes and
     # interpolated between them, so that a grasp between two stripe lines can be found.
     rows, cols = np.nonzero(img.support)
@@ -667,10 +666,11 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     i0 = int(np.argmin(((uv - centre) ** 2).sum(1)))                   # step 3
     delta2 = np.linalg.norm(uv - uv[i0], axis=1)
     lam = params.alpha * float(delta1[i0])
-    flat = points[idx] - points[idx].mean(0)
+    mine = points[plane.indices]
+    flat = mine - mine.mean(0)
     flat -= np.outer(flat @ img.normal, img.normal)
     x_axis = np.linalg.eigh(flat.T @ flat)[1][:, -1]                   # longest extent
-    baselines = _baselines(img, img.uv(points[idx]).mean(0), x_axis)
+    baselines = _baselines(img, img.uv(mine).mean(0), x_axis)
     result = GraspResult(None, '', plane=0, initial=img.to_world(uv[i0][None])[0], lam=lam,
                          baselines=baselines, image=img, mass=mass, com=com)
     needed = params.outer_radius + params.clearance_margin   # > inner radius (validated)
