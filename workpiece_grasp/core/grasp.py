@@ -288,8 +288,10 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
         length = max(3, int(np.ceil(gap_fill * spacing / pixel)) | 1)
         grow_px = int(np.ceil(spacing / pixel))
     pad = 2 + (3 * grow_px // 2 if view is not None else 0)
-    lo = uv.min(0) - pad * pixel
-    w, h = (np.ceil((uv.max(0) - lo) / pixel).astype(int) + pad + 1)
+    # Column by column: numpy's reductions along axis 0 of an N x 2 array are much slower.
+    lo = np.array([uv[:, 0].min(), uv[:, 1].min()]) - pad * pixel
+    top = np.array([uv[:, 0].max(), uv[:, 1].max()])
+    w, h = (np.ceil((top - lo) / pixel).astype(int) + pad + 1)
     support = np.zeros((h, w), np.uint8)
     img = PlaneImage(origin, axes, normal, pixel, lo, support, None, 0)
     rc = img.pixels(uv)
@@ -667,7 +669,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     delta2 = np.linalg.norm(uv - uv[i0], axis=1)
     lam = params.alpha * float(delta1[i0])
     mine = points[plane.indices]
-    flat = mine - mine.mean(0)
+    flat = mine - plane.centroid   # the mean of its points
     flat -= np.outer(flat @ img.normal, img.normal)
     x_axis = np.linalg.eigh(flat.T @ flat)[1][:, -1]                   # longest extent
     baselines = _baselines(img, img.uv(mine).mean(0), x_axis)
