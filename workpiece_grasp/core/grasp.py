@@ -689,9 +689,9 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     order = cand[np.lexsort((cand, -P))]
     P_of = dict(zip(cand.tolist(), P.tolist()))
     finite = ~segmentation.dropped  # S1's wrong data and non-finite points left out
-    cloud_uvh = np.column_stack([img.uv(points[finite]),
-                                 (points[finite] - img.origin) @ img.normal])
-    cloud_uvh = cloud_uvh[np.argsort(cloud_uvh[:, 0], kind='stable')]  # by u: a window each
+    rel = points[finite] - img.origin
+    # One compiled scan of the whole cloud per candidate is cheaper than sorting it by u.
+    cloud_uvh = np.column_stack([rel @ img.axes.T, rel @ img.normal])
     hidden = _hidden_hole_room(img, params)
     blocked = np.zeros(uv.shape[0], bool)
     # Support pixels come row by row: only the rows within the spacing can be blocked.
@@ -706,9 +706,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
         blocked[a:b] |= ((uv[a:b] - uv[i]) ** 2).sum(1) < params.candidate_spacing ** 2
         checked += 1
         position, quat = _pose(img, uv[i], x_axis)
-        lo, hi = np.searchsorted(cloud_uvh[:, 0], uv[i, 0] + np.array(
-            [-params.outer_radius, params.outer_radius]))
-        reason = seal_check(img, uv[i], cloud_uvh[lo:hi], params)
+        reason = seal_check(img, uv[i], cloud_uvh, params)
         if not reason and hidden is not None:
             reason = _hidden_hole_reason(hidden[rows[i], cols[i]], params)
         wrench = None
