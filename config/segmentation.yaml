@@ -1,7 +1,8 @@
 # Tuned: workpiece-grasp segment --tune (coordinate search, one pass) on the 25 odd scenes of
 # sim-dataset --count 50 --seed 1; then enclosed_weight 1.0 and hole_level 0.2, chosen by the
 # mean error on all 50 scenes and checked on 20 held-out scenes (--seed 1000). The rim check
-# (rim_level 4, rim_width 7, rim_share 0.5) chosen the same way, on the 50 scenes' masks.
+# (rim_level 4, rim_width 7, rim_share 0.5) chosen the same way, on the 50 scenes' masks; then
+# scale 3 with band_radius 4 (was 2 and 3): 8.62 -> 8.19 % on the 50, 16.2 -> 11.9 % held out.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -22,8 +23,8 @@ segmentation_node:
     shading_scale: 8.0
     enclosed_weight: 1.0
     smoothing: 3.0
-    scale: 2
-    band_radius: 3
+    scale: 3
+    band_radius: 4
     rim_level: 4.0
     rim_width: 7
     rim_share: 0.5

@@ -108,8 +108,8 @@ class SegmentationParams:
     enclosed_weight: float = 1.0     # rfc: labelling background costs at least this times
     #   the pixel's disconnection from the background, 1 - mu_B (0: plain relative FC)
     smoothing: float = 3.0           # rfc: bilateral range width in noise units (0: none)
-    scale: int = 2                   # rfc: first cut at 1 / scale resolution
-    band_radius: int = 3             # rfc: then a full-resolution cut this close (pixels) to
+    scale: int = 3                   # rfc: first cut at 1 / scale resolution
+    band_radius: int = 4             # rfc: then a full-resolution cut this close (pixels) to
     #   its boundary (0: none)
     rim_level: float = 4.0           # rfc: rim check, thin dark lines stronger than this many
     #   noise units cut the mask into regions (0: no rim check)
