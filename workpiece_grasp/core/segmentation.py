@@ -467,24 +467,39 @@ def _smoothed_features(image, params, pixel_size=1):
     lightness (channel 0) less its Gaussian local mean of that width (full-resolution pixels;
     ``pixel_size`` is the image's pixel in them). With ``smoothing`` > 0 the features are
     then bilateral-filtered (range width ``smoothing`` noise units of the unfiltered
-    features, spatial width 1 pixel), so that noise no longer drowns the edge steps."""
+    features, spatial width 1 pixel), so that noise no longer drowns the edge steps. The
+    unit counts only pixels that are neither saturated nor black."""
     feats = image_features(image, params.feature, params.lightness_weight)
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    valid = (grey > 5) & (grey < 250)   # neither saturated nor black: pixels with noise
     if params.shading_scale > 0:
         # Shading, glare and soft shadow edges vary over many pixels, a part's edge over a
         # few: taking away the lightness's local mean keeps the second, flattens the first.
         feats[:, :, 0] -= cv2.GaussianBlur(feats[:, :, 0], (0, 0),
                                            params.shading_scale / pixel_size)
     if params.smoothing > 0:
-        feats = cv2.bilateralFilter(feats, 5, params.smoothing * _noise_unit(feats), 1.0)
+        feats = cv2.bilateralFilter(feats, 5, params.smoothing * _noise_unit(feats, valid),
+                                    1.0)
         feats = feats[:, :, None] if feats.ndim == 2 else feats
-    return feats, _noise_unit(feats)
+    return feats, _noise_unit(feats, valid)
 
 
-def _noise_unit(feats) -> float:
+def _noise_unit(feats, valid=None) -> float:
     # Median feature distance of pixels two apart in a row or column (the 4-neighbours of
-    # every other row and column, beyond 64 rows): edges and texture stay a minority.
-    d2 = neighbour_sq_differences(feats[::2, ::2] if feats.shape[0] > 64 else feats, 4)
-    return max(float(np.median(np.sqrt(d2[np.isfinite(d2)]))), 1e-3)
+    # every other row and column, beyond 64 rows): edges and texture stay a minority. With
+    # ``valid`` (H x W bool), only pairs of valid pixels count: saturated glare and black
+    # shadow have no noise, and their zero differences would shrink the unit.
+    step = 2 if feats.shape[0] > 64 else 1
+    sub = feats[::step, ::step]
+    d2 = neighbour_sq_differences(sub, 4)
+    ok = np.isfinite(d2)
+    if valid is not None:
+        v = np.asarray(valid)[::step, ::step]
+        ok[0, :, :-1] &= v[:, :-1] & v[:, 1:]
+        ok[1, :-1, :] &= v[:-1, :] & v[1:, :]
+    if not ok.any():
+        ok = np.isfinite(d2)
+    return max(float(np.median(np.sqrt(d2[ok]))), 1e-3)
 
 
 def _sampled_mean_sq(feats) -> float:
@@ -596,16 +611,23 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     cut off and that are smaller than ``share`` of the largest such region.
 
     image: H x W x 3 uint8 RGB; mask: H x W bool. level: line strength (black-hat of L*) in
-    noise units, the median difference of horizontal neighbours (at least 0.5 L* levels on
-    OpenCV's 0 to 255 scale); width: odd line width limit in pixels; connected line pieces
-    smaller than 3 * width pixels are noise. Returns H x W bool.
+    noise units, the median difference of horizontal neighbours that are neither saturated
+    nor black (at least 0.5 L* levels on OpenCV's 0 to 255 scale); width: odd line width
+    limit in pixels; connected line pieces smaller than 3 * width pixels are noise.
+    Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return mask
     lightness = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)[:, :, 0]
     lightness = lightness.astype(np.float32)
-    noise = float(np.median(np.abs(np.diff(lightness[::2], axis=1))))
+    # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
+    # and counting its zero differences would halve the unit (and see lines everywhere).
+    rows = lightness[::2]
+    ok = ((np.minimum(rows[:, 1:], rows[:, :-1]) > 5)
+          & (np.maximum(rows[:, 1:], rows[:, :-1]) < 250))
+    diffs = np.abs(np.diff(rows, axis=1))[ok]
+    noise = float(np.median(diffs)) if diffs.size else 0.5
     element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
     rim = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element) > level * max(noise, 0.5)
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
