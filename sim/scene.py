@@ -268,7 +268,7 @@ class SimCell:
         """Ideal render of the current view (cached until the view or the scene changes)."""
         T = self.cell.camera_pose()
         key = self._view_key(T)
-        if self._ideal is not None and self._ideal.key == key:
+        if self._ideal is not None and _same_view(self._ideal.key, key):
             return self._ideal
         model = self.camera_model
         albedo, depth, seg = render_pass(self.cell.client, T, model)
@@ -294,13 +294,14 @@ class SimCell:
         return self._ideal_render()
 
     def _view_key(self, T_world_cam) -> tuple:
-        """What the ideal render depends on: the scene's version, the camera pose and where
-        the parts are (to 10 um), so that a part moved by physics is rendered anew."""
+        """What the ideal render depends on: the scene's version, the camera pose (4 x 4),
+        where the parts are (P x 7: position m, quaternion x, y, z, w) and their radii (P, m);
+        ``_same_view`` compares two of them."""
         poses = [p.getBasePositionAndOrientation(part.body, physicsClientId=self.cell.client)
                  for part in self.parts]
-        flat = [v for pos, orn in poses for v in (*pos, *orn)]
-        return (self._version, tuple(np.round(T_world_cam.ravel(), 6)),
-                tuple(np.round(flat, 5)))
+        return (self._version, np.array(T_world_cam, float),
+                np.array([[*pos, *orn] for pos, orn in poses], float).reshape(-1, 7),
+                np.array([_radius(part.part) for part in self.parts], float))
 
     def capture(self, rng=None, projector_on=None) -> Capture:
         """One sensor frame of the current view, with the projector as set (or as given)."""
@@ -333,6 +334,22 @@ class SimCell:
     def close(self) -> None:
         """Release the physics client."""
         self.cell.close()
+
+
+def _same_view(a, b, camera_tol=1e-6, part_tol=5e-5) -> bool:
+    """Whether two view keys (``SimCell._view_key``) render alike: the same scene version,
+    the camera within ``camera_tol`` (per matrix entry) and no point of any part moved more
+    than ``part_tol`` m (its centre's shift plus the rotation angle times its radius; 50 um is
+    a fifth of a pixel at the working distance). A tolerance against the rendered view, not
+    rounding: resting parts jitter and rock by micrometres, and rounded values near a rounding
+    boundary flip, which forced a full render (seconds) at nearly every frame."""
+    if a[0] != b[0] or a[2].shape != b[2].shape:
+        return False
+    if np.max(np.abs(a[1] - b[1])) > camera_tol:
+        return False
+    cos_half = np.clip(np.abs(np.sum(a[2][:, 3:] * b[2][:, 3:], axis=1)), 0.0, 1.0)
+    moved = np.linalg.norm(a[2][:, :3] - b[2][:, :3], axis=1) + 2 * np.arccos(cos_half) * a[3]
+    return bool(np.all(moved <= part_tol))
 
 
 def _radius(part) -> float:

@@ -204,3 +204,42 @@ def test_camera_model_scaling_keeps_pixel_centres():
     m = CameraModel(1280, 1024, 1400.0, 1400.0, 639.5, 511.5)
     h = m.scaled(640, 512)
     assert h.cx == pytest.approx(319.5) and h.fx == pytest.approx(700.0)
+
+
+def test_render_cache_survives_resting_jitter_not_motion():
+    # Seed 1009's target rocks by micrometres on the table for seconds after the settle: the
+    # capture must reuse the render of the view (the rounded key forced a full render), yet
+    # a part moved by a tenth of a millimetre must be rendered anew.
+    s = SimCell(seed=1, width=160, height=128)
+    try:
+        s.new_scene(1009)
+        ideal = s.prerender()
+        s.cell.step(240)   # one second of physics with the arm standing still
+        s.capture(np.random.default_rng(0))
+        assert s._ideal is ideal
+        body = s.scene.target.body
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=s.cell.client)
+        p.resetBasePositionAndOrientation(body, [pos[0] + 1e-4, pos[1], pos[2]], orn,
+                                          physicsClientId=s.cell.client)
+        s.capture(np.random.default_rng(0))
+        assert s._ideal is not ideal
+    finally:
+        s.close()
+
+
+def test_same_view_tolerates_micrometres_and_sign_of_quaternion():
+    from workpiece_grasp_sim.scene import _same_view
+    T = np.eye(4)
+    poses = np.array([[0.5, 0.2, 0.01, 0.0, 0.0, 0.0, 1.0]])
+    radius = np.array([0.1])
+    key = (3, T, poses, radius)
+    jitter = poses + [[2e-6, -2e-6, 1e-6, 0.0, 0.0, 0.0, 0.0]]
+    assert _same_view(key, (3, T.copy(), jitter, radius))
+    assert _same_view(key, (3, T.copy(), poses * [[1, 1, 1, -1, -1, -1, -1]], radius))
+    assert not _same_view(key, (4, T, poses, radius))              # scene changed
+    tilted = poses.copy()
+    tilted[0, 3:] = [np.sin(5e-4), 0.0, 0.0, np.cos(5e-4)]          # 1 mrad: 0.1 mm at 0.1 m
+    assert not _same_view(key, (3, T, tilted, radius))
+    moved_camera = T.copy()
+    moved_camera[0, 3] = 1e-5
+    assert not _same_view(key, (3, moved_camera, poses, radius))

@@ -188,16 +188,26 @@ class GraspNode(Node):
             return None
 
     def _warm_up(self):
-        # A 100 x 80 mm plate crossed by four stripe lines, 30 mm apart.
+        # A 100 x 80 mm plate crossed by ten stripe lines, 10 mm apart, planned without and
+        # with a camera view (0.3 m above it, looking down, the plate on the mask), so that
+        # every compiled kernel of a real capture, the view's included, is ready.
         rng = np.random.default_rng(0)
         ys = np.arange(-0.04, 0.04, 0.0005)
+        xs = np.arange(-0.045, 0.046, 0.01)
         pts = np.vstack([np.column_stack([np.full(ys.size, x), ys, np.full(ys.size, 0.002)])
-                         for x in (-0.045, -0.015, 0.015, 0.045)])
+                         for x in xs])
         pts += rng.normal(0.0, 1e-4, pts.shape)
-        stripe = np.repeat(np.arange(4, dtype=np.int32), ys.size)
+        stripe = np.repeat(np.arange(xs.size, dtype=np.int32), ys.size)
+        K = np.array([[400.0, 0.0, 100.0], [0.0, 400.0, 80.0], [0.0, 0.0, 1.0]])
+        T_world_camera = np.diag([1.0, -1.0, -1.0, 1.0])
+        T_world_camera[2, 3] = 0.3
+        mask = np.zeros((160, 200), np.uint8)
+        mask[26:135, 32:169] = 255
         plane_params, grasp_params, up = self._params()
-        seg = segment_planes(pts, stripe, plane_params, up=up)
-        plan_grasp(pts, seg, stripe, grasp_params, None)
+        for view in (None, CameraView(mask, K, np.zeros(5), T_world_camera)):
+            viewpoint = None if view is None else T_world_camera[:3, 3]
+            seg = segment_planes(pts, stripe, plane_params, viewpoint=viewpoint, up=up)
+            plan_grasp(pts, seg, stripe, grasp_params, view)
 
     def _params(self):
         values = {name: self.get_parameter(name).value for name in [*_PARAMETERS, 'up']}
@@ -244,13 +254,15 @@ class GraspNode(Node):
 
     def _publish(self, header, points, seg, result, params):
         grasp = None if result is None else result.grasp
+        # The pose first: it is what the arm waits for; the markers (thousands of points
+        # built in Python) come last.
+        if grasp is not None:
+            self._pose_pub.publish(matrix_to_pose_stamped(grasp.matrix(), header))
         candidates = PoseArray(header=header)
         if result is not None:
             candidates.poses = [matrix_to_pose(c.matrix()) for c in result.candidates]
         self._cand_pub.publish(candidates)
         self._marker_pub.publish(_markers(header, points, seg, result, params))
-        if grasp is not None:
-            self._pose_pub.publish(matrix_to_pose_stamped(grasp.matrix(), header))
 
 
 def _marker(header, ns, mid, kind, rgb, scale, alpha=1.0):

@@ -47,18 +47,20 @@ class Timed:
 
 
 class CellCommander:
-    """Blocking calls on the cell. Owns an rclpy context on ``domain_id``."""
+    """Blocking calls on the cell. Owns an rclpy context on ``domain_id``. ``topics``: the
+    names of ``TOPICS`` to hold by stamp (default all of them; a benchmark that needs no
+    pictures leaves the 4 MB images out)."""
 
-    def __init__(self, domain_id: int, name='orchestrator', keep=8):
+    def __init__(self, domain_id: int, name='orchestrator', keep=8, topics=None):
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.keep = keep
-        self.by_stamp = {topic: OrderedDict() for topic in TOPICS}
-        for topic, msg_type in TOPICS.items():
-            self.node.create_subscription(msg_type, topic,
+        self.by_stamp = {topic: OrderedDict() for topic in topics or TOPICS}
+        for topic in self.by_stamp:
+            self.node.create_subscription(TOPICS[topic], topic,
                                           lambda m, t=topic: self._store(t, m), RELIABLE_QOS)
         self.truth = OrderedDict()
         self.joints = {}
