@@ -19,6 +19,11 @@ jig:
   yaw: 0.0
   size: [0.30, 0.24, 0.02]
   place_offset: [0.0, 0.0]       # where the grasp point goes, from the jig's centre (jig frame)
+  # The fence that frames the place: stops just outside the jig's -x and -y edges (jig frame),
+  # `width` m wide, standing `height` m above the jig's top. A part set down over one lands on
+  # it tilted and is pressed into it: the placement keeps `stop_margin` m inside them.
+  stops: {sides: [-x, -y], width: 0.01, height: 0.02}
+  stop_margin: 0.008
 motion:
   safe_z: 0.25               # carry height of tool0 over the table, m
   approach: 0.03             # pre-grasp distance along the normal, m

@@ -262,7 +262,13 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     if not args.pick:
         record['success'] = True
         return record
-    _pick(cmd, geom, T, got['grasp/markers'], record, t)
+    footprint = None
+    if got.get('segmentation/mask') and got.get('capture/camera_pose'):
+        from workpiece_grasp.orchestration.pick import silhouette_on_plane
+        footprint = silhouette_on_plane(image_to_numpy(got['segmentation/mask'].msg),
+                                        calibration.K, calibration.D,
+                                        pose_to_matrix(got['capture/camera_pose'].msg.pose), T)
+    _pick(cmd, geom, T, got['grasp/markers'], record, t, footprint)
     return record
 
 
@@ -280,8 +286,9 @@ def _largest_plane(markers) -> np.ndarray:
     return np.array([[p.x, p.y, p.z] for p in biggest.points])
 
 
-def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
-    """Pick, carry, place and weld; fills ``record`` (success, placement error, reasons)."""
+def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
+    """Pick, carry, place and weld; fills ``record`` (success, placement error, reasons).
+    ``footprint``: the part's silhouette on the grasped plane (world), kept off the stops."""
     from workpiece_grasp.core.motion import MotionError
     from workpiece_grasp.orchestration.pick import plan_pick, plan_weld, pose_error
     t0 = time.monotonic()
@@ -292,7 +299,7 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout) -> None:
         record['reason'] = 'motion: no plane points or no joint state'
         return
     try:
-        plan = plan_pick(geom, q_now, T_grasp, plane)
+        plan = plan_pick(geom, q_now, T_grasp, plane, footprint)
     except (MotionError, ValueError) as exc:
         record['reason'] = f'motion: {exc}'
         return

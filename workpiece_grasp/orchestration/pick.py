@@ -2,22 +2,27 @@
 
 The part is placed the way it lay: turned about the vertical only, so that the grasp point
 lands on the jig's place point and the grasp's x axis (the plane's longest extent) lies along
-the jig's x; the welding arm then runs its torch along the placed plane's edge on the jig's
--y side. The cell's geometry comes from ``config/cell.yaml``.
+the jig's x, then moved in along the jig's stops until its footprint keeps clear of them (a
+part set down over a stop lands on it tilted and is pressed into it); the welding arm then
+runs its torch along the placed plane's edge on the jig's -y side. The held part is kept out
+of the table, the jig and its stops all the way to the final straight descent. The cell's
+geometry comes from ``config/cell.yaml``.
 """
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
 from workpiece_grasp.core.geometry import invert_transform, make_transform, transform_points
 from workpiece_grasp.core.kinematics import ArmKinematics
-from workpiece_grasp.core.motion import (Waypoint, carry_waypoints, grasp_waypoints,
-                                         place_waypoints, plan_joint_path, torch_waypoints)
+from workpiece_grasp.core.motion import (MotionError, Waypoint, carry_waypoints,
+                                         grasp_waypoints, place_waypoints, plan_joint_path,
+                                         torch_waypoints)
 
 __all__ = ['CellGeometry', 'PickPlan', 'plan_pick', 'plan_weld', 'placement_transform',
-           'pose_error']
+           'pose_error', 'silhouette_on_plane']
 
 
 def _yaw(deg_or_rad) -> np.ndarray:
@@ -58,14 +63,39 @@ class CellGeometry:
         return {arm: np.asarray(self.cfg[arm]['home'], float)
                 for arm in ('carry_arm', 'welding_arm')}
 
-    def obstacles(self) -> np.ndarray:
-        """(B, 2, 3) boxes the tools must keep out of: the table top and the jig."""
+    @property
+    def T_world_jig(self) -> np.ndarray:
+        """The jig's frame (4 x 4): origin at its footprint's centre on the table, z up."""
         j = self.cfg['jig']
-        half = np.asarray(j['size'][:2]) / 2
-        c = np.asarray(j['position'][:2])
-        table = [[-2.0, -2.0, -1.0], [2.0, 2.0, 0.0]]
-        jig = [[*(c - half), 0.0], [*(c + half), j['size'][2]]]
-        return np.array([table, jig])
+        return make_transform(_yaw(j.get('yaw', 0.0)), [*j['position'][:2], 0.0])
+
+    def jig_boxes(self) -> np.ndarray:
+        """(B, 2, 3) boxes in the jig frame (lower and upper corners, m): the jig, then its
+        stops (``jig.stops``: a fence just outside the named edges)."""
+        j = self.cfg['jig']
+        sx, sy, sz = (float(v) for v in j['size'])
+        boxes = [[[-sx / 2, -sy / 2, 0.0], [sx / 2, sy / 2, sz]]]
+        stops = j.get('stops') or {}
+        w, h = float(stops.get('width', 0.0)), float(stops.get('height', 0.0))
+        for side in stops.get('sides', []):
+            axis, sign = 'xy'.index(side[1]), (1.0 if side[0] == '+' else -1.0)
+            edge = (sx, sy)[axis] / 2
+            lo, hi = [-sx / 2, -sy / 2, sz], [sx / 2, sy / 2, sz + h]
+            lo[axis], hi[axis] = sorted((sign * edge, sign * (edge + w)))
+            boxes.append([lo, hi])
+        return np.array(boxes, float)
+
+    def obstacles(self) -> np.ndarray:
+        """(B, 2, 3) world boxes the tools and the held part must keep out of: the table top,
+        the jig and its stops (each jig box as its world axis-aligned bound)."""
+        table = np.array([[[-2.0, -2.0, -1.0], [2.0, 2.0, 0.0]]])
+        boxes = []
+        for lo, hi in self.jig_boxes():
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                for z in (lo[2], hi[2])])
+            world = transform_points(self.T_world_jig, corners)
+            boxes.append([world.min(axis=0), world.max(axis=0)])
+        return np.concatenate([table, np.array(boxes)])
 
 
 @dataclass
@@ -86,11 +116,39 @@ class PickPlan:
         return self.approach.duration + self.transfer.duration + self.retreat.duration
 
 
-def placement_transform(geom: CellGeometry, T_world_grasp, centre=None) -> np.ndarray:
+def _clear_of_stops(geom: CellGeometry, placed) -> np.ndarray:
+    """(2,) m in the jig frame: the shift along x and y that brings the footprint ``placed``
+    ((N, 3) world) ``jig.stop_margin`` inside each stopped edge. Raises MotionError when the
+    footprint does not fit between two stops facing each other."""
+    j = geom.cfg['jig']
+    local = transform_points(invert_transform(geom.T_world_jig), placed)[:, :2]
+    margin = float(j.get('stop_margin', 0.0))
+    half = np.asarray(j['size'][:2], float) / 2
+    shift = np.zeros(2)
+    sides = (j.get('stops') or {}).get('sides', [])
+    for axis in range(2):
+        low = -half[axis] + margin - local[:, axis].min()   # needed to clear the - side
+        high = half[axis] - margin - local[:, axis].max()   # allowed before the + side
+        minus, plus = f'-{"xy"[axis]}' in sides, f'+{"xy"[axis]}' in sides
+        if minus and plus and low > high:
+            raise MotionError(f'the part ({np.ptp(local[:, axis]) * 1e3:.0f} mm along the '
+                              f'jig\'s {"xy"[axis]}) does not fit between its stops')
+        if minus and low > 0:
+            shift[axis] = low
+        elif plus and high < 0:
+            shift[axis] = high
+    return shift
+
+
+def placement_transform(geom: CellGeometry, T_world_grasp, centre=None,
+                        footprint=None) -> np.ndarray:
     """World transform taking the part from where it lies to its jig pose: a turn about the
     vertical through the grasp point (grasp x along the jig's x) and a shift that puts
     ``centre`` (world, default the grasp point: e.g. the grasped plane's centroid, so that the
-    part lies centred on the jig) over the jig's place point, raised by the jig's height."""
+    part lies centred on the jig) over the jig's place point, raised by the jig's height.
+    With ``footprint`` ((N, 3) world points of the part where it lies), the part is then moved
+    along the jig's x and y until the footprint keeps ``jig.stop_margin`` m inside the stops.
+    Raises MotionError when it cannot."""
     T_g = np.asarray(T_world_grasp, float)
     j = geom.cfg['jig']
     x = T_g[:3, 0].copy()
@@ -109,8 +167,33 @@ def placement_transform(geom: CellGeometry, T_world_grasp, centre=None) -> np.nd
     c = p if centre is None else np.asarray(centre, float)
     turned = R @ (c - p) + p   # where the centre is after the turn about the grasp point
     shift = np.array([place[0] - turned[0], place[1] - turned[1], j['size'][2]])
-    return make_transform(None, shift) @ make_transform(None, p) @ make_transform(R) \
+    T = make_transform(None, shift) @ make_transform(None, p) @ make_transform(R) \
         @ make_transform(None, -p)
+    if footprint is None:
+        return T
+    inward = geom.T_world_jig[:3, :2] @ _clear_of_stops(geom, transform_points(T, footprint))
+    return make_transform(None, inward) @ T
+
+
+def silhouette_on_plane(mask, K, D, T_world_camera, T_world_grasp) -> np.ndarray:
+    """(N, 3) world points, m: the outline of the part's mask ((H, W) uint8 or bool, non-zero
+    on the part) cast from the camera (intrinsics ``K`` (3, 3), distortion ``D`` (5,),
+    ``T_world_camera`` the REP 103 optical frame) onto the grasped plane (through the grasp
+    point, normal its +z). The stripes light only bands of the part; its silhouette gives the
+    footprint that the placement must keep clear of the jig's stops. Empty when the mask is."""
+    m = (np.asarray(mask) > 0).astype(np.uint8)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return np.zeros((0, 3))
+    uv = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    xy = cv2.undistortPoints(uv[:, None], np.asarray(K, float), np.asarray(D, float))
+    T_c = np.asarray(T_world_camera, float)
+    rays = T_c[:3, :3] @ np.column_stack([xy.reshape(-1, 2), np.ones(len(uv))]).T
+    n, p = np.asarray(T_world_grasp, float)[:3, 2], np.asarray(T_world_grasp, float)[:3, 3]
+    along = n @ rays
+    t = (n @ (p - T_c[:3, 3])) / np.where(np.abs(along) > 1e-9, along, np.nan)
+    points = T_c[:3, 3] + (t * rays).T
+    return points[np.isfinite(t) & (t > 0)]
 
 
 def _seam(T_shift, plane_points, T_world_grasp) -> np.ndarray:
@@ -125,11 +208,15 @@ def _seam(T_shift, plane_points, T_world_grasp) -> np.ndarray:
     return transform_points(T_g, seam_local)
 
 
-def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points) -> PickPlan:
+def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
+              footprint=None) -> PickPlan:
     """Plan the carry arm from ``q_now`` (6,) through pre-grasp, grasp (contact), lift,
     carry at the safe height, place on the jig (contact) and back home. ``plane_points``
     (N, 3, world): the grasped plane's points, whose extent the held part sweeps (kept out of
-    the table and the jig) and whose edge is the seam. Raises MotionError if unreachable."""
+    the table, the jig and its stops) and whose edge is the seam. ``footprint`` ((M, 3)
+    world, default the plane's points): the part's outline where it lies (e.g.
+    ``silhouette_on_plane``), kept clear of the stops on the jig. Raises MotionError if
+    unreachable."""
     m = geom.cfg['motion']
     kin = geom.carry
     T_world_grasp = np.asarray(T_world_grasp, float)
@@ -139,19 +226,22 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points) -> PickPla
                 obstacles=geom.obstacles())
     lip = geom.T_tool0_lip[:3, 3]
     approach = plan_joint_path(kin, q_now, wps.waypoints()[:2], tool_points=lip[None], **opts)
-    T_shift = placement_transform(geom, T_world_grasp, centre=plane_points.mean(axis=0))
+    T_shift = placement_transform(geom, T_world_grasp, centre=plane_points.mean(axis=0),
+                                  footprint=plane_points if footprint is None or
+                                  not len(footprint) else np.vstack([plane_points, footprint]))
     T_tool0_place = T_shift @ wps.grasp
     T_tool0_place[2, 3] += m.get('place_clearance', 0.0)
     # The held part's extent in tool0 (the plane's points, a few, through the grasp).
     sample = plane_points[np.linspace(0, len(plane_points) - 1, min(60, len(plane_points)))
                           .astype(int)]
     held = transform_points(invert_transform(wps.grasp), sample)
-    # The part sits on what it is carried over only at the very end: lift it clear first.
+    # The part leaves the table on the lift and meets the jig only on the final descent (both
+    # contact segments); on the way it keeps the margin from the table, the jig and its stops.
     held_points = np.vstack([lip[None], held])
     transfer_wps = [Waypoint(wps.lift, linear=True, contact=True, label='lift')]
     transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'])
     transfer_wps += place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
-    loaded = dict(opts, obstacles=opts['obstacles'][:1], speed_scale=m['carry_speed_scale'],
+    loaded = dict(opts, speed_scale=m['carry_speed_scale'],
                   linear_speed=m['carry_linear_speed'])
     transfer = plan_joint_path(kin, approach.positions[-1], transfer_wps,
                                tool_points=held_points, **loaded)
