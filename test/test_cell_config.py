@@ -75,3 +75,70 @@ def test_plan_pick_and_weld_reach_their_targets(geom):
     weld = plan_weld(geom, geom.home['welding_arm'], plan.seam)
     assert weld.duration > 0 and np.allclose(weld.positions[-1], geom.home['welding_arm'],
                                              atol=1e-3)
+
+
+def test_obstacles_are_the_sim_jig_and_its_stops(geom):
+    import pybullet as p
+    from workpiece_grasp_sim.cell import Cell
+    cell = Cell()
+    try:
+        for k, name in enumerate(('jig', 'jig_stop_x', 'jig_stop_y'), start=1):
+            lo, hi = p.getAABB(cell.static_bodies[name], physicsClientId=cell.client)
+            assert np.allclose(geom.obstacles()[k], [lo, hi], atol=2e-3), name
+    finally:
+        cell.close()
+
+
+def _footprint(x0, x1, y0, y1, z=0.002):
+    xs, ys = np.meshgrid(np.linspace(x0, x1, 21), np.linspace(y0, y1, 21))
+    return np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)])
+
+
+def test_placement_moves_a_large_part_clear_of_the_stops(geom):
+    T_grasp = make_transform(np.eye(3), [0.5, 0.2, 0.002])
+    part = _footprint(0.36, 0.64, 0.07, 0.33)          # 280 x 260 mm, centred on the grasp
+    centred = placement_transform(geom, T_grasp)
+    assert np.min((centred @ np.c_[part, np.ones(len(part))].T)[1]) < -0.32  # over stop_y
+    T = placement_transform(geom, T_grasp, footprint=part)
+    placed = (T @ np.c_[part, np.ones(len(part))].T)[:3].T
+    j = geom.cfg['jig']
+    x0 = j['position'][0] - j['size'][0] / 2
+    y0 = j['position'][1] - j['size'][1] / 2
+    assert placed[:, 0].min() >= x0 + j['stop_margin'] - 1e-9    # already clear: not moved
+    assert placed[:, 0].min() == pytest.approx(0.36 - 0.5 + j['position'][0])
+    assert placed[:, 1].min() == pytest.approx(y0 + j['stop_margin'])
+    assert np.allclose(T[:3, :3], centred[:3, :3]) and T[2, 3] == pytest.approx(centred[2, 3])
+
+
+def test_placement_leaves_a_part_that_clears_the_stops_centred(geom):
+    T_grasp = make_transform(np.eye(3), [0.5, 0.2, 0.002])
+    part = _footprint(0.45, 0.55, 0.15, 0.25)
+    assert np.allclose(placement_transform(geom, T_grasp, footprint=part),
+                       placement_transform(geom, T_grasp))
+
+
+def test_placement_between_facing_stops_that_the_part_overfills_raises(geom):
+    from workpiece_grasp.core.motion import MotionError
+    cfg = dict(geom.cfg, jig=dict(geom.cfg['jig'], stops={'sides': ['-y', '+y'],
+                                                          'width': 0.01, 'height': 0.02}))
+    narrow = CellGeometry(cfg, geom.carry, geom.weld, geom.T_tool0_lip, geom.T_tool0_torch)
+    T_grasp = make_transform(np.eye(3), [0.5, 0.2, 0.002])
+    with pytest.raises(MotionError, match='between its stops'):
+        placement_transform(narrow, T_grasp, footprint=_footprint(0.4, 0.6, 0.05, 0.35))
+
+
+def test_silhouette_lies_on_the_grasped_plane_under_the_mask():
+    from workpiece_grasp.orchestration.pick import silhouette_on_plane
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    # Camera 0.5 m above the plane z = 0.002, looking straight down (optical z = -world z).
+    T_cam = make_transform(np.diag([1.0, -1.0, -1.0]), [0.5, 0.2, 0.502])
+    mask = np.zeros((480, 640), np.uint8)
+    mask[190:291, 270:371] = 255                        # 100 px square about the centre
+    T_grasp = make_transform(np.eye(3), [0.5, 0.2, 0.002])
+    pts = silhouette_on_plane(mask, K, np.zeros(5), T_cam, T_grasp)
+    assert len(pts) >= 4 and np.allclose(pts[:, 2], 0.002)
+    half = 50 / 500 * 0.5                               # 50 px at f = 500 px, 0.5 m away
+    assert np.allclose(np.abs(pts[:, 0] - 0.5).max(), half, atol=2e-3)
+    assert np.allclose(np.abs(pts[:, 1] - 0.2).max(), half, atol=2e-3)
+    assert len(silhouette_on_plane(np.zeros((4, 4), np.uint8), K, np.zeros(5), T_cam,
+                                   T_grasp)) == 0
