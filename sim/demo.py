@@ -227,8 +227,8 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     previous = got['capture/ambient'].arrived if got['capture/ambient'] else time.monotonic()
     for stage, topic in chain:
         if topic == 'grasp/pose':
-            # grasp_node publishes its candidates first, then the pose when there is one:
-            # candidates without a pose are its "no grasp", not a lost message.
+            # grasp_node publishes the pose (when there is one), then its candidates: the
+            # candidates of the stamp without a pose are its "no grasp", not a lost message.
             cmd.wait_for_any(('grasp/pose', 'grasp/candidates'), stamp, t)
             got[topic] = cmd.wait_for(topic, stamp, 1.0)
             if got[topic] is None and cmd.wait_for('grasp/candidates', stamp, 0.0):
