@@ -27,7 +27,7 @@ setup(
     packages=find_packages(include=['workpiece_grasp', 'workpiece_grasp.*'])
     + ['workpiece_grasp_sim'],
     package_dir={'workpiece_grasp_sim': 'sim'},
-    package_data={'workpiece_grasp_sim': ['assets/*']},
+    package_data={'workpiece_grasp_sim': ['assets/*'], 'workpiece_grasp': ['nodes/*.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

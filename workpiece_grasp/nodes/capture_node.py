@@ -1,12 +1,14 @@
 """`capture_node`: one `capture` call gives an ambient and a stripe image of the same view.
 
 The ``capture`` service (std_srvs/Trigger) switches the projector off, triggers the camera,
-waits for the frame, switches the projector on, triggers again, waits, switches it off, and
-publishes ``capture/ambient``, ``capture/stripes``, ``capture/camera_info`` and
-``capture/camera_pose`` (PoseStamped, ``world`` <- camera optical frame: the carry arm's FK at
-capture time times the hand-eye transform of the calibration file), all with the ambient
-frame's stamp. The service waits on other callbacks, so the node spins a multi-threaded
-executor and the waits run in a reentrant group.
+waits for the frame and publishes it as ``capture/ambient`` at once (segmentation runs while
+the stripe frame is taken), switches the projector on, triggers again, waits, publishes
+``capture/stripes``, ``capture/camera_info`` and ``capture/camera_pose`` (PoseStamped,
+``world`` <- camera optical frame: the carry arm's FK at capture time times the hand-eye
+transform of the calibration file), all with the ambient frame's stamp, and switches the
+projector off. When the stripe frame fails, the call fails and the consumers that match by
+stamp drop the lone ambient image (cloud_node warns). The service waits on other callbacks,
+so the node spins a multi-threaded executor and the waits run in a reentrant group.
 """
 import sys
 import threading
@@ -140,16 +142,15 @@ class CaptureNode(Node):
             ambient = self._grab(False)
             with self._lock:
                 joints = self._joints  # the arm's pose when the first frame was taken
-            stripes = self._grab(True)
-            self._call(self.cli_projector, SetBool.Request(data=False), 'projector off')
-            with self._lock:
                 info = self._info
             if info is None:
                 raise CaptureError('no camera/camera_info received')
             header = ambient.header
+            # Out at once: segmentation works on it while the stripe frame is taken.
+            self.pub_ambient.publish(ambient)
+            stripes = self._grab(True)
             stripes.header = header
             info.header = header
-            self.pub_ambient.publish(ambient)
             self.pub_stripes.publish(stripes)
             self.pub_info.publish(info)
             pose_note = 'no camera pose (no calibration)'
@@ -161,6 +162,7 @@ class CaptureNode(Node):
                 pose_note = 'camera pose published'
             elif joints is None:
                 pose_note = 'no camera pose (no joint_states received)'
+            self._call(self.cli_projector, SetBool.Request(data=False), 'projector off')
             stamp = f'{header.stamp.sec}.{header.stamp.nanosec:09d}'
             ms = (time.perf_counter() - t0) * 1e3
             response.success = True

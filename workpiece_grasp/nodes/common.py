@@ -1,5 +1,7 @@
 """What every node shares: the Jazzy main() pattern, parameter declaration with descriptors
 and ranges, the QoS profile, and throttled warnings."""
+import os
+from pathlib import Path
 import time
 
 import rclpy
@@ -13,6 +15,10 @@ __all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache', 
 # pipeline's topics are reliable (README: QoS).
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                           reliability=ReliabilityPolicy.RELIABLE)
+
+# Fast DDS writer defaults of the nodes (a 50 ms heartbeat: the file says why); a profile
+# file the user has set is left alone.
+FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
 
 
 def declare(node, name, default, description, low=None, high=None, read_only=False,
@@ -111,7 +117,10 @@ def warm_up(node, what, fn) -> None:
 
 def run_node(node_factory, args=None, executor_factory=None):
     """Jazzy's main(): init, build the node, spin until Ctrl-C or shutdown, clean up; exit 0.
-    ``executor_factory`` gives another executor (for example a MultiThreadedExecutor)."""
+    ``executor_factory`` gives another executor (for example a MultiThreadedExecutor).
+    Points FASTRTPS_DEFAULT_PROFILES_FILE at ``FASTDDS_PROFILE`` unless it is set."""
+    if FASTDDS_PROFILE.exists():
+        os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(FASTDDS_PROFILE))
     rclpy.init(args=args)
     node = None
     try:
