@@ -24,7 +24,8 @@ from workpiece_grasp.core.geometry import look_at_rotation, make_transform
 from .camera import CameraModel, back_project, render_pass
 
 __all__ = ['Material', 'Lighting', 'random_lighting', 'SurfaceFrame', 'surface_frame',
-           'shade', 'shadow_test', 'sensor', 'noise_field', 'auto_exposure']
+           'shade', 'shadow_test', 'sensor', 'optics', 'read_out', 'noise_field',
+           'auto_exposure']
 
 
 @dataclass(frozen=True)
@@ -298,13 +299,28 @@ def sensor(radiance, model: CameraModel, distortion, lighting: Lighting, rng, ga
     """From linear radiance (ideal geometry) to the 8-bit RGB the sensor delivers: exposure
     ``gain``, vignetting (cos^4), lens distortion, blur, shot noise (Poisson in its Gaussian
     limit: a full well of ``full_well`` electrons at twice full scale, so counts are
-    hundreds) and read noise, gamma 1/2.2, saturation. ``rng`` seeds the noise."""
-    h, w = radiance.shape[:2]
+    hundreds) and read noise, gamma 1/2.2, saturation. ``rng`` seeds the noise. The same as
+    ``read_out(optics(...), rng)``: a caller that takes many frames of one view keeps the
+    optics' image and reads it out per frame."""
+    return read_out(optics(radiance, model, distortion, lighting, gain, blur_sigma), rng,
+                    full_well, read_noise)
+
+
+def optics(radiance, model: CameraModel, distortion, lighting: Lighting, gain=1.0,
+           blur_sigma=0.7) -> np.ndarray:
+    """The noise-free part of ``sensor``: exposure ``gain``, vignetting, lens distortion and
+    blur of H x W x 3 linear radiance; H x W x 3 float32, 1 = half the full well."""
     img = np.empty_like(radiance, dtype=np.float32)
     _expose(radiance.astype(np.float32, copy=False), np.float32(gain),
             np.float32(lighting.vignetting), np.float32(model.fx), np.float32(model.fy),
             np.float32(model.cx), np.float32(model.cy), img)
-    img = cv2.GaussianBlur(distortion.image(img), (0, 0), blur_sigma)
+    return cv2.GaussianBlur(distortion.image(img), (0, 0), blur_sigma)
+
+
+def read_out(img, rng, full_well=2000.0, read_noise=2.5) -> np.ndarray:
+    """The noisy part of ``sensor``: shot and read noise, gamma, saturation of ``optics``'
+    H x W x 3 float32 image; H x W x 3 uint8 RGB. ``rng`` seeds the noise."""
+    h, w = img.shape[:2]
     out = np.empty((h, w, 3), np.uint8)
     table = _noise_table(h * w * 3)
     _read_out(img, np.float32(full_well * 0.5), np.float32(read_noise), _GAMMA_LUT, table,

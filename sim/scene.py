@@ -18,8 +18,8 @@ from . import workpieces as wpl
 from .camera import DistortionMap, render_pass
 from .cell import Cell
 from .projector import Projector
-from .rendering import (Material, auto_exposure, noise_field, random_lighting, sensor, shade,
-                        shadow_test, surface_frame, warm_noise)
+from .rendering import (Material, auto_exposure, noise_field, optics, random_lighting,
+                        read_out, shade, shadow_test, surface_frame, warm_noise)
 
 __all__ = ['SimCell', 'Capture', 'PartInScene', 'METAL', 'TABLE']
 
@@ -68,6 +68,7 @@ class _Ideal:
     depth: np.ndarray
     instance: np.ndarray
     gain: float
+    exposed: dict = field(default_factory=dict)   # projector on -> the optics' image
 
 
 @dataclass
@@ -289,9 +290,22 @@ class SimCell:
         return self._ideal
 
     def prerender(self):
-        """Render the current view's ideal layers now (they are reused by the next captures
-        until the view or a part moves); returns them."""
-        return self._ideal_render()
+        """Render the current view's ideal layers and their noise-free sensor images (both
+        projector states) now: they are reused by the next captures until the view or a part
+        moves. Returns the layers."""
+        ideal = self._ideal_render()
+        for on in (False, True):
+            self._exposed(ideal, on)
+        return ideal
+
+    def _exposed(self, ideal: _Ideal, on: bool) -> np.ndarray:
+        """The optics' image (``rendering.optics``) of a view with the projector on or off,
+        made once per view: a frame then only draws its noise."""
+        if on not in ideal.exposed:
+            radiance = ideal.radiance + ideal.stripes if on else ideal.radiance
+            ideal.exposed[on] = optics(radiance, self.camera_model, self.distortion,
+                                       self.lighting, gain=ideal.gain)
+        return ideal.exposed[on]
 
     def _view_key(self, T_world_cam) -> tuple:
         """What the ideal render depends on: the scene's version, the camera pose (4 x 4),
@@ -309,9 +323,7 @@ class SimCell:
         rng = rng or np.random.default_rng()
         on = self.projector_enabled if projector_on is None else projector_on
         ideal = self._ideal_render()
-        radiance = ideal.radiance + ideal.stripes if on else ideal.radiance
-        image = sensor(radiance, self.camera_model, self.distortion, self.lighting, rng,
-                       gain=ideal.gain)
+        image = read_out(self._exposed(ideal, on), rng)
         q = self.cell.joints('carry_arm')
         names = self.cell.joint_names('carry_arm')
         return Capture(image, ideal.depth, ideal.instance,

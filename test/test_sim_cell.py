@@ -243,3 +243,22 @@ def test_same_view_tolerates_micrometres_and_sign_of_quaternion():
     moved_camera = T.copy()
     moved_camera[0, 3] = 1e-5
     assert not _same_view(key, (3, moved_camera, poses, radius))
+
+
+def test_capture_from_the_cached_optics_equals_the_full_sensor_model():
+    from workpiece_grasp_sim.rendering import sensor
+    s = SimCell(seed=2, width=160, height=128)
+    try:
+        s.new_scene(4)
+        ideal = s.prerender()
+        assert set(ideal.exposed) == {False, True}
+        for on in (False, True):
+            radiance = ideal.radiance + ideal.stripes if on else ideal.radiance
+            full = sensor(radiance, s.camera_model, s.distortion, s.lighting,
+                          np.random.default_rng(9), gain=ideal.gain)
+            frame = s.capture(np.random.default_rng(9), projector_on=on).image
+            assert np.array_equal(frame, full)
+        assert not np.array_equal(s.capture(np.random.default_rng(1)).image,
+                                  s.capture(np.random.default_rng(2)).image)  # noise per frame
+    finally:
+        s.close()
