@@ -25,7 +25,7 @@ from workpiece_grasp.conversions import matrix_to_pose_stamped
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
 from workpiece_grasp.core.geometry import make_transform
 from workpiece_grasp.core.kinematics import ArmKinematics
-from workpiece_grasp.nodes.common import RELIABLE_QOS, declare, run_node
+from workpiece_grasp.nodes.common import RELIABLE_QOS, declare, run_node, since_stamp_ms
 
 __all__ = ['CaptureNode', 'main']
 
@@ -148,6 +148,7 @@ class CaptureNode(Node):
             header = ambient.header
             # Out at once: segmentation works on it while the stripe frame is taken.
             self.pub_ambient.publish(ambient)
+            ambient_out = since_stamp_ms(self, header.stamp)
             stripes = self._grab(True)
             stripes.header = header
             info.header = header
@@ -167,7 +168,8 @@ class CaptureNode(Node):
             ms = (time.perf_counter() - t0) * 1e3
             response.success = True
             response.message = f'capture {stamp}: {ambient.width} x {ambient.height}, ' \
-                               f'{pose_note}, {ms:.0f} ms'
+                               f'{pose_note}, {ms:.0f} ms (ambient out {ambient_out:.0f} ms ' \
+                               'after its stamp)'
             self.get_logger().info(response.message)
         except CaptureError as exc:
             response.success = False

@@ -26,7 +26,7 @@ from workpiece_grasp.conversions import (camera_info_to_numpy, image_to_numpy, n
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
 from workpiece_grasp.core.stripes import StripeOptions, extract_stripes, stripe_cloud
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
-                                          run_node, warm_up)
+                                          run_node, since_stamp_ms, warm_up)
 
 __all__ = ['CloudNode', 'main']
 
@@ -121,6 +121,7 @@ class CloudNode(Node):
     def _process(self, msgs):
         t0 = time.perf_counter()
         stamp = msgs['stripes'].header.stamp
+        begun = since_stamp_ms(self, stamp)
         try:
             result = self._cloud(msgs)
         except ValueError as exc:   # conversions, sizes, options, calibration
@@ -137,7 +138,8 @@ class CloudNode(Node):
         self.get_logger().info(
             f'cloud: {result.mask_pixels} px -> {result.stripe.size} pts, {result.stripes} '
             f'stripes, {result.segments} segments, {ms:.0f} ms (extract '
-            f'{result.seconds["extract"] * 1e3:.0f} ms)')
+            f'{result.seconds["extract"] * 1e3:.0f} ms); inputs complete {begun:.0f} ms, cloud '
+            f'out {since_stamp_ms(self, stamp):.0f} ms after the stamp')
 
     def _cloud(self, msgs):
         if self._calibration is None:

@@ -9,7 +9,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache', 'warm_up']
+__all__ = ['run_node', 'declare', 'RELIABLE_QOS', 'ThrottledLog', 'StampCache', 'warm_up',
+           'since_stamp_ms']
 
 # Reliable, keep-last: a stripe/ambient pair is useless when one frame of it is lost, so the
 # pipeline's topics are reliable (README: QoS).
@@ -100,6 +101,13 @@ class ThrottledLog:
         extra = self._suppressed.pop(key, 0)
         self._last[key] = now
         self._logger.warning(text + (f' (+{extra} similar suppressed)' if extra else ''))
+
+
+def since_stamp_ms(node, stamp) -> float:
+    """Milliseconds from a header stamp to the node's clock now: how long after the capture
+    a result is out (the latency the nodes log; the clocks agree on one machine)."""
+    return (node.get_clock().now().nanoseconds - (int(stamp.sec) * 10 ** 9
+                                                  + int(stamp.nanosec))) * 1e-6
 
 
 def warm_up(node, what, fn) -> None:

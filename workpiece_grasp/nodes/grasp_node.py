@@ -35,7 +35,7 @@ from workpiece_grasp.core.grasp import (BASELINES, CameraView, GraspParams, base
                                         plan_grasp)
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
-                                          run_node, warm_up)
+                                          run_node, since_stamp_ms, warm_up)
 
 VIEW_INPUTS = ('mask', 'camera_info', 'camera_pose')
 
@@ -237,10 +237,11 @@ class GraspNode(Node):
         if self._method != 'paper':
             result = baseline_grasp(result, self._method)
         t2 = time.perf_counter()
-        self._publish(header, points, seg, result, grasp_params)
+        out = self._publish(header, points, seg, result, grasp_params)
         stats = (f'{points.shape[0]} pts ({points.shape[0] - finite} not finite), '
                  f'{len(seg.planes)} planes, {"with" if view else "without"} camera view, '
-                 f'planes {(t1 - t0) * 1e3:.0f} ms, grasp {(t2 - t1) * 1e3:.0f} ms')
+                 f'planes {(t1 - t0) * 1e3:.0f} ms, grasp {(t2 - t1) * 1e3:.0f} ms, out '
+                 f'{out:.0f} ms after the stamp')
         if result.grasp is None:
             self._log.warn('noplane' if not seg.planes else 'nograsp',
                            f'grasp: no grasp: {result.reason} ({stats})')
@@ -252,17 +253,21 @@ class GraspNode(Node):
             f'{len(result.rejected)} rejected; clearance {g.clearance * 1e3:.1f} mm '
             f'({self._method})')
 
-    def _publish(self, header, points, seg, result, params):
+    def _publish(self, header, points, seg, result, params) -> float:
+        """Pose (when there is a grasp), candidates, markers; returns when the first went
+        out, in ms after the stamp."""
         grasp = None if result is None else result.grasp
         # The pose first: it is what the arm waits for; the markers (thousands of points
         # built in Python) come last.
         if grasp is not None:
             self._pose_pub.publish(matrix_to_pose_stamped(grasp.matrix(), header))
+        out = since_stamp_ms(self, header.stamp)
         candidates = PoseArray(header=header)
         if result is not None:
             candidates.poses = [matrix_to_pose(c.matrix()) for c in result.candidates]
         self._cand_pub.publish(candidates)
         self._marker_pub.publish(_markers(header, points, seg, result, params))
+        return out
 
 
 def _marker(header, ns, mid, kind, rgb, scale, alpha=1.0):

@@ -25,7 +25,7 @@ from workpiece_grasp.conversions import ConversionError, image_to_numpy, numpy_t
 from workpiece_grasp.core.segmentation import (FEATURES, METHODS, SegmentationParams,
                                                check_polygon, mask_boundary, segment)
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, ThrottledLog, declare, run_node,
-                                          warm_up)
+                                          since_stamp_ms, warm_up)
 
 # name: (description with units, low, high); the defaults are SegmentationParams'.
 PARAMETERS = {
@@ -142,6 +142,7 @@ class SegmentationNode(Node):
     def _process(self, msg, image):
         self.pending = None
         start = time.perf_counter()
+        begun = since_stamp_ms(self, msg.header.stamp)
         try:
             result = segment(image, self.polygon[1], self.params)
         except ValueError as exc:
@@ -152,6 +153,7 @@ class SegmentationNode(Node):
             return
         mask = result.mask.astype(np.uint8) * 255
         self.mask_pub.publish(numpy_to_image(mask, 'mono8', msg.header))
+        out = since_stamp_ms(self, msg.header.stamp)
         self.overlay_pub.publish(numpy_to_image(overlay(image, self.polygon[1], result.mask),
                                                 'rgb8', msg.header))
         k = 'K -' if result.k is None else f'K={result.k:g} ({len(result.ks)} cuts)'
@@ -159,7 +161,8 @@ class SegmentationNode(Node):
             f'segmentation: {msg.width} x {msg.height} {result.method}, '
             f'{int(result.mask.sum())} px, {k}, '
             f'{1e3 * result.timings["total"]:.0f} ms '
-            f'({1e3 * (time.perf_counter() - start):.0f} ms with overlay)')
+            f'({1e3 * (time.perf_counter() - start):.0f} ms with overlay); begun {begun:.0f} ms, '
+            f'mask out {out:.0f} ms after the stamp')
 
 
 def _stamp(header):
