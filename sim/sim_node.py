@@ -7,7 +7,9 @@ and ``suction/state``; executes ``carry_arm/joint_trajectory`` and
 ``suction/enable`` (SetBool), ``sim/reset`` (Trigger: the scene of parameter ``scene_seed``,
 which then counts up) and ``sim/get_truth`` (Trigger: the target's pose now, JSON).
 ``sim/ground_truth`` (std_msgs/String, JSON) carries, per trigger, the frame's stamp, the
-target's truth and the operator's polygon, for the orchestrator and tests.
+target's truth and the operator's polygon, for the orchestrator and tests. The polygon goes
+out on ``sim/operator_roi`` (PolygonStamped, pixels) at each ``sim/reset`` (the scene's view)
+and with each trigger's stamp.
 """
 from dataclasses import dataclass
 import json
@@ -221,15 +223,18 @@ class SimNode(Node):
         poly = self._operator_polygon(cap.instance, cap.T_world_camera)
         if poly is not None:
             truth['polygon'] = poly.tolist()
-            roi = PolygonStamped(header=header)
-            roi.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in poly]
-            self.pub_roi.publish(roi)
+            self._publish_roi(poly, header)
         self.pub_truth.publish(String(data=json.dumps(truth)))
         response.success = True
         response.message = (f'stamp {header.stamp.sec}.{header.stamp.nanosec:09d}, projector '
                             f'{"on" if cap.projector_on else "off"}, '
                             f'{(time.perf_counter() - t0) * 1e3:.0f} ms')
         return response
+
+    def _publish_roi(self, poly, header):
+        roi = PolygonStamped(header=header)
+        roi.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in poly]
+        self.pub_roi.publish(roi)
 
     def _operator_polygon(self, instance, T_world_camera):
         """The polygon an operator draws once per scene and view (None: target not seen)."""
@@ -268,7 +273,13 @@ class SimNode(Node):
         # Like a free-running camera, the view is exposed while the arm stands still, so that a
         # trigger only reads the sensor out.
         ideal = self.sim.prerender()
-        self._operator_polygon(ideal.instance, self.sim.cell.camera_pose())
+        poly = self._operator_polygon(ideal.instance, self.sim.cell.camera_pose())
+        if poly is not None:
+            # The operator draws it when the scene is shown, before any capture: the
+            # segmentation has it when the first ambient frame comes (which capture_node
+            # sends on at once, maybe ahead of the trigger's own copy of the polygon).
+            self._publish_roi(poly, Header(stamp=self.get_clock().now().to_msg(),
+                                           frame_id=self.frame_id))
         response.success = True
         response.message = (f'scene {seed}: {scene.target.part.kind} target '
                             f'{scene.target.part.name}, {len(scene.distractors)} distractors')

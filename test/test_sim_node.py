@@ -48,6 +48,7 @@ def _truth_of(truth, stamp):
 
 
 def test_trigger_gives_image_and_info_with_one_stamp(node, tmp_path):
+    from geometry_msgs.msg import PolygonStamped
     from sensor_msgs.msg import CameraInfo, Image, JointState
     from std_srvs.srv import SetBool, Trigger
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -59,8 +60,19 @@ def test_trigger_gives_image_and_info_with_one_stamp(node, tmp_path):
         images, infos = _latest(n, 'camera/image_raw', Image), _latest(n, 'camera/camera_info',
                                                                        CameraInfo)
         joints = _latest(n, 'joint_states', JointState)
+        rois = _latest(n, 'sim/operator_roi', PolygonStamped)
         trigger = n.create_client(Trigger, 'camera/trigger')
         projector = n.create_client(SetBool, 'projector/enable')
+        # sim/reset shows the operator the scene: its polygon comes before any trigger (the
+        # segmentation has it when the first ambient frame arrives). Reset again (at most 3
+        # times) if the first went out before the endpoints matched.
+        reset = n.create_client(Trigger, 'sim/reset')
+        assert spin_until(ex, lambda: n.count_publishers('sim/operator_roi'), TIMEOUT)
+        for _ in range(3):
+            assert call(ex, reset, Trigger.Request(), TIMEOUT).success
+            if spin_until(ex, lambda: rois, 10.0):
+                break
+        assert rois and len(rois[-1].polygon.points) >= 3 and not images
         reply = call(ex, trigger, Trigger.Request(), TIMEOUT)
         assert reply is not None and reply.success, (tmp_path / 'sim.log').read_text()
         assert spin_until(ex, lambda: images and infos, TIMEOUT)
