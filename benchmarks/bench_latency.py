@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from workpiece_grasp.orchestration.commander import TOPICS, CellCommander
+from workpiece_grasp.orchestration.commander import CellCommander
 from workpiece_grasp.orchestration.processes import ProcessGroup
 from workpiece_grasp_sim.demo import CONFIG, node_specs
 
@@ -70,7 +70,7 @@ def main() -> int:
     domain = int(os.environ.get('ROS_DOMAIN_ID', str(100 + os.getpid() % 100)))
     group = ProcessGroup(node_specs(args.seed, CONFIG / 'calibration.yaml', 1280, 1024,
                                     args.timeout), domain, report / 'logs')
-    cmd = CellCommander(domain, topics=LEAN if args.lean else TOPICS)
+    cmd = CellCommander(domain, topics=LEAN) if args.lean else CellCommander(domain)
     rows = []
     try:
         group.start_all()
