@@ -42,8 +42,10 @@ def summarise(method, metrics) -> dict:
         if not c['success'] and not c['reason'] and err:
             c['reason'] = f'placed {err["m"] * 1e3:.1f} mm, {err["deg"]:.2f} deg off'
     ok = [c for c in cycles if c['success']]
-    latency = [sum(c['stage_seconds'].get(s, 0.0) for s in
-                   ('capture', 'segmentation', 'cloud', 'planes_grasp'))
+    # The demo's capture call to grasp/pose (older records: the sum of the stages, which
+    # counts the overlap of segmentation with the stripe frame twice).
+    latency = [c.get('perception_seconds', sum(c['stage_seconds'].get(s, 0.0) for s in
+                     ('capture', 'segmentation', 'cloud', 'planes_grasp')))
                for c in cycles if 'planes_grasp' in c['stage_seconds']]
     cycle = [c['cycle_sim_seconds'] + lat for c, lat in
              zip([c for c in cycles if 'planes_grasp' in c['stage_seconds']], latency)

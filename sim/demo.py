@@ -214,6 +214,7 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
         record['reason'] = f'sim/reset: {message}'
         return record
     record['scene'] = message
+    called = time.monotonic()
     stamp, seconds, reason = cmd.capture(t)
     record['stage_seconds']['capture'] = round(seconds, 3)
     if stamp is None:
@@ -248,6 +249,9 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     record['pictures'] = _pictures(folder, k, got, calibration)
     if got.get('grasp/pose') is None:
         return record
+    # The capture call to grasp/pose: the stages overlap (segmentation starts on the ambient
+    # frame while the stripe frame is taken), so their sum would count the overlap twice.
+    record['perception_seconds'] = round(got['grasp/pose'].arrived - called, 3)
     T = pose_to_matrix(got['grasp/pose'].msg.pose)
     record['grasp'] = {'position': T[:3, 3].round(6).tolist(),
                        'normal': T[:3, 2].round(6).tolist()}
