@@ -189,3 +189,19 @@ def test_validate_trajectory_rejects_bad_requests():
     for text, (names, points) in cases.items():
         with pytest.raises(TrajectoryError, match=text):
             validate_trajectory(names, points, joints, lower, upper, q_now)
+
+
+def test_capture_without_the_camera_fails_clearly(node, tmp_path):
+    # capture_node alone: no projector or camera service. The call must fail with a message
+    # naming what is missing (after image_timeout), and the node keeps running.
+    from std_srvs.srv import Trigger
+    n, ex = node
+    proc = start_node('workpiece_grasp.nodes.capture_node', '-p', 'image_timeout:=1.0',
+                      log=tmp_path / 'capture.log')
+    try:
+        reply = call(ex, n.create_client(Trigger, 'capture'), Trigger.Request(), TIMEOUT)
+        assert reply is not None and not reply.success
+        assert 'not available' in reply.message, reply.message
+        assert proc.poll() is None
+    finally:
+        assert stop_node(proc) == 0

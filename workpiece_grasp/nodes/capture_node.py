@@ -175,6 +175,10 @@ class CaptureNode(Node):
             response.success = False
             response.message = str(exc)
             self.get_logger().warning(f'capture failed: {exc}')
+            try:  # the projector is not left on after a failed stripe frame
+                self._call(self.cli_projector, SetBool.Request(data=False), 'projector off')
+            except CaptureError as off:
+                self.get_logger().warning(f'capture: {off}')
         finally:
             self._busy.release()
         return response
