@@ -16,8 +16,9 @@ import sys
 
 import numpy as np
 
+from workpiece_grasp_sim.demo import PLACE_TOLERANCE as PLACE  # m, deg
+
 TARGETS = {'success': 0.99, 'latency_s': 0.5, 'cycle_s': 3.6}
-PLACE = (0.002, 2.0)  # m, deg: placed within these of the jig pose counts as a success
 
 
 def run_method(method, args, folder: Path) -> dict:

@@ -43,8 +43,9 @@ def one_scene(cmd, timeout) -> dict:
     row = {'scene': message, 'capture': seconds}
     for topic in ARRIVALS:
         if topic == 'grasp/pose':
-            cmd.wait_for_any(('grasp/pose', 'grasp/candidates'), stamp, timeout)
-        got = cmd.wait_for(topic, stamp, timeout if topic != 'grasp/pose' else 1.0)
+            got, _ = cmd.wait_for_grasp(stamp, timeout)
+        else:
+            got = cmd.wait_for(topic, stamp, timeout)
         if got is None:
             row['reason'] = f'no {topic}'
             return row

@@ -228,11 +228,8 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     previous = got['capture/ambient'].arrived if got['capture/ambient'] else time.monotonic()
     for stage, topic in chain:
         if topic == 'grasp/pose':
-            # grasp_node publishes the pose (when there is one), then its candidates: the
-            # candidates of the stamp without a pose are its "no grasp", not a lost message.
-            cmd.wait_for_any(('grasp/pose', 'grasp/candidates'), stamp, t)
-            got[topic] = cmd.wait_for(topic, stamp, 1.0)
-            if got[topic] is None and cmd.wait_for('grasp/candidates', stamp, 0.0):
+            got[topic], no_grasp = cmd.wait_for_grasp(stamp, t)
+            if no_grasp:   # grasp_node answered: no admissible grasp (not a lost message)
                 why = _last_warning(group, 'grasp_node')
                 record['reason'] = f'{stage}: no admissible grasp {why}'
                 break

@@ -28,14 +28,9 @@ def _latest(node, topic, msg_type):
     return box
 
 
-def _stamp_of(reply_message):
-    # capture_node's reply: "capture SEC.NANOSEC: ..."
-    sec, nsec = reply_message.split()[1].rstrip(':').split('.')
-    return int(sec), int(nsec)
-
-
 def _with_stamp(messages, stamp):
-    return [m for m in messages if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp]
+    from workpiece_grasp.orchestration.commander import stamp_key
+    return [m for m in messages if stamp_key(m.header) == stamp]
 
 
 def _truth_of(truth, stamp):
@@ -127,6 +122,7 @@ def test_capture_sequence_one_stamp_and_true_camera_pose(node, tmp_path):
     from std_srvs.srv import Trigger
     from workpiece_grasp.conversions import pose_to_matrix
     from workpiece_grasp.core.calibration import save_calibration
+    from workpiece_grasp.orchestration.commander import capture_stamp
     from workpiece_grasp_sim.dataset import truth_calibration
     from workpiece_grasp_sim.scene import SimCell
     n, ex = node
@@ -152,7 +148,7 @@ def test_capture_sequence_one_stamp_and_true_camera_pose(node, tmp_path):
         for _ in range(3):
             reply = call(ex, client, Trigger.Request(), TIMEOUT)
             assert reply is not None and reply.success, (tmp_path / 'capture.log').read_text()
-            stamp = _stamp_of(reply.message)
+            stamp = capture_stamp(reply.message)
             if spin_until(ex, lambda: all(_with_stamp(m, stamp) for m in got.values())
                           and len(_truth_of(truth, stamp)) >= 2, 20.0):
                 break

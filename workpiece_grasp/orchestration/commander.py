@@ -22,7 +22,7 @@ from visualization_msgs.msg import MarkerArray
 
 from workpiece_grasp.nodes.common import RELIABLE_QOS
 
-__all__ = ['CellCommander', 'stamp_key', 'Timed']
+__all__ = ['CellCommander', 'capture_stamp', 'stamp_key', 'Timed']
 
 # What the commander listens to, by topic.
 TOPICS = {
@@ -36,6 +36,16 @@ TOPICS = {
 def stamp_key(header) -> tuple:
     """(sec, nanosec) of a header: how messages of one capture are matched."""
     return (int(header.stamp.sec), int(header.stamp.nanosec))
+
+
+def capture_stamp(reply_message) -> tuple:
+    """(sec, nanosec) of a capture from capture_node's reply "capture SEC.NANOSEC: ...";
+    ValueError when the text is not such a reply."""
+    try:
+        sec, nsec = reply_message.split()[1].rstrip(':').split('.')
+        return int(sec), int(nsec)
+    except (IndexError, ValueError):
+        raise ValueError(f'not a capture reply: {reply_message!r}') from None
 
 
 @dataclass
@@ -148,10 +158,7 @@ class CellCommander:
         result, seconds, reason = self.call('capture', Trigger.Request(), timeout)
         if not result or not result.success:
             return None, seconds, reason or 'capture failed'
-        # "capture SEC.NANOSEC: ..." (capture_node's reply)
-        text = result.message.split()[1].rstrip(':')
-        sec, nsec = text.split('.')
-        return (int(sec), int(nsec)), seconds, ''
+        return capture_stamp(result.message), seconds, ''
 
     def wait_for(self, topic, stamp, timeout) -> Timed:
         """The message on ``topic`` with ``stamp`` (waiting up to ``timeout`` s), or None."""
@@ -162,6 +169,15 @@ class CellCommander:
     def wait_for_any(self, topics, stamp, timeout) -> bool:
         """Wait up to ``timeout`` s until a message with ``stamp`` is on any of ``topics``."""
         return self.spin_until(lambda: any(stamp in self.by_stamp[t] for t in topics), timeout)
+
+    def wait_for_grasp(self, stamp, timeout):
+        """grasp_node's answer to a capture: ``(pose, no_grasp)``. It publishes the pose when
+        there is one, then its candidates, so candidates of the stamp without a pose (1 s
+        later) are its "no grasp" (``(None, True)``); nothing within ``timeout`` s is
+        ``(None, False)``, a lost message or a node that never answered."""
+        self.wait_for_any(('grasp/pose', 'grasp/candidates'), stamp, timeout)
+        pose = self.wait_for('grasp/pose', stamp, 1.0)
+        return pose, pose is None and stamp in self.by_stamp['grasp/candidates']
 
     def truth_for(self, stamp, timeout=5.0):
         """The sim's ground truth record of a frame (the sim only), or None."""
