@@ -1,4 +1,5 @@
 """Running nodes in their own processes for topic-level tests, with deadlines throughout."""
+from contextlib import contextmanager
 import os
 import signal
 import subprocess
@@ -51,3 +52,22 @@ def call(executor, client, request, timeout):
     future = client.call_async(request)
     spin_until(executor, future.done, max(0.0, deadline - time.monotonic()))
     return future.result() if future.done() else None
+
+
+@contextmanager
+def running_cell(specs, domain, log_dir, name, timeout):
+    """The cell's nodes ``specs`` (NodeSpec list) started as a ProcessGroup on ``domain`` with
+    a CellCommander called ``name``, waited up (``timeout`` s); yields (group, commander), then
+    stops every node with SIGINT and asserts that each exited 0."""
+    from workpiece_grasp.orchestration.commander import CellCommander
+    from workpiece_grasp.orchestration.processes import ProcessGroup
+    group = ProcessGroup(specs, domain, log_dir)
+    cmd = CellCommander(domain, name=name)
+    group.start_all()
+    try:
+        group.wait_until_up(cmd.node, timeout=timeout, spin=cmd.spin)
+        yield group, cmd
+    finally:
+        codes = group.stop_all()
+        cmd.close()
+        assert all(c == 0 for c in codes.values()), codes

@@ -8,11 +8,11 @@ import pytest
 from workpiece_grasp.conversions import cloud_to_numpy, numpy_to_image, pose_to_matrix
 from workpiece_grasp.core.calibration import save_calibration
 from workpiece_grasp.nodes.common import RELIABLE_QOS
-from workpiece_grasp.orchestration.commander import CellCommander
-from workpiece_grasp.orchestration.processes import ProcessGroup
 from workpiece_grasp_sim.dataset import ignore_band, truth_calibration
 from workpiece_grasp_sim.demo import node_specs
 from workpiece_grasp_sim.scene import SimCell
+
+from node_harness import running_cell
 
 TIMEOUT = 120.0  # s, per wait: generous for a loaded 2-core machine; nothing is timed
 SEED = 2
@@ -34,16 +34,9 @@ def cell(ros_domain, tmp_path):
     sim.close()
     specs = [s for s in node_specs(SEED, cal, 1280, 1024, match_timeout=TIMEOUT)
              if s.name in NODES]
-    group = ProcessGroup(specs, ros_domain, tmp_path / 'logs')
-    cmd = CellCommander(ros_domain, name='capture_to_cloud_test')
-    group.start_all()
-    try:
-        group.wait_until_up(cmd.node, timeout=TIMEOUT, spin=cmd.spin)
+    with running_cell(specs, ros_domain, tmp_path / 'logs', 'capture_to_cloud_test',
+                      TIMEOUT) as (_, cmd):
         yield cmd, mask, view.T_world_camera, truth
-    finally:
-        codes = group.stop_all()
-        cmd.close()
-        assert all(c == 0 for c in codes.values()), codes
 
 
 def test_capture_gives_the_target_cloud_on_its_true_planes(cell):

@@ -8,11 +8,11 @@ import pytest
 
 from workpiece_grasp.conversions import pose_to_matrix
 from workpiece_grasp.core.calibration import save_calibration
-from workpiece_grasp.orchestration.commander import CellCommander
-from workpiece_grasp.orchestration.processes import ProcessGroup
 from workpiece_grasp_sim.dataset import truth_calibration
 from workpiece_grasp_sim.demo import node_specs
 from workpiece_grasp_sim.scene import SimCell
+
+from node_harness import running_cell
 
 TIMEOUT = 300.0  # s, per stage: the first capture compiles numba kernels; nothing is timed
 SEED = 2         # a plate that admits a grasp
@@ -26,17 +26,9 @@ def cell(ros_domain, tmp_path):
     sim.new_scene(SEED)
     truth = sim.target_truth()
     sim.close()
-    group = ProcessGroup(node_specs(SEED, cal, 1280, 1024, match_timeout=TIMEOUT), ros_domain,
-                         tmp_path / 'logs')
-    cmd = CellCommander(ros_domain, name='pipeline_test')
-    group.start_all()
-    try:
-        group.wait_until_up(cmd.node, timeout=TIMEOUT, spin=cmd.spin)
+    with running_cell(node_specs(SEED, cal, 1280, 1024, match_timeout=TIMEOUT), ros_domain,
+                      tmp_path / 'logs', 'pipeline_test', TIMEOUT) as (group, cmd):
         yield group, cmd, truth
-    finally:
-        codes = group.stop_all()
-        cmd.close()
-        assert all(c == 0 for c in codes.values()), codes
 
 
 def _check_grasp(cmd, stamp, truth):
