@@ -471,7 +471,7 @@ def _smoothed_features(image, params, pixel_size=1):
     unit counts only pixels that are neither saturated nor black."""
     feats = image_features(image, params.feature, params.lightness_weight)
     grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-    valid = (grey > 5) & (grey < 250)   # neither saturated nor black: pixels with noise
+    valid = _has_noise(grey)
     if params.shading_scale > 0:
         # Shading, glare and soft shadow edges vary over many pixels, a part's edge over a
         # few: taking away the lightness's local mean keeps the second, flattens the first.
@@ -482,6 +482,11 @@ def _smoothed_features(image, params, pixel_size=1):
                                     1.0)
         feats = feats[:, :, None] if feats.ndim == 2 else feats
     return feats, _noise_unit(feats, valid)
+
+
+def _has_noise(values) -> np.ndarray:
+    # 8-bit levels neither saturated nor black: only there does the sensor's noise show.
+    return (values > 5) & (values < 250)
 
 
 def _noise_unit(feats, valid=None) -> float:
@@ -624,8 +629,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
     # and counting its zero differences would halve the unit (and see lines everywhere).
     rows = lightness[::2]
-    ok = ((np.minimum(rows[:, 1:], rows[:, :-1]) > 5)
-          & (np.maximum(rows[:, 1:], rows[:, :-1]) < 250))
+    noisy = _has_noise(rows)
+    ok = noisy[:, 1:] & noisy[:, :-1]
     diffs = np.abs(np.diff(rows, axis=1))[ok]
     noise = float(np.median(diffs)) if diffs.size else 0.5
     element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
