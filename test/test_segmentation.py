@@ -122,8 +122,10 @@ def test_result_does_not_depend_on_the_frame_around_the_polygon():
 def test_region_of_interest_equals_whole_frame_computation():
     # The same energy built on the whole image (public pieces) has the same minimiser.
     img, polygon, _ = plate_scene(4)
-    # (without the shading flattening, whose Gaussian sees the region's border)
-    params = SegmentationParams(k_steps=1, scale=1, smoothing=0.0, shading_scale=0.0)
+    # (without the shading flattening, whose Gaussian sees the region's border, and without
+    # the rim check that follows the cut)
+    params = SegmentationParams(k_steps=1, scale=1, smoothing=0.0, shading_scale=0.0,
+                                rim_level=0.0)
     result = segment(img, polygon, params)
     y0, y1, x0, x1 = result.roi
     inside = polygon_mask(polygon, img.shape[:2])
@@ -303,7 +305,7 @@ def test_image_far_too_large(monkeypatch):
     dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0), dict(enclosed_weight=1.5),
     dict(seed_share=0.0), dict(shading_scale=-1.0),
     dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
-    dict(rim_share=0.0),
+    dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):
@@ -347,6 +349,43 @@ def test_rim_check_drops_a_hole_ringed_by_a_dark_line():
     body = cv2.erode((plate & ~hole).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     assert out[body].all()                           # the plate is kept
     assert not (out & ~plate).any()                  # nothing is added
+
+
+def _open_ring(arc_deg, radius=18):
+    # A plate (rim outline) whose round hole's rim shows only over ``arc_deg`` degrees (the
+    # lit side of a hole's wall does not image dark): the ring is open, so no region closes.
+    img, plate, _ = _rimmed_plate()
+    img = np.full_like(img, 150)
+    cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
+    cv2.ellipse(img, (80, 60), (radius, radius), 0, 0, arc_deg, (80, 80, 80), 2)
+    noise = np.random.default_rng(5).normal(0.0, 2.0, img.shape)
+    hole = np.zeros(plate.shape, np.uint8)
+    cv2.circle(hole, (80, 60), radius - 1, 1, -1)
+    return np.clip(img + noise, 0, 255).astype(np.uint8), plate, hole.astype(bool)
+
+
+def test_rim_check_drops_a_round_hole_whose_rim_shows_on_one_side_only():
+    img, plate, hole = _open_ring(240)
+    out = seg.rim_check(img, plate, level=4.0, width=7, share=0.5, hole_arc=200.0)
+    inner = cv2.erode(hole.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert not out[inner].any()                      # the disc inside the arc is gone
+    body = cv2.erode((plate & ~hole).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert out[body].all()
+    # Off, or an arc shorter than hole_arc: the open ring cuts nothing off.
+    off = seg.rim_check(img, plate, hole_arc=0.0)
+    assert off[inner].all()
+    assert np.array_equal(seg.rim_check(img, plate, hole_arc=300.0), off)
+
+
+def test_rim_check_keeps_the_plate_under_a_dark_line_that_is_no_circle():
+    # A cast shadow's corner: an L of dark lines inside the plate is not a hole's rim.
+    img, plate, _ = _rimmed_plate()
+    img = np.full_like(img, 150)
+    cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
+    cv2.polylines(img, [np.array([[60, 35], [60, 80], [110, 80]])], False, (80, 80, 80), 2)
+    img = np.clip(img + np.random.default_rng(6).normal(0.0, 2.0, img.shape), 0, 255)
+    out = seg.rim_check(img.astype(np.uint8), plate, hole_arc=90.0)
+    assert np.count_nonzero(plate & ~out) < 0.02 * plate.sum()
 
 
 def test_rim_check_keeps_a_mask_without_dark_lines():

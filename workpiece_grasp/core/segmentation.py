@@ -51,7 +51,12 @@ Choices of ours (METHOD.md marks them **(ours)**):
   ``rim_share`` of the largest are dropped (a hole, or a bit of table, that the cut gave to
   the object), and so are the line pixels that border no kept region. Measured on the 50
   tuning scenes: mean error 10.97 % -> 7.60 %, better in 28 scenes, worse in 3 (by at most
-  0.3 % of the target's area).
+  0.3 % of the target's area). A round hole's wall images dark on its shaded side only, so
+  its rim is an open arc that closes no region: a rim piece that lies on a circle (RMS
+  radial residual <= 1.5 px or 5 %) around at least ``hole_arc`` degrees, centred on the
+  mask, inside the mask with its holes filled, with no other rim within it, has its disc
+  dropped (7.09 % -> 6.34 % on the 50 scenes, 11.87 % -> 10.96 % on 20 held out; no scene
+  worse).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
@@ -116,6 +121,8 @@ class SegmentationParams:
     rim_width: int = 7               # rfc: rim check, widest such line (pixels, odd)
     rim_share: float = 0.5           # rfc: rim check, keep the regions of at least this
     #   fraction of the largest one's area
+    hole_arc: float = 120.0          # rfc: rim check, a rim piece on a circle around at least
+    #   this many degrees is a round hole's rim, its disc dropped (0: off)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -154,6 +161,8 @@ class SegmentationParams:
             raise ValueError('rim_width must be an odd number of at least 3')
         if not 0.0 < self.rim_share <= 1.0:
             raise ValueError('rim_share must lie in (0, 1]')
+        if not 0.0 <= self.hole_arc <= 360.0:
+            raise ValueError('hole_arc must lie in [0, 360] degrees')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -606,12 +615,14 @@ def _rfc(crop, inside, params):
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
-        mask = rim_check(crop, mask, params.rim_level, params.rim_width, params.rim_share)
+        mask = rim_check(crop, mask, params.rim_level, params.rim_width, params.rim_share,
+                         params.hole_arc)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
 
-def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5):
+def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
+              hole_arc: float = 120.0):
     """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
     cut off and that are smaller than ``share`` of the largest such region.
 
@@ -619,7 +630,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     noise units, the median difference of horizontal neighbours that are neither saturated
     nor black (at least 0.5 L* levels on OpenCV's 0 to 255 scale); width: odd line width
     limit in pixels; connected line pieces smaller than 3 * width pixels are noise.
-    Returns H x W bool.
+    hole_arc: degrees of a circle a rim piece must cover to be a round hole's rim, whose disc
+    is dropped first (0: no such test). Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
@@ -638,7 +650,11 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
     count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
                                                                connectivity=8)
-    rim = np.isin(labels, np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1)
+    pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
+    rim = np.isin(labels, pieces)
+    if hole_arc > 0:
+        mask = mask & ~_round_holes(labels, stats, pieces, mask, hole_arc, share * mask.sum(),
+                                    3 * int(width))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(
         (mask & ~rim).astype(np.uint8), connectivity=4)
     if count <= 2:
@@ -647,6 +663,58 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     kept = np.isin(labels, np.flatnonzero(area >= share * area.max()) + 1)
     near = cv2.dilate(kept.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     return kept | (mask & rim & near)
+
+
+def _round_holes(labels, stats, pieces, mask, arc_deg, max_area, min_piece, bins=36,
+                 within=0.97):
+    """H x W bool: the discs inside ``mask`` of the rim pieces (``labels`` ids ``pieces``,
+    stats from cv2.connectedComponentsWithStats) that lie on a circle (least-squares fit, RMS
+    radial residual at most 1.5 px or 5 % of the radius) around at least ``arc_deg`` degrees
+    (``bins`` angular sectors with a rim pixel), whose centre is on the mask and whose area is
+    below ``max_area`` pixels. The disc stops one pixel inside the rim's inner edge."""
+    out, filled = np.zeros(mask.shape, dtype=bool), None
+    need = int(np.ceil(arc_deg / 360.0 * bins))
+    for i in pieces:
+        x0, y0, w, h = stats[i, :4]
+        if np.pi * (max(w, h) / 2.0) ** 2 >= max_area:
+            continue
+        ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == i)
+        xs, ys = xs + float(x0), ys + float(y0)
+        design = np.column_stack([xs, ys, np.ones_like(xs)])
+        sol, *_ = np.linalg.lstsq(design, xs * xs + ys * ys, rcond=None)
+        cx, cy = sol[0] / 2.0, sol[1] / 2.0
+        radius_sq = sol[2] + cx * cx + cy * cy
+        if radius_sq <= 0:
+            continue
+        dist = np.hypot(xs - cx, ys - cy)
+        radius = float(np.sqrt(radius_sq))
+        if np.sqrt(np.mean((dist - radius) ** 2)) > max(1.5, 0.05 * radius):
+            continue
+        sector = ((np.arctan2(ys - cy, xs - cx) + np.pi) / (2 * np.pi) * bins).astype(int)
+        if np.unique(np.minimum(sector, bins - 1)).size < need:
+            continue
+        r, c = int(round(cy)), int(round(cx))
+        if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
+            continue
+        inner = float(np.percentile(dist, 5)) - 1.0
+        if inner <= 0 or np.pi * inner ** 2 >= max_area:
+            continue
+        disc = np.zeros(mask.shape, dtype=np.uint8)
+        cv2.circle(disc, (c, r), int(inner), 1, thickness=-1)
+        if filled is None:   # the mask with its holes filled: a hole lies within the part
+            filled = np.zeros(mask.shape, dtype=np.uint8)
+            contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                           cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+        disc = disc.astype(bool)
+        # No other rim inside (the same rim's other arcs lie on the circle, not within it).
+        core = np.zeros(mask.shape, dtype=np.uint8)
+        cv2.circle(core, (c, r), max(int(inner) - min_piece // 3, 0), 1, thickness=-1)
+        core = labels[core > 0]
+        if np.count_nonzero(np.isin(core, pieces) & (core != i)) < min_piece and \
+                np.count_nonzero(disc & (filled > 0)) >= within * np.count_nonzero(disc):
+            out |= disc
+    return out
 
 
 def _refine(crop, inside, coarse, params, k):

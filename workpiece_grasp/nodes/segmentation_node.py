@@ -65,6 +65,8 @@ PARAMETERS = {
     'rim_width': ('rfc: rim check, widest dark line in pixels (odd)', 3, 31),
     'rim_share': ('rfc: rim check, keep regions of at least this fraction of the largest',
                   0.001, 1.0),
+    'hole_arc': ('rfc: rim check, a rim piece on a circle around at least this many degrees is '
+                 "a round hole's rim and its disc is dropped (0: off)", 0.0, 360.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
