@@ -115,23 +115,29 @@ SURFACE_TOLERANCE = 0.001  # m: a point of a face lies this close to its true to
 
 def _sim_truth(points, part, T_world_part):
     """Per point: the index of the true face it measures, else -1; and the faces' world
-    transforms. A point measures face k when it lies within SURFACE_TOLERANCE of k's top
-    surface, the face's material (outline minus holes) in its top plane: a point just past
-    an edge counts by its distance to that edge; points further off (the sheet's side walls,
-    mixed stripe pixels) are no plane's. ``sheet``, the lenient older reading: the face whose
-    top plane is nearest, within the sheet thickness."""
+    transforms. A point measures face k when k's top surface, the face's material (outline
+    minus holes) in its top plane, is the nearest top surface to it and lies within
+    SURFACE_TOLERANCE: the distance is to the material, not to the infinite plane (a point
+    just past an edge counts by its distance to that edge), so that at a bend a point over
+    one flange goes to that flange even where the other's plane, extended past the bend,
+    passes closer. Points further off (the sheet's side walls, mixed stripe pixels) are no
+    plane's. ``sheet``, the lenient older reading: the face whose top plane is nearest,
+    within the sheet thickness."""
     from workpiece_grasp_sim import workpieces as wpl
     T_faces = [np.asarray(T_world_part) @ f.T_part_face for f in part.faces]
-    dist = np.stack([np.abs((points - T[:3, 3]) @ T[:3, 2]) for T in T_faces], axis=1)
-    near = np.argmin(dist, axis=1)
-    close = dist[np.arange(points.shape[0]), near]
+    across = np.stack([np.abs((points - T[:3, 3]) @ T[:3, 2]) for T in T_faces], axis=1)
+    near = np.argmin(across, axis=1)
+    close = across[np.arange(points.shape[0]), near]
     sheet = np.where(close <= part.thickness, near, -1)
-    truth = np.full(points.shape[0], -1)
+    surface = np.full(across.shape, np.inf)
     for k, T in enumerate(T_faces):
-        sel = np.flatnonzero((near == k) & (close <= SURFACE_TOLERANCE))
+        sel = np.flatnonzero(across[:, k] <= SURFACE_TOLERANCE)
         xy = (points[sel] - T[:3, 3]) @ T[:3, :2]
         lateral = np.where(wpl.on_material(part, k, xy), 0.0, wpl.edge_distance(part, k, xy))
-        truth[sel[np.hypot(close[sel], lateral) <= SURFACE_TOLERANCE]] = k
+        surface[sel, k] = np.hypot(across[sel, k], lateral)
+    nearest = np.argmin(surface, axis=1)
+    truth = np.where(surface[np.arange(points.shape[0]), nearest] <= SURFACE_TOLERANCE,
+                     nearest, -1)
     return truth, sheet, T_faces
 
 

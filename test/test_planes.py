@@ -65,23 +65,24 @@ def test_parallel_planes_of_a_step_come_out_separately():
 
 
 def test_bent_part_planes_pinned():
-    # The plane set and inliers of one bent cloud as the uncompiled growing gave them: a
-    # faster kernel must not move a single point (confusion of true face against label,
-    # -1 first; index sums; stripe lines per plane).
+    # The plane set and inliers of one bent cloud: a faster kernel must not move a single
+    # point (confusion of true face against label, -1 first; index sums; stripe lines per
+    # plane). The side of the bend line decides near the bend: 4 stripe and 8 dense points
+    # fewer on the wrong face than by the nearest plane alone.
     faces = posed(bent_part(angle_deg=35.0, holes=[(0.05, 0.06, 0.01)]), yaw=0.4, tilt=0.05)
     points, stripe, face = stripe_cloud(faces, noise=1.5e-4, outliers=0.005, seed=3)
     seg = segment_planes(points, stripe)
     confusion = np.zeros((3, 3), int)
     np.add.at(confusion, (face + 1, seg.labels + 1), 1)
-    assert confusion.tolist() == [[8, 0, 0], [0, 956, 4], [0, 1, 883]]
-    assert [int(p.indices.sum()) for p in seg.planes] == [461306, 1246675]
+    assert confusion.tolist() == [[8, 0, 0], [0, 960, 0], [0, 1, 883]]
+    assert [int(p.indices.sum()) for p in seg.planes] == [463960, 1244021]
     assert [p.lines for p in seg.planes] == [4, 3] and seg.directions == 2
     assert int(seg.dropped.sum()) == 8
     assert np.allclose(seg.planes[1].normal, [-0.528568, -0.264272, 0.806707], atol=2e-6)
     dense, _ = dense_cloud(faces, count=6000, noise=1e-4)
     seg = segment_planes(dense)
-    assert [(p.size, int(p.indices.sum())) for p in seg.planes] == [(4001, 8020615),
-                                                                    (3693, 21574356)]
+    assert [(p.size, int(p.indices.sum())) for p in seg.planes] == [(3999, 7998401),
+                                                                    (3695, 21596570)]
     assert seg.directions == 5
 
 

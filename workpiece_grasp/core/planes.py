@@ -778,14 +778,26 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
     members = sorted(grower.members, key=lambda m: (-m[0].size, int(m[0].min())))
     for i, (idx, _, _, _) in enumerate(members):
         labels[idx] = i
-    if members and _assign_points(points, valid, labels, members, params, stripe):
-        members = [(np.flatnonzero(labels == i), m[1], None, None)
-                   for i, m in enumerate(members)]
+    # Point by point: first to the nearest plane; then, where planes meet at a bend, again
+    # with the planes refit to those points, the side of their intersection line deciding
+    # (the grown planes hold whole stripe lines, some reaching past the bend).
+    for bends in (False, True)[:len(members)]:
+        if _assign_points(points, valid, labels, members, params, stripe, bends):
+            members = [_refit(points, np.flatnonzero(labels == i), m)
+                       for i, m in enumerate(members)]
     planes = _finish(points, members, labels, stripe, viewpoint, up, params.inlier_threshold)
     return PlaneSegmentation(planes, labels, dropped, mode, t_dirs)
 
 
-def _assign_points(points, valid, labels, members, params, stripe=None):
+def _refit(points, idx, member):
+    """A plane ``member`` (point indices, elements, normal, centroid) with the points ``idx``
+    (k,) and its least-squares plane through them (the old one with under 3 points)."""
+    if idx.size < 3:
+        return (idx, *member[1:])
+    return (idx, member[1], *_fit_rows(points, idx)[:2])
+
+
+def _assign_points(points, valid, labels, members, params, stripe=None, bends=False):
     """Point by point after the growing *(ours)*: every ``valid`` point goes to the plane
     nearest to it among those it lies within the distance threshold of and near the points
     of: within ``gap`` (unorganised clouds) or, in a stripe cloud, within 1.6 times the
@@ -794,13 +806,16 @@ def _assign_points(points, valid, labels, members, params, stripe=None):
     gives it the points that do fit, a point near a bend goes to the face it lies on, and
     a point whose local normal was blurred still joins. A point within reach of no plane
     keeps its label. ``members``: the grown planes as ``(point indices, elements, normal,
-    centroid)``, labelled in ``labels`` by their order. Writes ``labels``; returns how many
-    points changed plane."""
+    centroid)``, labelled in ``labels`` by their order. With ``bends``, a plane's distance
+    past a bend is to its half-plane (:func:`_past_bends`). Writes ``labels``; returns how
+    many points changed plane."""
     cand = np.flatnonzero(valid)
     if cand.size == 0:
         return 0
     normals = np.stack([m[2] for m in members])
     dist = np.abs(points[cand] @ normals.T - (normals * np.stack([m[3] for m in members])).sum(1))
+    if bends:
+        _past_bends(points, cand, dist, members, params)
     dist[dist > params.inlier_threshold] = np.inf
     for k, (idx, _, normal, centroid) in enumerate(members):
         probe = np.flatnonzero(np.isfinite(dist[:, k]) & (labels[cand] != k))
@@ -826,6 +841,47 @@ def _assign_points(points, valid, labels, members, params, stripe=None):
     changed = int((new != labels[cand]).sum())
     labels[cand] = new
     return changed
+
+
+def _past_bends(points, cand, dist, members, params):
+    """At a bend, a face ends at the intersection line of its plane and the other face's
+    *(ours)*: for every two planes that meet in a line along which each one's points end
+    (nearly all of them on one side of it, the nearest within ``gap``), a point past the
+    line on the far side from a plane's points is at its distance to the line from that
+    plane (to the half-plane, not to the plane extended past the bend). So near a bend the
+    side of the line decides, not the plane that, extended, passes nearer (the points under
+    a bend's crease, inside the metal where blur puts them, lie near both planes).
+    ``dist`` (C x K, m): distances of the points ``cand`` (C,) to the K planes
+    ``members``; raised in place."""
+    cos_th = np.cos(np.radians(params.normal_angle_deg))
+    for k, j in zip(*np.triu_indices(len(members), 1)):
+        n_k, c_k, n_j, c_j = members[k][2], members[k][3], members[j][2], members[j][3]
+        axis = np.cross(n_k, n_j)
+        if abs(n_k @ n_j) >= cos_th:
+            continue
+        axis /= np.linalg.norm(axis)
+        # The point of the line nearest the origin: on both planes and normal to the axis.
+        on_line = np.linalg.solve(np.stack([n_k, n_j, axis]), [n_k @ c_k, n_j @ c_j, 0.0])
+        inward = []
+        for n, c, other, idx in ((n_k, c_k, (n_j, c_j), members[k][0]),
+                                 (n_j, c_j, (n_k, c_k), members[j][0])):
+            # A plane's own points here: those nearer its plane than the other's (a stripe
+            # line that S1 left whole across the bend reaches past it).
+            q = points[idx]
+            q = q[np.abs((q - c) @ n) <= np.abs((q - other[1]) @ other[0])]
+            across = np.cross(axis, n)
+            side = (q - on_line) @ across
+            if side.size == 0:
+                break
+            if np.median(side) < 0:
+                across, side = -across, -side
+            if (side < -params.distance_threshold).mean() > params.line_outliers:
+                break
+            inward.append(across)
+        else:
+            for col, across in zip((k, j), inward):
+                past = np.minimum((points[cand] - on_line) @ across, 0.0)
+                dist[:, col] = np.hypot(dist[:, col], past)
 
 
 def stripe_geometry(flat, stripe, axes):
