@@ -478,12 +478,14 @@ def _stripe_lines(points, stripe, valid, params):
 
 def _line_normals(points, lines, line_stripe, params):
     """S5 for stripe lines: the normal of the best plane through each line and one of its
-    three nearest lines of another stripe. Returns ``(normals (L x 3), valid (L,))``."""
+    three nearest lines of another stripe. Returns ``(normals (L x 3), valid (L,), pairs)``
+    with ``pairs`` the candidates per line: ``(partners (L x k) int, normals (L x k x 3),
+    RMS (L x k) m, inf where the pair makes no plane)``, or None for fewer than 2 lines."""
     n_lines = len(lines)
     normals = np.zeros((n_lines, 3))
     valid = np.zeros(n_lines, bool)
     if n_lines < 2:
-        return normals, valid
+        return normals, valid, None
     per = int(np.clip(2400 // n_lines, 4, 16))  # samples per line: bounded pairwise matrix
     samples = np.stack([points[ln[np.linspace(0, ln.size - 1, per).round().astype(int)]]
                         for ln in lines])
@@ -502,8 +504,9 @@ def _line_normals(points, lines, line_stripe, params):
     rms = np.where(ok, rms, np.inf)
     best = np.argmin(rms, axis=1)
     valid = ok[np.arange(n_lines), best]
-    normals = pair_normals.reshape(n_lines, k, 3)[np.arange(n_lines), best]
-    return normals, valid
+    pair_normals = pair_normals.reshape(n_lines, k, 3)
+    normals = pair_normals[np.arange(n_lines), best]
+    return normals, valid, (partners, pair_normals, rms)
 
 
 @njit(cache=True)
@@ -610,8 +613,9 @@ class _Grower:
     per-element reductions are one compiled pass; S2's neighbours are a partial sort of the
     distances (one query per seed: cheaper than building a KD-tree)."""
 
-    def __init__(self, points, elem_of, normals, nvalid, params, stripe=None):
+    def __init__(self, points, elem_of, normals, nvalid, params, stripe=None, pairs=None):
         self.p = params
+        self.pairs = pairs  # S5's candidate partner lines of each stripe line, or None
         self.points = points
         kept = np.flatnonzero(elem_of >= 0)
         self.index = kept[np.argsort(elem_of[kept], kind='stable')]  # kept, by element
@@ -646,6 +650,18 @@ class _Grower:
             return on
         return on[np.argpartition(_sq_distances(self.xyz, on, self.xyz[seed]), m - 1)[:m]]
 
+    def _seed_normal(self, e):
+        """S3 for a seed set that is one element e: its local normal; for a stripe line,
+        from its best pair (least RMS) with a partner line that is still available. A pair
+        with a line already on a plane is stale: at a bend parallel to the stripes, two
+        parallel lines across it are coplanar too, and that chord's normal grows nothing."""
+        if self.pairs is None:
+            return self.normals[e]
+        partners, normals, rms = self.pairs
+        rms = np.where(self.avail[partners[e]], rms[e], np.inf)
+        best = int(np.argmin(rms))
+        return normals[e, best] if np.isfinite(rms[best]) else self.normals[e]
+
     def _fits(self, normal, centre):
         """S6: elements whose points lie on the plane (all but ``line_outliers`` of them
         within th) and whose local normal, if any, agrees with its normal (for stripe lines,
@@ -670,7 +686,7 @@ class _Grower:
         fit = _fit_rows(self.xyz, rows)
         normal, centre = fit[0], fit[1]
         if fit[2][1] < max(3 * fit[2][2], self.p.min_width):  # one line: S3 from its normal
-            normal = self.normals[self.elem[seed]]
+            normal = self._seed_normal(self.elem[seed])
         ok = seed_mask
         for _ in range(4):
             new = self._fits(normal, centre)
@@ -737,14 +753,14 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
     if stripe is not None:
         elem_of, dropped, lines = _stripe_lines(points, stripe, valid, params)
         line_stripe = np.array([stripe[ln[0]] for ln in lines], np.int64)
-        normals, nvalid = _line_normals(points, lines, line_stripe, params)
+        normals, nvalid, pairs = _line_normals(points, lines, line_stripe, params)
         weights = np.array([ln.size for ln in lines], float)
         mode = 'stripe'
     else:
         dropped = ~valid
         elem_of = np.full(n, -1, np.int64)
         elem_of[valid] = np.arange(int(valid.sum()))
-        normals, nvalid = np.zeros((0, 3)), np.zeros(0, bool)
+        normals, nvalid, pairs = np.zeros((0, 3)), np.zeros(0, bool), None
         if valid.sum() >= 3:
             clean = points[valid]
             normals, nvalid = _point_normals(cKDTree(clean), clean, params)
@@ -755,7 +771,7 @@ def segment_planes(points, stripe=None, params=PlaneParams(), viewpoint=None,
     direction, t_dirs = _directions(normals, nvalid, weights,
                                     np.cos(np.radians(params.normal_angle_deg)))
     grower = _Grower(points, elem_of, normals, nvalid, params,
-                     stripe if stripe is not None else None)
+                     stripe if stripe is not None else None, pairs)
     everything = np.ones(normals.shape[0], bool)
     seed = grower.seed_point(everything)       # S2 to S6: the centre seed
     attempts = 0
@@ -806,16 +822,26 @@ def _assign_points(points, valid, labels, members, params, stripe=None, bends=Fa
     gives it the points that do fit, a point near a bend goes to the face it lies on, and
     a point whose local normal was blurred still joins. A point within reach of no plane
     keeps its label. ``members``: the grown planes as ``(point indices, elements, normal,
-    centroid)``, labelled in ``labels`` by their order. With ``bends``, a plane's distance
-    past a bend is to its half-plane (:func:`_past_bends`). Writes ``labels``; returns how
-    many points changed plane."""
+    centroid)``, labelled in ``labels`` by their order. With ``bends``, only the points
+    within ``gap`` of a bend line (:func:`_bend_lines`) are decided again, a plane's
+    distance past the line being to its half-plane. Writes ``labels``; returns how many
+    points changed plane."""
     cand = np.flatnonzero(valid)
-    if cand.size == 0:
+    lines = _bend_lines(points, members, params) if bends else []
+    if lines:
+        near = np.zeros(cand.size, bool)
+        for _, on_line, axis, _ in lines:
+            r = points[cand] - on_line
+            near |= np.sum(r * r, axis=1) - (r @ axis) ** 2 <= params.gap ** 2
+        cand = cand[near]
+    if cand.size == 0 or (bends and not lines):
         return 0
     normals = np.stack([m[2] for m in members])
     dist = np.abs(points[cand] @ normals.T - (normals * np.stack([m[3] for m in members])).sum(1))
-    if bends:
-        _past_bends(points, cand, dist, members, params)
+    for pair, on_line, _, inward in lines:
+        for col, across in zip(pair, inward):
+            past = np.minimum((points[cand] - on_line) @ across, 0.0)
+            dist[:, col] = np.hypot(dist[:, col], past)
     dist[dist > params.inlier_threshold] = np.inf
     for k, (idx, _, normal, centroid) in enumerate(members):
         probe = np.flatnonzero(np.isfinite(dist[:, k]) & (labels[cand] != k))
@@ -843,45 +869,44 @@ def _assign_points(points, valid, labels, members, params, stripe=None, bends=Fa
     return changed
 
 
-def _past_bends(points, cand, dist, members, params):
-    """At a bend, a face ends at the intersection line of its plane and the other face's
-    *(ours)*: for every two planes that meet in a line along which each one's points end
-    (nearly all of them on one side of it, the nearest within ``gap``), a point past the
-    line on the far side from a plane's points is at its distance to the line from that
-    plane (to the half-plane, not to the plane extended past the bend). So near a bend the
-    side of the line decides, not the plane that, extended, passes nearer (the points under
-    a bend's crease, inside the metal where blur puts them, lie near both planes).
-    ``dist`` (C x K, m): distances of the points ``cand`` (C,) to the K planes
-    ``members``; raised in place."""
+def _bend_lines(points, members, params):
+    """Bends between the planes ``members`` (point indices, elements, normal, centroid)
+    *(ours)*: at a bend, a face ends at the intersection line of its plane and the other
+    face's. Every two planes at an angle (over ``normal_angle_deg``) whose points each lie
+    on one side of their intersection line (all but ``line_outliers`` of them, or further
+    past it than the distance threshold) meet in a bend; past the line, on the far side
+    from a plane's points, a point's distance to the plane is to its half-plane (the
+    plane extended past the bend is not the face). So near a bend the side of the line
+    decides, not the plane that, extended, passes nearer: the points under a crease,
+    inside the metal where blur puts them, lie near both planes. Returns a list of
+    ``((k, j), point on the line (3,), unit axis (3,), (inward_k, inward_j))``, the inward
+    directions (3,) unit, in each plane, normal to the line, towards its points."""
     cos_th = np.cos(np.radians(params.normal_angle_deg))
+    out = []
     for k, j in zip(*np.triu_indices(len(members), 1)):
         n_k, c_k, n_j, c_j = members[k][2], members[k][3], members[j][2], members[j][3]
-        axis = np.cross(n_k, n_j)
         if abs(n_k @ n_j) >= cos_th:
             continue
+        axis = np.cross(n_k, n_j)
         axis /= np.linalg.norm(axis)
         # The point of the line nearest the origin: on both planes and normal to the axis.
         on_line = np.linalg.solve(np.stack([n_k, n_j, axis]), [n_k @ c_k, n_j @ c_j, 0.0])
         inward = []
-        for n, c, other, idx in ((n_k, c_k, (n_j, c_j), members[k][0]),
-                                 (n_j, c_j, (n_k, c_k), members[j][0])):
+        for (n, c), (n_o, c_o), idx in (((n_k, c_k), (n_j, c_j), members[k][0]),
+                                        ((n_j, c_j), (n_k, c_k), members[j][0])):
             # A plane's own points here: those nearer its plane than the other's (a stripe
-            # line that S1 left whole across the bend reaches past it).
-            q = points[idx]
-            q = q[np.abs((q - c) @ n) <= np.abs((q - other[1]) @ other[0])]
+            # line that S1 left whole across the bend reaches past it); every few suffice.
+            q = points[idx[::max(1, idx.size // 4000)]]
+            q = q[np.abs((q - c) @ n) <= np.abs((q - c_o) @ n_o)]
             across = np.cross(axis, n)
             side = (q - on_line) @ across
-            if side.size == 0:
-                break
-            if np.median(side) < 0:
+            if side.size and np.median(side) < 0:
                 across, side = -across, -side
-            if (side < -params.distance_threshold).mean() > params.line_outliers:
-                break
-            inward.append(across)
-        else:
-            for col, across in zip((k, j), inward):
-                past = np.minimum((points[cand] - on_line) @ across, 0.0)
-                dist[:, col] = np.hypot(dist[:, col], past)
+            if side.size and (side < -params.distance_threshold).mean() <= params.line_outliers:
+                inward.append(across)
+        if len(inward) == 2:
+            out.append(((k, j), on_line, axis, tuple(inward)))
+    return out
 
 
 def stripe_geometry(flat, stripe, axes):
