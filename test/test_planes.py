@@ -86,6 +86,20 @@ def test_bent_part_planes_pinned():
     assert seg.directions == 5
 
 
+def test_bend_parallel_to_the_stripes_gives_both_planes():
+    # The stripes run along the bend: a flange line and the base line beside the bend are
+    # parallel, so coplanar, and S5 may pair them; once the base has taken its line, the
+    # flange's seed line is grown from its pair with the other flange line (held-out sim
+    # scene 902 lost its flange this way).
+    faces = posed(bent_part(angle_deg=30.0, flange=0.09))
+    points, stripe, face = stripe_cloud(faces, noise=1e-4, seed=1)
+    assert [np.unique(stripe[face == k]).size for k in range(2)] == [3, 2]
+    seg = segment_planes(points, stripe)
+    assert len(seg.planes) == 2
+    for err, precision, recall in _match(faces, seg, face):
+        assert err < 0.3 and precision >= 0.99 and recall >= 0.99
+
+
 def test_unorganised_cloud_of_a_bent_part():
     faces = posed(bent_part(angle_deg=45.0), yaw=-0.3)
     points, face = dense_cloud(faces, count=6000, noise=1e-4)
