@@ -32,7 +32,20 @@ motion:
   place_clearance: 0.001     # the part is let go this far above the jig (a rigid lip pressing
                              # it down would fight the contact; it settles by gravity)
   speed_scale: 1.0           # fraction of the URDF joint velocity limits
-  carry_speed_scale: 0.35    # the same while a part hangs on the cup: its inertia must stay
-                             # below the lip's friction and the vacuum's pull
-  carry_linear_speed: 0.15   # Cartesian speed with a part on the cup, m/s
-  linear_speed: 0.5          # Cartesian approach and lift speed, m/s
+  max_joint_acceleration: 15.0  # rad/s^2, every joint (the URDF gives none; about the
+                                # peaks of the earlier quintic moves at full speed)
+  linear_speed: 0.5          # Cartesian speed on the straight segments, m/s
+  carry_blend: 0.3           # the carry passes over the jig on a curve into the descent
+                             # (fraction of the shorter joint move), not with a stop
+  point_spacing: 0.004       # s between trajectory points (about one physics step of the
+                             # sim: a held part follows the profile, not its chords' kinks)
+  # A part of known mass (the grasp node's estimate) is carried as fast as the cup holds it:
+  # the cup's wrench on the part from the path's accelerations and gravity stays within
+  # the vacuum force and the lip's friction, with the grasp's safety factor (the numbers of
+  # the wrench check, config/grasp.yaml), and no point of the part (the lip, its centre of
+  # mass, its outline) moves faster than max_speed (m/s): the held part lags the cup the
+  # more the faster it goes (in the sim about 2.3 mm per m/s; the compliance is 3 mm).
+  hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.5, max_speed: 0.8}
+  # Without an estimate: slow joint and Cartesian speeds.
+  carry_speed_scale: 0.35
+  carry_linear_speed: 0.15   # m/s

@@ -287,11 +287,22 @@ def _largest_plane(markers) -> np.ndarray:
     return np.array([[p.x, p.y, p.z] for p in biggest.points])
 
 
+def _payload(markers):
+    """The grasp node's estimate of the part, ``(mass kg, centre of mass (3,) world)``, from
+    its ``payload`` marker (its text the mass, its position the centre of mass), or None."""
+    for m in markers.msg.markers if markers else []:
+        if m.ns == 'payload' and m.text.endswith(' kg'):
+            p = m.pose.position
+            return float(m.text.split()[0]), np.array([p.x, p.y, p.z])
+    return None
+
+
 def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     """Pick, carry, place and weld; fills ``record`` (success, placement error, reasons).
     ``footprint``: the part's silhouette on the grasped plane (world), kept off the stops."""
     from workpiece_grasp.core.motion import MotionError
-    from workpiece_grasp.orchestration.pick import plan_pick, plan_weld, pose_error
+    from workpiece_grasp.orchestration.pick import (motion_options, plan_pick, plan_weld,
+                                                    pose_error)
     t0 = time.monotonic()
     carry, weld = geom.carry, geom.weld
     plane = _largest_plane(markers)
@@ -299,8 +310,11 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     if plane is None or q_now is None:
         record['reason'] = 'motion: no plane points or no joint state'
         return
+    payload = _payload(markers)
+    if payload is not None:
+        record['payload'] = {'mass': round(payload[0], 4), 'com': payload[1].round(5).tolist()}
     try:
-        plan = plan_pick(geom, q_now, T_grasp, plane, footprint)
+        plan = plan_pick(geom, q_now, T_grasp, plane, footprint, payload)
     except (MotionError, ValueError) as exc:
         record['reason'] = f'motion: {exc}'
         return
@@ -311,8 +325,15 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     from workpiece_grasp.core.motion import Waypoint, plan_joint_path
     up = max(i for i, label in enumerate(plan.retreat.labels) if label == 'retreat')
     to_view = plan_joint_path(carry, plan.retreat.positions[up], [Waypoint(None, joints=q_now)],
-                              speed_scale=geom.cfg['motion']['speed_scale'])
+                              **motion_options(geom))
     sim_seconds = to_view.duration
+    # Where the simulated cycle goes (s): each move by waypoint, the waits.
+    record['cycle_parts'] = {'to_view': round(to_view.duration, 3),
+                             'approach': _rounded(plan.approach.durations()),
+                             'seal_wait': SEAL_WAIT,
+                             'transfer': _rounded(plan.transfer.durations()),
+                             'release_wait': RELEASE_WAIT,
+                             'retreat': round(float(plan.retreat.times[up]), 3)}
 
     def move(arm, path, what):
         ok, _, reason = cmd.move(arm, path.joint_names, path.times, path.positions,
@@ -368,6 +389,10 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
         record['reason'] = (f'placed {err_m * 1e3:.1f} mm, {err_deg:.2f} deg off the jig pose'
                             + ('' if record['seal_held'] else ' (seal lost: '
                                f'{after["suction"].get("lost_reason", "")})'))
+
+
+def _rounded(durations) -> dict:
+    return {label: round(seconds, 3) for label, seconds in durations.items()}
 
 
 def _print_row(record):

@@ -8,18 +8,25 @@ axis, pointing out of the cup, so at the grasp the lip's z is the negative norma
 
 A path is a list of ``Waypoint`` (tool0 targets); ``plan_joint_path`` turns it into joint
 positions with times: inverse kinematics seeded by the previous solution, straight Cartesian
-lines (interpolated IK) where a waypoint asks for one, joint-space moves elsewhere, every
-interval within the joint velocity limits and the path kept out of obstacle boxes (the table,
-the jig) except on the segments that are meant to touch.
+lines (interpolated IK) where a waypoint asks for one, joint-space moves elsewhere (a via
+point may be blended: passed at speed on a curve instead of a stop), the path kept out of
+obstacle boxes (the table, the jig) except on the segments that are meant to touch. The
+timing is time-optimal along the path (a numerical time-optimal path parametrisation:
+backward and forward passes over the dense points) within the joint velocity and
+acceleration limits, and, with a held part (``Payload``), within what the suction cup holds
+of it: the cup's wrench on the part, from the path's accelerations and gravity, is kept
+within the grasp's peel and slip limits all the way.
 """
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from numba import njit
+
 from .geometry import invert_transform, make_transform, quat_from_matrix, matrix_from_quat
 from .kinematics import IKError, UR5_JOINTS
 
-__all__ = ['Waypoint', 'GraspWaypoints', 'JointPath', 'MotionError', 'grasp_waypoints',
+__all__ = ['Waypoint', 'GraspWaypoints', 'JointPath', 'MotionError', 'Payload', 'grasp_waypoints',
            'place_waypoints', 'place_pose', 'carry_waypoints', 'torch_waypoints',
            'plan_joint_path', 'spin_towards', 'obstacle_clearance', 'flip_z']
 
@@ -37,13 +44,19 @@ class Waypoint:
     from the previous target (interpolated IK), else by a joint-space move. ``contact``: the
     segment starts or ends touching something on purpose (the approach of the cup onto the
     part and the lift off it, the part onto the jig and the retreat, the torch on the seam),
-    so its obstacle check allows touching instead of keeping the clearance margin."""
+    so its obstacle check allows touching instead of keeping the clearance margin.
+    ``blend`` (0 to 0.5, joint moves only): when the next waypoint is a joint move too, the
+    path cuts this corner, leaving the line ``blend`` times the shorter neighbouring segment
+    (joint space) before the target and joining the next one as far after it (a quadratic
+    Bezier: tangent-continuous, within the joint limits), so that the arm passes without
+    stopping; the target itself is then not reached."""
 
     T_world_tool0: np.ndarray
     linear: bool = False
     contact: bool = False
     label: str = ''
     joints: np.ndarray = None   # (6,) rad: a joint-space target instead of a tool pose
+    blend: float = 0.0
 
 
 @dataclass
@@ -80,6 +93,13 @@ class JointPath:
     def duration(self) -> float:
         """Time of the last point, s."""
         return float(self.times[-1])
+
+    def durations(self) -> dict:
+        """Seconds spent on each label's points, in path order: {label: s}."""
+        out = {}
+        for label, dt in zip(self.labels[1:], np.diff(self.times)):
+            out[label] = out.get(label, 0.0) + float(dt)
+        return out
 
     def velocities(self) -> np.ndarray:
         """(T - 1, 6) rad/s: the constant joint velocity of each interval."""
@@ -166,10 +186,11 @@ def place_waypoints(T_world_tool0_place, approach=0.05) -> list:
             Waypoint(above.copy(), linear=True, contact=True, label='retreat')]
 
 
-def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z) -> list:
-    """Joint-move waypoints that carry the tool from above one pose to above another at a
-    safe height: tool0 raised to at least ``safe_z`` m (world z) over the start, then moved
-    over the goal at that height, keeping the goal's rotation. (4 x 4 poses, m)"""
+def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z, blend=0.0) -> list:
+    """Waypoints that carry the tool from above one pose to above another at a safe
+    height: tool0 raised straight up to at least ``safe_z`` m (world z) over the start, then
+    a joint move over the goal at that height, keeping the goal's rotation, with ``blend``
+    (see Waypoint) into whatever joint move follows. (4 x 4 poses, m)"""
     A = _checked_pose(T_world_tool0_from, 'T_world_tool0_from')
     B = _checked_pose(T_world_tool0_to, 'T_world_tool0_to')
     if not np.isfinite(safe_z):
@@ -178,7 +199,8 @@ def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z) -> list:
     up[2, 3] = max(A[2, 3], safe_z)
     over = B.copy()
     over[2, 3] = max(B[2, 3], safe_z)
-    return [Waypoint(up, linear=True, label='carry_up'), Waypoint(over, label='carry_over')]
+    return [Waypoint(up, linear=True, label='carry_up'),
+            Waypoint(over, label='carry_over', blend=blend)]
 
 
 def _seam_frames(seam, normal, travel_angle, work_angle):
@@ -269,25 +291,165 @@ def _slerp_pose(A, B, s):
     return make_transform(matrix_from_quat(q), (1 - s) * A[:3, 3] + s * B[:3, 3])
 
 
-def _quintic(u):
-    """Minimum-jerk time scaling s(u), u in [0, 1]: zero velocity and acceleration at ends."""
-    return u ** 3 * (10 - 15 * u + 6 * u * u)
-
-
 def _rotation_between(A, B) -> float:
     R = A[:3, :3].T @ B[:3, :3]
     return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
 
 
+@njit(cache=True)
+def _u_range(A, B, C, i, x, ds, x_next):
+    """Bounds on the path acceleration u at grid point i for squared speed x: every row
+    A u + B x + C <= 0, and the next squared speed x + 2 ds u within [0, x_next]."""
+    lo, hi = -x / (2.0 * ds), (x_next - x) / (2.0 * ds)
+    for k in range(A.shape[1]):
+        a, r = A[i, k], -(B[i, k] * x + C[i, k])
+        if a > 1e-9:
+            hi = min(hi, r / a)
+        elif a < -1e-9:
+            lo = max(lo, r / a)
+        elif r < -1e-9:
+            return 1.0, -1.0
+    return lo, hi
+
+
+@njit(cache=True)
+def _topp(ds, A, B, C, x_max):
+    """Time-optimal squared path speeds x (N,) on a grid (``ds`` (N - 1,) its steps), from
+    rest to rest, under rows ``A u + B x + C <= 0`` ((N, R) each, normalised) and
+    ``x <= x_max`` (N,): the backward pass finds each point's largest speed from which the
+    end can still be reached, the forward pass accelerates as hard as that allows. Returns
+    x, or x with x[0] = -1 when some point cannot be held even at rest."""
+    n = x_max.shape[0]
+    reach = np.zeros(n)
+    for i in range(n - 2, -1, -1):
+        lo, hi = _u_range(A, B, C, i, 0.0, ds[i], reach[i + 1])
+        if lo > hi + 1e-9:
+            out = np.zeros(n)
+            out[0] = -1.0
+            return out
+        top = x_max[i]
+        lo, hi = _u_range(A, B, C, i, top, ds[i], reach[i + 1])
+        if lo <= hi:
+            reach[i] = top
+            continue
+        a, b = 0.0, top
+        for _ in range(50):
+            mid = 0.5 * (a + b)
+            lo, hi = _u_range(A, B, C, i, mid, ds[i], reach[i + 1])
+            if lo <= hi:
+                a = mid
+            else:
+                b = mid
+        reach[i] = a
+    x = np.zeros(n)
+    for i in range(n - 1):
+        lo, hi = _u_range(A, B, C, i, x[i], ds[i], reach[i + 1])
+        x[i + 1] = min(max(x[i] + 2.0 * ds[i] * max(hi, lo), 0.0), reach[i + 1])
+    return x
+
+
+@dataclass
+class Payload:
+    """A part held by the suction cup, and what the cup can hold (the grasp's wrench check,
+    ``core.grasp.wrench_check``, with accelerations): ``mass`` kg; ``com`` (3,) m, its centre
+    of mass in the TCP frame; ``inertia`` (3, 3) kg m^2 about the com, TCP axes;
+    ``T_tcp_lip`` (4 x 4) the cup's lip (z along the cup axis, out of the cup); ``force`` N
+    the vacuum force; radii m; ``friction`` of the lip; ``safety_factor``.
+
+    On a loaded path the cup's wrench on the part (Newton-Euler, from the path's
+    accelerations and gravity) must keep ``safety_factor`` times the pull plus the tipping
+    moment over ``outer_radius`` within ``force`` (the lip peels about its rim), and the
+    same factor times the shear plus the twist over ``inner_radius`` within ``friction``
+    times the force the pull leaves. The norms are bounded from above by ``sides``-gons.
+    ``max_speed`` m/s: the fastest the lip, the centre of mass and the points ``extent``
+    ((K, 3) TCP frame, the part's outline, optional) may move (a held part lags the cup by a
+    distance that grows with the speed, and its turn by an angle that grows with the
+    turning speed; the cup's compliance bounds both)."""
+
+    def points(self, poses) -> tuple:
+        """World positions (N, 3) of the lip and of the centre of mass at TCP ``poses``
+        (N, 4, 4), and (N, K, 3) of the ``extent`` points (K = 0 without)."""
+        R, t = poses[:, :3, :3], poses[:, :3, 3]
+        extent = np.zeros((0, 3)) if self.extent is None else np.asarray(self.extent, float)
+        return (np.einsum('nij,j->ni', R, self.T_tcp_lip[:3, 3]) + t,
+                np.einsum('nij,j->ni', R, self.com) + t,
+                np.einsum('nij,kj->nki', R, extent) + t[:, None])
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+    T_tcp_lip: np.ndarray
+    force: float
+    outer_radius: float
+    inner_radius: float
+    friction: float = 0.5
+    safety_factor: float = 1.5
+    max_speed: float = np.inf
+    extent: np.ndarray = None
+    gravity: tuple = (0.0, 0.0, -9.81)
+    sides: int = 12
+
+    def rows(self):
+        """(R, 6) coefficients G and (R,) constants h: the hold needs G @ [F, M] + h <= 0
+        for the cup's force F (N) and moment M (N m, about the lip) on the part, lip axes."""
+        k = np.arange(self.sides) * 2 * np.pi / self.sides
+        d = np.column_stack([np.cos(k), np.sin(k)]) / np.cos(np.pi / self.sides)
+        s, mu = self.safety_factor, self.friction
+        zero = np.zeros((self.sides, 1))
+        peel = np.hstack([np.zeros((self.sides, 2)), zero - s, s * d / self.outer_radius, zero])
+        rows, consts = [peel], [np.full(self.sides, -self.force)]
+        for sign in (1.0, -1.0):
+            slip = np.hstack([s * d, zero - mu, np.zeros((self.sides, 2)),
+                              zero + sign * s / self.inner_radius])
+            rows.append(slip)
+            consts.append(np.full(self.sides, -mu * self.force))
+        return np.vstack(rows), np.concatenate(consts)
+
+
+def _wrench_rows(payload: Payload, poses, s):
+    """Rows (a, b, c), each (N, R), of the hold along a path: the cup's wrench on the part is
+    affine in the path acceleration u and squared speed x at each of its ``poses`` (N, 4, 4)
+    (TCP, world) at path coordinates ``s`` (N,)."""
+    R = poses[:, :3, :3]
+    lip, com, _ = payload.points(poses)
+    R_lip = R @ payload.T_tcp_lip[:3, :3]
+    dp = np.gradient(com, s, axis=0)
+    ddp = np.gradient(dp, s, axis=0)
+    dR = np.gradient(R, s, axis=0)
+    W = dR @ np.transpose(R, (0, 2, 1))            # skew: d(R)/ds R^T
+    omega = 0.5 * np.column_stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0],
+                                   W[:, 1, 0] - W[:, 0, 1]])
+    domega = np.gradient(omega, s, axis=0)
+    inertia = R @ payload.inertia @ np.transpose(R, (0, 2, 1))
+    m, r = payload.mass, com - lip
+    g = np.asarray(payload.gravity, float)
+    F = (m * dp, m * ddp, np.broadcast_to(-m * g, dp.shape))
+    Iw = np.einsum('nij,nj->ni', inertia, omega)
+    M = (np.cross(r, F[0]) + Iw,
+         np.cross(r, F[1]) + np.einsum('nij,nj->ni', inertia, domega) + np.cross(omega, Iw),
+         np.cross(r, F[2]))
+    G, h = payload.rows()
+    out = []
+    for f, mo in zip(F, M):
+        wrench = np.hstack([np.einsum('nji,nj->ni', R_lip, f),
+                            np.einsum('nji,nj->ni', R_lip, mo)])
+        out.append(wrench @ G.T)
+    out[2] = out[2] + h
+    return out
+
+
 class _Planner:
     """The state of one ``plan_joint_path`` call (the arm, limits, the path so far)."""
 
-    def __init__(self, kin, max_velocity, linear_speed, angular_speed, cartesian_step,
-                 max_joint_step, boxes, tool_points, margin, dt):
-        self.kin, self.v_max = kin, max_velocity
+    def __init__(self, kin, max_velocity, max_acceleration, linear_speed, angular_speed,
+                 cartesian_step, max_joint_step, joint_step, boxes, tool_points, margin, dt,
+                 payload):
+        self.kin, self.v_max, self.a_max = kin, max_velocity, max_acceleration
         self.linear_speed, self.angular_speed = linear_speed, angular_speed
         self.cartesian_step, self.max_joint_step = cartesian_step, max_joint_step
+        self.joint_step = joint_step
         self.boxes, self.tool_points, self.margin, self.dt = boxes, tool_points, margin, dt
+        self.payload = payload
 
     def solve(self, T, q_seed, label):
         try:
@@ -299,84 +461,207 @@ class _Planner:
         ok = (unwrapped >= self.kin.lower) & (unwrapped <= self.kin.upper)
         return np.where(ok, unwrapped, q)
 
-    def segment(self, q0, T0, wp: Waypoint):
-        """Joint positions (n, 6) and times (n,) of one segment, excluding its start."""
+    def line(self, q0, T0, wp: Waypoint):
+        """(n, 6) joints along the straight line from T0 to the waypoint (start excluded):
+        every ``cartesian_step`` m and 0.02 rad of turn, each point by IK from its
+        neighbour."""
         T1 = wp.T_world_tool0
-        if wp.linear:
-            span = max(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / self.linear_speed,
-                       _rotation_between(T0, T1) / self.angular_speed)
-        else:
-            q1 = wp.joints if wp.joints is not None else self.solve(T1, q0, wp.label)
-            span = float(np.max(np.abs(q1 - q0) / self.v_max))
-        # A quintic profile peaks at 1.875 times its mean speed.
-        duration = max(1.875 * span, self.dt)
-        for _ in range(8):
-            n = max(2, int(np.ceil(duration / self.dt)))
-            if wp.linear:
-                length = np.linalg.norm(T1[:3, 3] - T0[:3, 3])
-                n = max(n, int(np.ceil(length / self.cartesian_step)))
-            u = np.arange(1, n + 1) / n
-            s = _quintic(u)
-            if wp.linear:
-                qs, q = [], q0
-                for sk in s:
-                    q_next = self.solve(_slerp_pose(T0, T1, sk), q, wp.label)
-                    if np.max(np.abs(q_next - q)) > self.max_joint_step:
-                        raise MotionError(
-                            f'{wp.label}: joints jump {np.max(np.abs(q_next - q)):.3f} rad '
-                            f'between neighbouring points of the straight line (a wrist or '
-                            f'elbow flip, or a singularity)')
-                    qs.append(q_next)
-                    q = q_next
-                qs = np.array(qs)
-            else:
-                qs = q0 + s[:, None] * (q1 - q0)
-            times = u * duration
-            steps = np.diff(np.vstack([q0, qs]), axis=0) / np.diff(np.r_[0.0, times])[:, None]
-            ratio = float(np.max(np.abs(steps) / self.v_max))
-            if ratio <= 1.0:
-                return qs, times
-            duration *= ratio * 1.05
-        raise MotionError(f'{wp.label}: no timing within the velocity limits')
+        n = max(2, int(np.ceil(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / self.cartesian_step)),
+                int(np.ceil(_rotation_between(T0, T1) / 0.02)))
+        qs, q = [], q0
+        for sk in np.arange(1, n + 1) / n:
+            q_next = self.solve(_slerp_pose(T0, T1, sk), q, wp.label)
+            if np.max(np.abs(q_next - q)) > self.max_joint_step:
+                raise MotionError(
+                    f'{wp.label}: joints jump {np.max(np.abs(q_next - q)):.3f} rad between '
+                    f'neighbouring points of the straight line (a wrist or elbow flip, or a '
+                    f'singularity)')
+            qs.append(q_next)
+            q = q_next
+        return np.array(qs)
 
-    def check_clearance(self, qs, label, contact):
-        poses = np.array([self.kin.fk(q) for q in qs])
+    def _steps(self, a, b):
+        return max(1, int(np.ceil(np.max(np.abs(b - a)) / self.joint_step)))
+
+    def geometry(self, q_start, waypoints, blends):
+        """The path as dense joint points: (M, 6) positions, (M,) waypoint index of each
+        point, and whether it lies on a straight (Cartesian) segment."""
+        ends, q, T = [], q_start, self.kin.fk(q_start)
+        for wp in waypoints:   # each segment's joints (a joint move: its target only)
+            if wp.linear:
+                qs = self.line(q, T, wp)
+            elif wp.joints is not None:
+                qs = wp.joints[None]
+            else:
+                qs = self.solve(wp.T_world_tool0, q, wp.label)[None]
+            ends.append(qs)
+            q, T = qs[-1], wp.T_world_tool0
+        pts, owner, straight = [q_start[None]], [0], [False]
+        start = q_start
+        for k, (wp, qs) in enumerate(zip(waypoints, ends)):
+            if wp.linear:
+                pts.append(qs)
+                owner += [k] * len(qs)
+                straight += [True] * len(qs)
+                start = qs[-1]
+                continue
+            Q = qs[-1]
+            nxt = waypoints[k + 1] if k + 1 < len(waypoints) else None
+            cut = blends and wp.blend > 0 and nxt is not None and not nxt.linear
+            if cut:
+                R = ends[k + 1][-1]
+                r = wp.blend * min(np.linalg.norm(Q - start), np.linalg.norm(R - Q))
+                cut = r > 1e-6
+            if cut:   # leave the line r before Q, rejoin the next one r after it
+                E = Q - r * (Q - start) / np.linalg.norm(Q - start)
+                F = Q + r * (R - Q) / np.linalg.norm(R - Q)
+            else:
+                E = F = Q
+            n = self._steps(start, E)
+            seg = [start + (np.arange(1, n + 1) / n)[:, None] * (E - start)]
+            if cut:
+                # Fine enough that each step turns by 0.01 rad at most.
+                turn = np.arccos(np.clip((Q - E) @ (F - Q) / r ** 2, -1.0, 1.0))
+                m = max(self._steps(E, Q) + self._steps(Q, F), int(np.ceil(turn / 0.01)))
+                tau = (np.arange(1, m + 1) / m)[:, None]
+                seg.append((1 - tau) ** 2 * E + 2 * tau * (1 - tau) * Q + tau ** 2 * F)
+            seg = np.vstack(seg)
+            pts.append(seg)
+            owner += [k] * len(seg)
+            straight += [False] * len(seg)
+            start = F
+        return np.vstack(pts), np.array(owner), np.array(straight)
+
+    def timing(self, q, poses, straight, owner):
+        """Times (M,) of the dense points: time-optimal from rest to rest under the joint
+        velocity and acceleration limits, the Cartesian speeds on straight segments and the
+        payload's hold; a stop wherever the path has a corner."""
+        step = np.linalg.norm(np.diff(q, axis=0), axis=1)
+        s = np.r_[0.0, np.cumsum(step)]
+        chord = np.diff(q, axis=0) / step[:, None]
+        # The squared path speed each chord allows (joint speeds; Cartesian on straight lines).
+        allow = np.min((self.v_max / np.maximum(np.abs(chord), 1e-12)) ** 2, axis=1)
+        both = straight[1:] & straight[:-1]
+        lin = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) / step
+        ang = np.array([_rotation_between(a, b) for a, b in zip(poses[:-1], poses[1:])]) / step
+        allow = np.where(both, np.minimum(allow, np.minimum(
+            (self.linear_speed / np.maximum(lin, 1e-12)) ** 2,
+            (self.angular_speed / np.maximum(ang, 1e-12)) ** 2)), allow)
+        if self.payload is not None:
+            lip, com, extent = self.payload.points(poses)
+            for p in (lip[:, None], com[:, None], extent):
+                if p.shape[1] == 0:
+                    continue
+                speed = np.linalg.norm(np.diff(p, axis=0), axis=2).max(axis=1) / step
+                allow = np.minimum(allow, (self.payload.max_speed / np.maximum(speed, 1e-12))
+                                   ** 2)
+        x_max = np.minimum(np.r_[allow, np.inf], np.r_[np.inf, allow])
+        # A corner where one segment meets the next (not a blend, not a straight line going
+        # on): the arm stops there.
+        turn = np.einsum('ij,ij->i', chord[1:], chord[:-1])
+        x_max[1:-1][(turn < np.cos(0.02)) & (owner[1:-1] != owner[2:])] = 0.0
+        dq = np.gradient(q, s, axis=0)
+        ddq = np.gradient(dq, s, axis=0)
+        a, b = np.hstack([dq, -dq]), np.hstack([ddq, -ddq])
+        c = -np.broadcast_to(np.r_[self.a_max, self.a_max], a.shape)
+        if self.payload is not None:
+            pa, pb, pc = _wrench_rows(self.payload, poses, s)
+            a, b, c = np.hstack([a, pa]), np.hstack([b, pb]), np.hstack([c, pc])
+        scale = np.maximum(np.maximum(np.abs(a), np.abs(b)), np.abs(c))
+        scale = np.where(scale > 0, scale, 1.0)
+        x = _topp(step, a / scale, b / scale, c / scale, np.minimum(x_max, 1e6))
+        if x[0] < 0:
+            raise MotionError('the payload cannot be held on this path even at rest (its '
+                              'weight and tipping moment exceed what the cup holds)')
+        v = np.sqrt(x)
+        return np.r_[0.0, np.cumsum(2 * step / np.maximum(v[1:] + v[:-1], 1e-9))], s, x
+
+    def check_clearance(self, poses, contact, labels):
         if len(self.boxes) == 0:
-            return poses
+            return
         pts = np.einsum('tij,kj->tki', poses[:, :3, :3], self.tool_points) \
             + poses[:, None, :3, 3]
-        clearance = obstacle_clearance(pts.reshape(-1, 3), self.boxes).reshape(len(qs), -1)
+        clearance = obstacle_clearance(pts.reshape(-1, 3), self.boxes).reshape(len(poses), -1)
         # A contact segment may touch (within float noise of a touch), never enter.
-        need = np.full(len(qs), -1e-4 if contact else self.margin)
+        need = np.where(contact, -1e-4, self.margin)
         worst = clearance.min(axis=1)
         bad = np.flatnonzero(worst < need)
         if bad.size:
             k = int(bad[0])
-            raise MotionError(f'{label}: a tool point comes within {worst[k] * 1e3:.1f} mm of '
-                              f'an obstacle (needs {need[k] * 1e3:.1f} mm)')
-        return poses
+            raise _ClearanceError(f'{labels[k]}: a tool point comes within '
+                                  f'{worst[k] * 1e3:.1f} mm of an obstacle (needs '
+                                  f'{need[k] * 1e3:.1f} mm)')
+
+    def plan(self, q_start, waypoints, blends) -> JointPath:
+        q, owner, straight = self.geometry(q_start, waypoints, blends)
+        keep = np.r_[True, np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-9]
+        q, owner, straight = q[keep], owner[keep], straight[keep]
+        labels = [wp.label for wp in waypoints]
+        contact = np.array([wp.contact for wp in waypoints])
+        if len(q) < 2:   # already there
+            return JointPath(np.array([0.0, self.dt]), np.vstack([q_start, q_start]),
+                             ['start', labels[-1]], np.array([self.kin.fk(q_start)] * 2),
+                             list(self.kin.joint_names))
+        poses = np.array([self.kin.fk(p) for p in q])
+        self.check_clearance(poses[1:], contact[owner[1:]], [labels[k] for k in owner[1:]])
+        t, s, x = self.timing(q, poses, straight, owner)
+        # Resample every dt s, keeping each waypoint's arrival: within a grid step the path
+        # acceleration is constant, so the path coordinate is a quadratic in time.
+        arrivals = [t[np.flatnonzero(owner == k)[-1]] for k in np.unique(owner[1:])]
+        times = np.union1d(np.arange(0.0, t[-1], self.dt), np.r_[arrivals, t[-1]])
+        times = times[np.r_[True, np.diff(times) > 1e-6]]
+        times[-1] = t[-1]
+        i = np.clip(np.searchsorted(t, times, side='right') - 1, 0, len(t) - 2)
+        ds = np.diff(s)
+        u = np.diff(x) / (2 * ds)
+        tau = times - t[i]
+        along = np.clip(np.sqrt(x[i]) * tau + 0.5 * u[i] * tau ** 2, 0.0, ds[i]) / ds[i]
+        positions = q[i] + along[:, None] * (q[i + 1] - q[i])
+        at_point = np.isclose(times, t[i + 1], atol=1e-9)
+        positions[at_point] = q[i + 1][at_point]
+        positions = np.clip(positions, self.kin.lower, self.kin.upper)
+        owner_t = np.where(along > 0, owner[i + 1], owner[i])
+        owner_t[at_point] = owner[i + 1][at_point]
+        out_labels = ['start'] + [labels[k] for k in owner_t[1:]]
+        out_poses = np.array([self.kin.fk(p) for p in positions])
+        self.check_clearance(out_poses[1:], contact[owner_t[1:]], out_labels[1:])
+        return JointPath(times, positions, out_labels, out_poses, list(self.kin.joint_names))
+
+
+class _ClearanceError(MotionError):
+    """A point of the path inside an obstacle's margin."""
 
 
 def plan_joint_path(kin, q_start, waypoints, max_velocity=None, speed_scale=0.5,
-                    linear_speed=0.10, angular_speed=0.8, cartesian_step=0.005,
+                    linear_speed=0.10, angular_speed=0.8, cartesian_step=0.0025,
                     max_joint_step=0.15, obstacles=(), tool_points=None, margin=0.01,
-                    dt=0.05) -> JointPath:
+                    dt=0.05, max_acceleration=10.0, payload=None,
+                    joint_step=0.01) -> JointPath:
     """Timed joint path of arm ``kin`` (an ``ArmKinematics``; its TCP is what the waypoints
-    place, tool0 by default) from ``q_start`` ((6,) rad) through ``waypoints`` (Waypoints).
+    place, tool0 by default) from ``q_start`` ((6,) rad) through ``waypoints`` (Waypoints),
+    from rest to rest.
 
     Each target's IK is seeded by the previous solution (and unwrapped towards it), so the
     arm keeps its configuration. A ``linear`` waypoint is reached along the straight line
-    (slerped rotation) sampled every ``cartesian_step`` m or ``dt`` s, each point by IK from
-    its neighbour; a jump of more than ``max_joint_step`` rad between neighbours is a flip
-    and raises. Other waypoints are joint-space moves. Every segment follows a minimum-jerk
-    profile, stretched until no interval exceeds ``max_velocity`` ((6,) rad/s; default the
-    URDF's limits times ``speed_scale``); Cartesian segments are timed by ``linear_speed``
-    m/s and ``angular_speed`` rad/s. ``tool_points`` ((K, 3) m in the TCP frame, default the
-    TCP origin) must stay ``margin`` m out of every ``obstacles`` box ((B, 2, 3) world, lower
-    and upper corners) along the whole path, except on ``contact`` segments (the final
-    approach and the departure), which may come to touching but not enter. Points are
-    ``dt`` s apart at most. Raises MotionError if no admissible path exists, ValueError on
-    bad input."""
+    (slerped rotation) sampled every ``cartesian_step`` m (and 0.02 rad), each point by IK
+    from its neighbour; a jump of more than ``max_joint_step`` rad between neighbours is a
+    flip and raises. Other waypoints are joint-space moves (straight lines in joint space,
+    sampled every ``joint_step`` rad), and a waypoint with ``blend`` between two of them is
+    passed by a tangent-continuous curve instead of a stop.
+
+    Timing: time-optimal along that path (a forward and a backward pass over the dense
+    points) within ``max_velocity`` ((6,) rad/s; default the URDF's limits times
+    ``speed_scale``) and ``max_acceleration`` ((6,) or scalar rad/s^2), straight segments
+    within ``linear_speed`` m/s and ``angular_speed`` rad/s, and with a ``payload``
+    (Payload) within what the cup holds of it; the arm stops at every corner of the path.
+    The points are resampled ``dt`` s apart at most, each waypoint's arrival kept.
+
+    ``tool_points`` ((K, 3) m in the TCP frame, default the TCP origin) must stay
+    ``margin`` m out of every ``obstacles`` box ((B, 2, 3) world, lower and upper corners)
+    along the whole path, except on ``contact`` segments (the final approach and the
+    departure), which may come to touching but not enter; a blend that would cut into the
+    margin is given up for the stop. Raises MotionError if no admissible path exists,
+    ValueError on bad input."""
     q_start = np.asarray(q_start, dtype=float)
     if q_start.shape != (6,) or not np.all(np.isfinite(q_start)):
         raise ValueError(f'q_start must be 6 finite joint positions, got {q_start.shape}')
@@ -393,16 +678,20 @@ def plan_joint_path(kin, q_start, waypoints, max_velocity=None, speed_scale=0.5,
                                  'the limits, reached by a joint move (not linear)')
             wp.T_world_tool0 = kin.fk(wp.joints)
         wp.T_world_tool0 = _checked_pose(wp.T_world_tool0, f'waypoint {wp.label!r}')
+        if not 0.0 <= wp.blend <= 0.5 or (wp.blend > 0 and wp.linear):
+            raise ValueError(f'waypoint {wp.label!r}: blend must be within [0, 0.5], and 0 '
+                             'on a straight segment')
     if max_velocity is None:
         ids = [kin.model.getJointId(n) for n in UR5_JOINTS]
         max_velocity = np.array([kin.model.velocityLimit[kin.model.joints[i].idx_v]
                                  for i in ids]) * speed_scale
     max_velocity = np.broadcast_to(np.asarray(max_velocity, dtype=float), (6,))
-    if np.any(~(max_velocity > 0)):
-        raise ValueError('max_velocity must be positive')
+    max_acceleration = np.broadcast_to(np.asarray(max_acceleration, dtype=float), (6,))
+    if np.any(~(max_velocity > 0)) or np.any(~(max_acceleration > 0)):
+        raise ValueError('max_velocity and max_acceleration must be positive')
     for name, value in (('linear_speed', linear_speed), ('angular_speed', angular_speed),
                         ('cartesian_step', cartesian_step), ('max_joint_step', max_joint_step),
-                        ('dt', dt)):
+                        ('dt', dt), ('joint_step', joint_step)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f'{name} must be positive, got {value}')
     points = np.zeros((1, 3)) if tool_points is None else np.asarray(tool_points, float)
@@ -411,18 +700,14 @@ def plan_joint_path(kin, q_start, waypoints, max_velocity=None, speed_scale=0.5,
     boxes = np.asarray(obstacles, dtype=float).reshape(-1, 2, 3)
     if np.any(boxes[:, 0] > boxes[:, 1]):
         raise ValueError('an obstacle box has its lower corner above its upper corner')
-    planner = _Planner(kin, max_velocity, linear_speed, angular_speed, cartesian_step,
-                       max_joint_step, boxes, points, margin, dt)
-    q, T = q_start, kin.fk(q_start)
-    all_q, all_t, labels = [q_start[None]], [np.zeros(1)], ['start']
-    poses = [T[None]]
-    t0 = 0.0
-    for wp in waypoints:
-        qs, times = planner.segment(q, T, wp)
-        poses.append(planner.check_clearance(qs, wp.label, wp.contact))
-        all_q.append(qs)
-        all_t.append(t0 + times)
-        labels += [wp.label] * len(qs)
-        q, T, t0 = qs[-1], wp.T_world_tool0, t0 + times[-1]
-    return JointPath(np.concatenate(all_t), np.vstack(all_q), labels, np.vstack(poses),
-                     list(kin.joint_names))
+    if payload is not None and not (payload.mass > 0 and payload.force > 0):
+        raise ValueError('a payload needs a positive mass and vacuum force')
+    planner = _Planner(kin, max_velocity, max_acceleration, linear_speed, angular_speed,
+                       cartesian_step, max_joint_step, joint_step, boxes, points, margin, dt,
+                       payload)
+    try:
+        return planner.plan(q_start, waypoints, blends=True)
+    except _ClearanceError:
+        if not any(wp.blend > 0 for wp in waypoints):
+            raise
+        return planner.plan(q_start, waypoints, blends=False)

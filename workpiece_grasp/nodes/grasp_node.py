@@ -12,7 +12,9 @@ with a warning that says so (``camera_view`` false: the cloud alone, at once). P
 ``grasp/pose`` (PoseStamped, +z the outward surface normal; only when a grasp passes every
 check), ``grasp/candidates`` (PoseArray, best first; empty when there is none) and
 ``grasp/markers`` (MarkerArray: DELETEALL, then the planes coloured, the candidates, the
-chosen point with its approach arrow and the cup), all with the cloud's stamp and frame.
+chosen point with its approach arrow and the cup, and a text marker ``payload`` at the
+part's estimated centre of mass whose text is its estimated mass, "0.3120 kg"), all with the
+cloud's stamp and frame.
 Parameters: config/grasp.yaml (the names of PlaneParams and GraspParams, ``up``,
 ``camera_view``, ``match_timeout``, ``view_hold``, ``cache_size``, and ``method``: ``paper``
 or one of the baselines, published unchecked for comparison in the cell).
@@ -283,7 +285,7 @@ def _points(xyz):
 
 
 def _markers(header, points, seg, result, params):
-    """DELETEALL, then one namespace per layer: planes, candidates, grasp, cup."""
+    """DELETEALL, then one namespace per layer: planes, candidates, grasp, cup, payload."""
     out = [Marker(header=header, action=Marker.DELETEALL)]
     for i, plane in enumerate(seg.planes if seg is not None else []):
         m = _marker(header, 'planes', i, Marker.POINTS, _COLOURS[i % len(_COLOURS)],
@@ -307,6 +309,14 @@ def _markers(header, points, seg, result, params):
         T[:3, 3] += 0.002 * g.normal
         cup.pose = matrix_to_pose(T)
         out.append(cup)
+    if result is not None and result.com is not None and result.mass > 0:
+        # The part's estimated mass at its estimated centre of mass: what the cup will carry
+        # (the orchestration times the carry by it).
+        payload = _marker(header, 'payload', 0, Marker.TEXT_VIEW_FACING, (1.0, 1.0, 1.0),
+                          (0.0, 0.0, 0.01))
+        payload.pose.position = _points([result.com])[0]
+        payload.text = f'{result.mass:.4f} kg'
+        out.append(payload)
     return MarkerArray(markers=out)
 
 

@@ -17,12 +17,12 @@ import yaml
 
 from workpiece_grasp.core.geometry import invert_transform, make_transform, transform_points
 from workpiece_grasp.core.kinematics import ArmKinematics
-from workpiece_grasp.core.motion import (MotionError, Waypoint, carry_waypoints,
+from workpiece_grasp.core.motion import (MotionError, Payload, Waypoint, carry_waypoints,
                                          grasp_waypoints, place_waypoints, plan_joint_path,
                                          torch_waypoints)
 
 __all__ = ['CellGeometry', 'PickPlan', 'plan_pick', 'plan_weld', 'placement_transform',
-           'pose_error', 'silhouette_on_plane']
+           'pose_error', 'silhouette_on_plane', 'held_payload', 'motion_options']
 
 
 def _yaw(deg_or_rad) -> np.ndarray:
@@ -208,22 +208,58 @@ def _seam(T_shift, plane_points, T_world_grasp) -> np.ndarray:
     return transform_points(T_g, seam_local)
 
 
+def motion_options(geom: CellGeometry, loaded=False) -> dict:
+    """``plan_joint_path`` options from ``cell.yaml``'s motion section: the arm's speed and
+    acceleration limits, the Cartesian speeds and the trajectory's point spacing; ``loaded``
+    without a payload model: the slower limits of a part of unknown mass."""
+    m = geom.cfg['motion']
+    opts = dict(speed_scale=m['speed_scale'], linear_speed=m['linear_speed'],
+                max_acceleration=m['max_joint_acceleration'], dt=m['point_spacing'])
+    if loaded:
+        opts.update(speed_scale=m['carry_speed_scale'], linear_speed=m['carry_linear_speed'])
+    return opts
+
+
+def held_payload(geom: CellGeometry, T_world_tool0_grasp, mass, com, part_points) -> Payload:
+    """The part the cup holds once tool0 is at ``T_world_tool0_grasp`` (4 x 4): ``mass``
+    kg, centre of mass ``com`` (3,) world, inertia that of a uniform sheet over
+    ``part_points`` ((N, 3) world, the part's measured surface: its second moments about
+    their mean), whose speed is limited like the lip's (a few of them); the cup's vacuum
+    force, radii and friction, the safety factor and the speed limit from ``cell.yaml``
+    (``motion.hold``, the grasp's wrench check's numbers)."""
+    T_tool0_world = invert_transform(np.asarray(T_world_tool0_grasp, float))
+    R = T_tool0_world[:3, :3]
+    pts = np.asarray(part_points, float)
+    C = np.cov((pts - pts.mean(axis=0)).T, bias=True) if len(pts) > 1 else np.zeros((3, 3))
+    inertia = mass * (np.trace(C) * np.eye(3) - C)
+    hold = geom.cfg['motion']['hold']
+    arm = geom.cfg['carry_arm']
+    return Payload(float(mass), transform_points(T_tool0_world, np.asarray(com, float)[None])[0],
+                   R @ inertia @ R.T, geom.T_tool0_lip,
+                   hold['vacuum_pressure'] * np.pi * arm['cup_inner_radius'] ** 2,
+                   arm['cup_outer_radius'], arm['cup_inner_radius'], hold['friction'],
+                   hold['safety_factor'], hold['max_speed'],
+                   transform_points(T_tool0_world, pts[np.linspace(0, len(pts) - 1, min(
+                       60, len(pts))).astype(int)]) if len(pts) else None)
+
+
 def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
-              footprint=None) -> PickPlan:
+              footprint=None, payload=None) -> PickPlan:
     """Plan the carry arm from ``q_now`` (6,) through pre-grasp, grasp (contact), lift,
     carry at the safe height, place on the jig (contact) and back home. ``plane_points``
     (N, 3, world): the grasped plane's points, whose extent the held part sweeps (kept out of
     the table, the jig and its stops) and whose edge is the seam. ``footprint`` ((M, 3)
     world, default the plane's points): the part's outline where it lies (e.g.
-    ``silhouette_on_plane``), kept clear of the stops on the jig. Raises MotionError if
-    unreachable."""
+    ``silhouette_on_plane``), kept clear of the stops on the jig. ``payload``: the part's
+    estimated ``(mass kg, centre of mass (3,) world)``; the lift, carry and place are then
+    timed by what the cup holds of it (``held_payload``), else by the slow loaded limits.
+    Raises MotionError if unreachable."""
     m = geom.cfg['motion']
     kin = geom.carry
     T_world_grasp = np.asarray(T_world_grasp, float)
     wps = grasp_waypoints(T_world_grasp, geom.T_tool0_lip, approach=m['approach'],
                           lift=m['lift'], R_reference=kin.fk(q_now)[:3, :3])
-    opts = dict(speed_scale=m['speed_scale'], linear_speed=m['linear_speed'],
-                obstacles=geom.obstacles())
+    opts = dict(motion_options(geom), obstacles=geom.obstacles())
     lip = geom.T_tool0_lip[:3, 3]
     approach = plan_joint_path(kin, q_now, wps.waypoints()[:2], tool_points=lip[None], **opts)
     T_shift = placement_transform(geom, T_world_grasp, centre=plane_points.mean(axis=0),
@@ -239,10 +275,13 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
     # contact segments); on the way it keeps the margin from the table, the jig and its stops.
     held_points = np.vstack([lip[None], held])
     transfer_wps = [Waypoint(wps.lift, linear=True, contact=True, label='lift')]
-    transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'])
+    transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'], m['carry_blend'])
     transfer_wps += place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
-    loaded = dict(opts, speed_scale=m['carry_speed_scale'],
-                  linear_speed=m['carry_linear_speed'])
+    if payload is None:
+        loaded = dict(motion_options(geom, loaded=True), obstacles=geom.obstacles())
+    else:
+        loaded = dict(opts, payload=held_payload(geom, wps.grasp, payload[0], payload[1],
+                                                 plane_points))
     transfer = plan_joint_path(kin, approach.positions[-1], transfer_wps,
                                tool_points=held_points, **loaded)
     retreat_start = transfer.positions[-1]
@@ -259,13 +298,11 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
 def plan_weld(geom: CellGeometry, q_now, seam) -> object:
     """The welding arm's path from ``q_now`` along ``seam`` (world polyline on the placed part)
     and back home: torch tip on the seam, tilted as mounted. Raises MotionError."""
-    m = geom.cfg['motion']
     kin = ArmKinematics(geom.weld.T_world_base, prefix=geom.weld.prefix,
                         T_tip_tcp=geom.T_tool0_torch)
     wps = torch_waypoints(np.asarray(seam, float))
     home = Waypoint(None, joints=geom.home['welding_arm'], label='home')
-    return plan_joint_path(kin, q_now, wps + [home], speed_scale=m['speed_scale'],
-                           linear_speed=m['linear_speed'])
+    return plan_joint_path(kin, q_now, wps + [home], **motion_options(geom))
 
 
 def pose_error(T_actual, T_goal) -> tuple:
