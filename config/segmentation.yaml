@@ -3,8 +3,9 @@
 # mean error on all 50 scenes and checked on 20 held-out scenes (--seed 1000). The rim check
 # (rim_level 4, rim_width 7, rim_share 0.5) chosen the same way, on the 50 scenes' masks; then
 # scale 3 with band_radius 4 (was 2 and 3): 8.62 -> 8.19 % on the 50, 16.2 -> 11.9 % held out.
-# hole_arc 120 (round holes whose rim shows on one side only): 7.09 -> 6.34 % on the 50,
-# 11.87 -> 10.96 % held out (200: 6.48 / 11.16; 90: 6.40 / 10.97).
+# hole_arc 120 (round holes whose rim shows on one side only): 7.09 -> 6.32 % on the 50,
+# 11.87 -> 10.91 % held out (circles only: 6.34 / 10.96; 200 deg: 6.48 / 11.16; 90: 6.40 /
+# 10.97).
 segmentation_node:
   ros__parameters:
     method: rfc

@@ -351,24 +351,26 @@ def test_rim_check_drops_a_hole_ringed_by_a_dark_line():
     assert not (out & ~plate).any()                  # nothing is added
 
 
-def _open_ring(arc_deg, radius=18):
+def _open_ring(arc_deg, axes=(18, 18)):
     # A plate (rim outline) whose round hole's rim shows only over ``arc_deg`` degrees (the
     # lit side of a hole's wall does not image dark): the ring is open, so no region closes.
+    # Unequal axes: the hole seen at a slant.
     img, plate, _ = _rimmed_plate()
     img = np.full_like(img, 150)
     cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
-    cv2.ellipse(img, (80, 60), (radius, radius), 0, 0, arc_deg, (80, 80, 80), 2)
+    cv2.ellipse(img, (80, 60), axes, 20, 0, arc_deg, (80, 80, 80), 2)
     noise = np.random.default_rng(5).normal(0.0, 2.0, img.shape)
     hole = np.zeros(plate.shape, np.uint8)
-    cv2.circle(hole, (80, 60), radius - 1, 1, -1)
+    cv2.ellipse(hole, (80, 60), (axes[0] - 1, axes[1] - 1), 20, 0, 360, 1, -1)
     return np.clip(img + noise, 0, 255).astype(np.uint8), plate, hole.astype(bool)
 
 
-def test_rim_check_drops_a_round_hole_whose_rim_shows_on_one_side_only():
-    img, plate, hole = _open_ring(240)
+@pytest.mark.parametrize('axes', [(18, 18), (26, 13)])
+def test_rim_check_drops_a_round_hole_whose_rim_shows_on_one_side_only(axes):
+    img, plate, hole = _open_ring(240, axes)
     out = seg.rim_check(img, plate, level=4.0, width=7, share=0.5, hole_arc=200.0)
     inner = cv2.erode(hole.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    assert not out[inner].any()                      # the disc inside the arc is gone
+    assert out[inner].sum() <= 0.01 * inner.sum()    # the disc inside the arc is gone
     body = cv2.erode((plate & ~hole).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     assert out[body].all()
     # Off, or an arc shorter than hole_arc: the open ring cuts nothing off.

@@ -52,11 +52,11 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the object), and so are the line pixels that border no kept region. Measured on the 50
   tuning scenes: mean error 10.97 % -> 7.60 %, better in 28 scenes, worse in 3 (by at most
   0.3 % of the target's area). A round hole's wall images dark on its shaded side only, so
-  its rim is an open arc that closes no region: a rim piece that lies on a circle (RMS
-  radial residual <= 1.5 px or 5 %) around at least ``hole_arc`` degrees, centred on the
-  mask, inside the mask with its holes filled, with no other rim within it, has its disc
-  dropped (7.09 % -> 6.34 % on the 50 scenes, 11.87 % -> 10.96 % on 20 held out; no scene
-  worse).
+  its rim is an open arc that closes no region: a rim piece that lies on a circle, or on
+  the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
+  ``hole_arc`` degrees, centred on the mask, inside the mask with its holes filled, with no
+  other rim within it, has its disc dropped (7.09 % -> 6.32 % on the 50 scenes, 11.87 % ->
+  10.91 % on 20 held out; no scene worse).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
@@ -665,13 +665,43 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     return kept | (mask & rim & near)
 
 
+def _rim_ellipse(xs, ys):
+    """The circle, else the ellipse (axis ratio at most 3: a round hole seen at a slant),
+    that pixels ``xs``, ``ys`` (float arrays) lie on: ((cx, cy), (a, b) semi-axes, angle in
+    degrees, rho: each pixel's radius in units of the ellipse's, theta: its angle on the
+    unit circle), or None when neither fits (RMS residual above 1.5 px or 5 % of the radius).
+    """
+    design = np.column_stack([xs, ys, np.ones_like(xs)])
+    sol, *_ = np.linalg.lstsq(design, xs * xs + ys * ys, rcond=None)
+    cx, cy = sol[0] / 2.0, sol[1] / 2.0
+    radius_sq = sol[2] + cx * cx + cy * cy
+    fits = []
+    if radius_sq > 0:
+        fits.append(((cx, cy), (np.sqrt(radius_sq),) * 2, 0.0))
+    if xs.size >= 6:
+        (ex, ey), (d1, d2), angle = cv2.fitEllipseDirect(
+            np.column_stack([xs, ys]).astype(np.float32))
+        if min(d1, d2) > 0 and max(d1, d2) <= 3.0 * min(d1, d2):
+            fits.append(((ex, ey), (d1 / 2.0, d2 / 2.0), angle))
+    for (cx, cy), (a, b), angle in fits:
+        t = np.deg2rad(angle)
+        u = (xs - cx) * np.cos(t) + (ys - cy) * np.sin(t)
+        v = -(xs - cx) * np.sin(t) + (ys - cy) * np.cos(t)
+        rho = np.hypot(u / a, v / b)
+        size = float(np.sqrt(a * b))
+        if np.sqrt(np.mean(((rho - 1.0) * size) ** 2)) <= max(1.5, 0.05 * size):
+            return (cx, cy), (a, b), angle, rho, np.arctan2(v / b, u / a)
+    return None
+
+
 def _round_holes(labels, stats, pieces, mask, arc_deg, max_area, min_piece, bins=36,
                  within=0.97):
     """H x W bool: the discs inside ``mask`` of the rim pieces (``labels`` ids ``pieces``,
-    stats from cv2.connectedComponentsWithStats) that lie on a circle (least-squares fit, RMS
-    radial residual at most 1.5 px or 5 % of the radius) around at least ``arc_deg`` degrees
-    (``bins`` angular sectors with a rim pixel), whose centre is on the mask and whose area is
-    below ``max_area`` pixels. The disc stops one pixel inside the rim's inner edge."""
+    stats from cv2.connectedComponentsWithStats) that lie on a circle or a slanted one's
+    ellipse (``_rim_ellipse``) around at least ``arc_deg`` degrees (``bins`` angular sectors
+    with a rim pixel), whose centre is on the mask, whose area is below ``max_area`` pixels,
+    that lies within the mask with its holes filled and holds no other rim piece of
+    ``min_piece`` pixels. The disc stops one pixel inside the rim's inner edge."""
     out, filled = np.zeros(mask.shape, dtype=bool), None
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
@@ -679,38 +709,32 @@ def _round_holes(labels, stats, pieces, mask, arc_deg, max_area, min_piece, bins
         if np.pi * (max(w, h) / 2.0) ** 2 >= max_area:
             continue
         ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == i)
-        xs, ys = xs + float(x0), ys + float(y0)
-        design = np.column_stack([xs, ys, np.ones_like(xs)])
-        sol, *_ = np.linalg.lstsq(design, xs * xs + ys * ys, rcond=None)
-        cx, cy = sol[0] / 2.0, sol[1] / 2.0
-        radius_sq = sol[2] + cx * cx + cy * cy
-        if radius_sq <= 0:
+        fit = _rim_ellipse(xs + float(x0), ys + float(y0))
+        if fit is None:
             continue
-        dist = np.hypot(xs - cx, ys - cy)
-        radius = float(np.sqrt(radius_sq))
-        if np.sqrt(np.mean((dist - radius) ** 2)) > max(1.5, 0.05 * radius):
-            continue
-        sector = ((np.arctan2(ys - cy, xs - cx) + np.pi) / (2 * np.pi) * bins).astype(int)
+        (cx, cy), (a, b), angle, rho, theta = fit
+        sector = ((theta + np.pi) / (2 * np.pi) * bins).astype(int)
         if np.unique(np.minimum(sector, bins - 1)).size < need:
             continue
         r, c = int(round(cy)), int(round(cx))
         if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
             continue
-        inner = float(np.percentile(dist, 5)) - 1.0
-        if inner <= 0 or np.pi * inner ** 2 >= max_area:
+        inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
+        if inner <= 0 or np.pi * a * b * inner ** 2 >= max_area:
             continue
-        disc = np.zeros(mask.shape, dtype=np.uint8)
-        cv2.circle(disc, (c, r), int(inner), 1, thickness=-1)
         if filled is None:   # the mask with its holes filled: a hole lies within the part
             filled = np.zeros(mask.shape, dtype=np.uint8)
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                            cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(filled, contours, -1, 1, thickness=-1)
-        disc = disc.astype(bool)
-        # No other rim inside (the same rim's other arcs lie on the circle, not within it).
-        core = np.zeros(mask.shape, dtype=np.uint8)
-        cv2.circle(core, (c, r), max(int(inner) - min_piece // 3, 0), 1, thickness=-1)
-        core = labels[core > 0]
+        disc, core = np.zeros(mask.shape, np.uint8), np.zeros(mask.shape, np.uint8)
+        cv2.ellipse(disc, ((cx, cy), (2 * a * inner, 2 * b * inner), angle), 1, thickness=-1)
+        # No other rim inside (the same rim's other arcs lie on the ellipse, not within it).
+        shrink = max(1.0 - (min_piece // 3) / max(min(a, b) * inner, 1e-9), 0.0)
+        if shrink > 0:
+            cv2.ellipse(core, ((cx, cy), (2 * a * inner * shrink, 2 * b * inner * shrink),
+                               angle), 1, thickness=-1)
+        disc, core = disc.astype(bool), labels[core > 0]
         if np.count_nonzero(np.isin(core, pieces) & (core != i)) < min_piece and \
                 np.count_nonzero(disc & (filled > 0)) >= within * np.count_nonzero(disc):
             out |= disc
