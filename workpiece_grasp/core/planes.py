@@ -18,8 +18,8 @@ Steps as this module implements them (choices marked *(ours)* in METHOD.md's sen
   its M (``seed_neighbours``) nearest available points (one query per seed, so a partial
   sort of the distances rather than a KD-tree; the local normals of S5 use a KD-tree).
 * S3, S4: the local plane is the least-squares plane of the seed points and every point of
-  the lines they lie on; when that set is one straight line (a stripe cloud) the seed line's
-  own local normal is used instead.
+  the lines they lie on; when that set is one straight line (a stripe cloud) the normal of
+  the seed line's best pair with a line still available (S5's) is used instead.
 * S5: local normals of all elements: a stripe line's normal is that of the best plane through
   it and one nearby line of another stripe (*(ours)*: a single line has no normal); a point's
   is the PCA normal of its ``knn`` nearest neighbours. Normals within ``normal_angle_deg`` of
@@ -30,6 +30,9 @@ Steps as this module implements them (choices marked *(ours)* in METHOD.md's sen
 * S7: a plane is grown from each of the other T - 1 directions, seeded at its element
   nearest the centre; S8: the remaining elements are seeded again (S2 to S6), which finds
   planes parallel to earlier ones, until no seed gives a plane.
+* After S8, point by point *(ours)*: each point goes to the nearest plane it lies near; then,
+  with the planes refit, the points near a bend (the intersection line of two planes, each
+  one's points on one side of it) are decided again by the side of that line.
 * S9: the fitting error is the sum of the Euclidean distances of a plane's points to it.
 
 Every plane's normal points outward: towards ``viewpoint`` (the camera) when given, else
