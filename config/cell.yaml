@@ -27,6 +27,9 @@ jig:
 motion:
   safe_z: 0.25               # carry height of tool0 over the table, m
   approach: 0.03             # pre-grasp distance along the normal, m
+  seal_standoff: 0.001       # the cup stops this far short of the estimated surface and seals
+                             # within its bellows' 3 mm compliance (pressed into a part on
+                             # the table, it fights the table and peels at once)
   lift: 0.04                 # lift after the seal, m
   place_approach: 0.03       # descent onto the jig, m
   place_clearance: 0.001     # the part is let go this far above the jig (a rigid lip pressing
@@ -35,8 +38,10 @@ motion:
   max_joint_acceleration: 15.0  # rad/s^2, every joint (the URDF gives none; about the
                                 # peaks of the earlier quintic moves at full speed)
   linear_speed: 0.5          # Cartesian speed on the straight segments, m/s
-  carry_blend: 0.3           # the carry passes over the jig on a curve into the descent
-                             # (fraction of the shorter joint move), not with a stop
+  carry_spacing: 0.05        # the carry over: joint moves through poses this far apart (m)
+                             # on the straight line, so that the held part keeps its hang
+  carry_blend: 0.5           # each passed on a curve (fraction of the shorter joint move),
+                             # and so the corner over the jig into the descent: no stops
   point_spacing: 0.004       # s between trajectory points (about one physics step of the
                              # sim: a held part follows the profile, not its chords' kinks)
   # A part of known mass (the grasp node's estimate) is carried as fast as the cup holds it:

@@ -279,12 +279,12 @@ def _last_warning(group, name) -> str:
     return f'[{name}: {lines[-1].split("]: ", 1)[-1]}]' if lines else ''
 
 
-def _largest_plane(markers) -> np.ndarray:
+def _planes(markers) -> list:
+    """The points (N, 3) of each plane in grasp/markers, in the node's order (marker id: the
+    largest plane, the grasped one, first; the markers' points are thinned)."""
     planes = [m for m in markers.msg.markers if m.ns == 'planes' and m.points] if markers else []
-    if not planes:
-        return None
-    biggest = max(planes, key=lambda m: len(m.points))
-    return np.array([[p.x, p.y, p.z] for p in biggest.points])
+    planes.sort(key=lambda m: m.id)
+    return [np.array([[p.x, p.y, p.z] for p in m.points]) for m in planes]
 
 
 def _payload(markers):
@@ -305,16 +305,17 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
                                                     pose_error)
     t0 = time.monotonic()
     carry, weld = geom.carry, geom.weld
-    plane = _largest_plane(markers)
+    planes = _planes(markers)
     q_now = cmd.joint_positions(carry.joint_names)
-    if plane is None or q_now is None:
+    if not planes or q_now is None:
         record['reason'] = 'motion: no plane points or no joint state'
         return
     payload = _payload(markers)
     if payload is not None:
         record['payload'] = {'mass': round(payload[0], 4), 'com': payload[1].round(5).tolist()}
     try:
-        plan = plan_pick(geom, q_now, T_grasp, plane, footprint, payload)
+        plan = plan_pick(geom, q_now, T_grasp, planes[0], footprint, payload,
+                         np.vstack(planes))
     except (MotionError, ValueError) as exc:
         record['reason'] = f'motion: {exc}'
         return

@@ -63,10 +63,12 @@ def test_plan_pick_and_weld_reach_their_targets(geom):
                            geom.home['carry_arm']).q
     plan = plan_pick(geom, q_view, T_grasp, plane)
     lip_at_grasp = geom.carry.fk(plan.approach.positions[-1]) @ geom.T_tool0_lip
-    assert np.allclose(lip_at_grasp[:3, 3], T_grasp[:3, 3], atol=1e-4)
+    standoff = geom.cfg['motion']['seal_standoff'] * T_grasp[:3, 2]   # short of the surface
+    assert np.allclose(lip_at_grasp[:3, 3], T_grasp[:3, 3] + standoff, atol=1e-4)
     assert np.allclose(lip_at_grasp[:3, 2], -T_grasp[:3, 2], atol=1e-4)
     lip_at_place = geom.carry.fk(plan.transfer.positions[-1]) @ geom.T_tool0_lip
-    expected = (plan.T_shift @ T_grasp)[:3, 3] + [0, 0, geom.cfg['motion']['place_clearance']]
+    expected = (plan.T_shift @ T_grasp)[:3, 3] + plan.T_shift[:3, :3] @ standoff \
+        + [0, 0, geom.cfg['motion']['place_clearance']]
     assert np.allclose(lip_at_place[:3, 3], expected, atol=1e-4)
     # The plane lies centred on the jig.
     centre = (plan.T_shift @ np.r_[plane.mean(axis=0), 1.0])[:2]

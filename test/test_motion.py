@@ -242,3 +242,110 @@ def test_obstacle_clearance_is_a_signed_box_distance():
     d = mo.obstacle_clearance([[0.5, 0.5, 1.5], [0.5, 0.5, 0.9], [2, 2, 1]], boxes)
     assert np.allclose(d, [0.5, -0.1, np.sqrt(2)])
     assert np.all(np.isinf(mo.obstacle_clearance([[0, 0, 0]], [])))
+
+
+def _accelerations(path):
+    """(T - 2, 6) rad/s^2 from the points' second differences."""
+    v = path.velocities()
+    mid = 0.5 * (path.times[1:] + path.times[:-1])
+    return np.diff(v, axis=0) / np.diff(mid)[:, None]
+
+
+def test_joint_move_is_time_optimal_within_velocity_and_acceleration_limits(carry):
+    """A long joint move runs into both limits: it reaches the speed limit, never exceeds
+    it or the acceleration limit, and takes the bang-coast-bang time, not the old quintic's
+    1.875 times the cruise time."""
+    goal = HOME + np.array([1.5, 0.3, -0.3, 0.2, 0.4, 1.0])
+    v_max, a_max = np.full(6, 2.0), 8.0
+    path = mo.plan_joint_path(carry, HOME, [mo.Waypoint(None, joints=goal, label='go')],
+                              max_velocity=v_max, max_acceleration=a_max, dt=0.004)
+    _check_limits(carry, path, v_max)
+    assert np.allclose(path.positions[-1], goal, atol=1e-9)
+    assert np.abs(_accelerations(path)).max() <= a_max * 1.05
+    # The leading joint moves 1.5 rad: ramp 0.25 s up, cruise, ramp down.
+    optimal = 1.5 / 2.0 + 2.0 / a_max
+    assert path.duration == pytest.approx(optimal, rel=0.03)
+    assert np.abs(path.velocities()).max() > 0.97 * 2.0
+    assert path.duration < 1.875 * 1.5 / 2.0
+    assert sum(path.durations().values()) == pytest.approx(path.duration)
+
+
+def test_blend_passes_the_via_point_without_stopping(carry):
+    via = HOME + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+    goal = via + np.array([0.0, 0.5, -0.5, 0.0, 0.0, 0.0])
+
+    def plan(blend):
+        return mo.plan_joint_path(carry, HOME, [
+            mo.Waypoint(None, joints=via, label='via', blend=blend),
+            mo.Waypoint(None, joints=goal, label='goal')], max_velocity=np.full(6, 2.0),
+            max_acceleration=8.0, dt=0.004)
+    stop, blended = plan(0.0), plan(0.3)
+    speed = np.linalg.norm(blended.velocities(), axis=1)
+    near = np.linalg.norm(blended.positions[1:] - via, axis=1).argmin()
+    assert speed[near] > 0.5                      # it keeps moving where the corner was
+    assert np.linalg.norm(stop.positions[_segment(stop, 'via')[-1]] - via) < 1e-9
+    assert blended.duration < stop.duration
+    _check_limits(carry, blended, np.full(6, 2.0))
+    assert np.abs(_accelerations(blended)).max() <= 8.0 * 1.1
+    assert np.allclose(blended.positions[-1], goal)
+    with pytest.raises(ValueError):
+        mo.plan_joint_path(carry, HOME, [mo.Waypoint(carry.fk(via), linear=True, blend=0.2)])
+
+
+def _plate(mass, offset):
+    """A 120 x 80 mm sheet of ``mass`` held by the cup ``offset`` (2,) m off its centre."""
+    xy = np.stack(np.meshgrid(np.linspace(-0.06, 0.06, 7), np.linspace(-0.04, 0.04, 5)),
+                  -1).reshape(-1, 2)
+    lip_points = np.column_stack([xy - offset, np.zeros(len(xy))])   # in the lip frame
+    tool = transform_points(LIP, lip_points)
+    C = np.cov(tool.T, bias=True)
+    com = transform_points(LIP, np.r_[-np.asarray(offset), 0.0][None])[0]
+    return mo.Payload(mass, com, mass * (np.trace(C) * np.eye(3) - C), LIP,
+                      60e3 * np.pi * 0.015 ** 2, 0.020, 0.015, 0.5, 1.5, extent=tool)
+
+
+def test_payload_times_the_carry_by_what_the_cup_holds(carry):
+    """The same carry with a light part held at its centre and a heavy one held off it: the
+    heavy one is carried more slowly, and along both the cup's wrench (Newton-Euler from the
+    planned motion) stays within the peel and slip limits of the wrench check."""
+    from workpiece_grasp.core.grasp import GraspParams, wrench_check
+    pick = mo.grasp_waypoints(make_transform(t=[0.50, 0.20, 0.002]), LIP,
+                              R_reference=carry.fk(HOME)[:3, :3])
+    q0 = mo.plan_joint_path(carry, HOME, pick.waypoints()[:2]).positions[-1]
+    jx, jy, _ = CFG['world']['jig']['position']
+    place = make_transform(pick.grasp[:3, :3], [jx, jy, pick.grasp[2, 3] + JIG_TOP])
+    wps = [mo.Waypoint(pick.lift, linear=True, contact=True, label='lift')] \
+        + mo.carry_waypoints(pick.lift, place, 0.25, blend=0.3) + mo.place_waypoints(place)[:2]
+    light, heavy = _plate(0.2, [0.0, 0.0]), _plate(0.8, [0.04, 0.0])
+    for part in (light, heavy):   # both pass the grasp's static check, in the world
+        com = transform_points(pick.grasp, part.com[None])[0]
+        assert wrench_check(pick.T_world_lip[:3, 3], [0, 0, 1.0], part.mass, com,
+                            GraspParams()).ok
+    paths = {}
+    for name, part in (('light', light), ('heavy', heavy)):
+        path = mo.plan_joint_path(carry, q0, [mo.Waypoint(w.T_world_tool0, w.linear,
+                                                          w.contact, w.label,
+                                                          blend=w.blend) for w in wps],
+                                  speed_scale=1.0, max_acceleration=15.0, linear_speed=0.5,
+                                  payload=part, dt=0.004)
+        paths[name] = path
+        G, h = part.rows()
+        # The wrench from the executed points (finite differences), at every interior point.
+        T = path.tool_poses
+        com = np.einsum('nij,j->ni', T[:, :3, :3], part.com) + T[:, :3, 3]
+        lip = np.einsum('nij,j->ni', T[:, :3, :3], LIP[:3, 3]) + T[:, :3, 3]
+        t = path.times
+        acc = np.gradient(np.gradient(com, t, axis=0), t, axis=0)
+        F = part.mass * (acc - np.array([0.0, 0.0, -9.81]))
+        M = np.cross(com - lip, F)
+        R_lip = T[:, :3, :3] @ LIP[:3, :3]
+        wrench = np.hstack([np.einsum('nji,nj->ni', R_lip, F),
+                            np.einsum('nji,nj->ni', R_lip, M)])
+        load = wrench @ G.T + h
+        assert np.percentile(load.max(axis=1), 99) <= 0.05 * part.force, name
+        speeds = np.linalg.norm(np.diff(com, axis=0), axis=1) / np.diff(t)
+        assert speeds.max() <= 1.05 * part.max_speed if np.isfinite(part.max_speed) else True
+    assert paths['heavy'].duration > 1.2 * paths['light'].duration
+    too_heavy = _plate(3.0, [0.05, 0.0])
+    with pytest.raises(mo.MotionError, match='cannot be held'):
+        mo.plan_joint_path(carry, q0, wps[:1], payload=too_heavy)

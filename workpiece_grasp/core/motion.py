@@ -62,8 +62,9 @@ class Waypoint:
 @dataclass
 class GraspWaypoints:
     """Tool0 targets of a suction pick: ``pre_grasp`` (the lip ``approach`` m out along the
-    normal), ``grasp`` (the lip on the surface, cup axis = -normal) and ``lift`` (the grasp
-    raised ``lift`` m along world +z); ``T_world_lip`` is the lip at the grasp."""
+    normal), ``grasp`` (the lip on the surface, or its standoff off it, cup axis = -normal)
+    and ``lift`` (the grasp raised ``lift`` m along world +z); ``T_world_lip`` is the lip at
+    the grasp."""
 
     pre_grasp: np.ndarray
     grasp: np.ndarray
@@ -140,17 +141,23 @@ def spin_towards(T, R_reference) -> np.ndarray:
 
 
 def grasp_waypoints(T_world_grasp, T_tool0_lip, approach=0.06, lift=0.10,
-                    R_reference=None) -> GraspWaypoints:
+                    R_reference=None, standoff=0.0) -> GraspWaypoints:
     """Tool0 targets of a suction pick at ``T_world_grasp`` (4 x 4, +z the outward normal,
     m). ``T_tool0_lip`` (4 x 4): the cup's lip in tool0. ``approach`` m: how far out along
     the normal the pre-grasp puts the lip; ``lift`` m: how far the part is raised (world +z)
     after the seal. ``R_reference`` (3 x 3, optional): the tool0 rotation to stay closest to
-    (the cup is free about its axis). Raises ValueError on a bad pose or distance."""
+    (the cup is free about its axis). ``standoff`` m (>= 0): the grasp stops the lip this far
+    out along the normal, short of the surface (a bellows cup seals within its compliance;
+    pressing into a part that lies on the table would fight the table's contact). Raises
+    ValueError on a bad pose or distance."""
     T_grasp = _checked_pose(T_world_grasp, 'T_world_grasp')
     T_tool0_lip = _checked_pose(T_tool0_lip, 'T_tool0_lip')
     if not (np.isfinite(approach) and approach > 0 and np.isfinite(lift) and lift > 0):
         raise ValueError(f'approach and lift must be positive, got {approach}, {lift}')
+    if not (np.isfinite(standoff) and 0.0 <= standoff < approach):
+        raise ValueError(f'standoff must be within [0, approach), got {standoff}')
     T_lip = flip_z(T_grasp)
+    T_lip[:3, 3] += standoff * T_grasp[:3, 2]
     T_lip_tool0 = invert_transform(T_tool0_lip)
     if R_reference is not None:
         # Spin the tool0 frame, not the lip, so that the reference is the tool's rotation.
@@ -186,21 +193,30 @@ def place_waypoints(T_world_tool0_place, approach=0.05) -> list:
             Waypoint(above.copy(), linear=True, contact=True, label='retreat')]
 
 
-def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z, blend=0.0) -> list:
+def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z, blend=0.0,
+                    spacing=None) -> list:
     """Waypoints that carry the tool from above one pose to above another at a safe
     height: tool0 raised straight up to at least ``safe_z`` m (world z) over the start, then
     a joint move over the goal at that height, keeping the goal's rotation, with ``blend``
-    (see Waypoint) into whatever joint move follows. (4 x 4 poses, m)"""
+    (see Waypoint) into whatever joint move follows. With ``spacing`` (m) the move over is
+    a chain of joint moves through poses on the straight line, ``spacing`` m and 0.2 rad
+    apart at most (rotation slerped: a tool turned about the vertical only keeps its tilt,
+    and a held part its hang), each blended into the next. (4 x 4 poses, m)"""
     A = _checked_pose(T_world_tool0_from, 'T_world_tool0_from')
     B = _checked_pose(T_world_tool0_to, 'T_world_tool0_to')
     if not np.isfinite(safe_z):
         raise ValueError('safe_z must be finite')
+    if spacing is not None and not (np.isfinite(spacing) and spacing > 0):
+        raise ValueError(f'spacing must be positive, got {spacing}')
     up = A.copy()
     up[2, 3] = max(A[2, 3], safe_z)
     over = B.copy()
     over[2, 3] = max(B[2, 3], safe_z)
-    return [Waypoint(up, linear=True, label='carry_up'),
-            Waypoint(over, label='carry_over', blend=blend)]
+    n = 1 if spacing is None else max(1, int(np.ceil(max(
+        np.linalg.norm(over[:3, 3] - up[:3, 3]) / spacing, _rotation_between(up, over) / 0.2))))
+    return [Waypoint(up, linear=True, label='carry_up')] + [
+        Waypoint(_slerp_pose(up, over, k / n), label='carry_over', blend=blend)
+        for k in range(1, n + 1)]
 
 
 def _seam_frames(seam, normal, travel_angle, work_angle):
@@ -387,7 +403,7 @@ class Payload:
     max_speed: float = np.inf
     extent: np.ndarray = None
     gravity: tuple = (0.0, 0.0, -9.81)
-    sides: int = 12
+    sides: int = 36
 
     def rows(self):
         """(R, 6) coefficients G and (R,) constants h: the hold needs G @ [F, M] + h <= 0

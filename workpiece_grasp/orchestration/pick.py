@@ -244,11 +244,13 @@ def held_payload(geom: CellGeometry, T_world_tool0_grasp, mass, com, part_points
 
 
 def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
-              footprint=None, payload=None) -> PickPlan:
+              footprint=None, payload=None, part_points=None) -> PickPlan:
     """Plan the carry arm from ``q_now`` (6,) through pre-grasp, grasp (contact), lift,
     carry at the safe height, place on the jig (contact) and back home. ``plane_points``
-    (N, 3, world): the grasped plane's points, whose extent the held part sweeps (kept out of
-    the table, the jig and its stops) and whose edge is the seam. ``footprint`` ((M, 3)
+    (N, 3, world): the grasped plane's points, whose edge is the seam; ``part_points`` ((K, 3)
+    world, default the plane's points): all the part's measured points (every plane of it),
+    whose extent the held part sweeps (kept out of the table, the jig and its stops: a bent
+    part's other flange hangs below the grasped one). ``footprint`` ((M, 3)
     world, default the plane's points): the part's outline where it lies (e.g.
     ``silhouette_on_plane``), kept clear of the stops on the jig. ``payload``: the part's
     estimated ``(mass kg, centre of mass (3,) world)``; the lift, carry and place are then
@@ -258,7 +260,8 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
     kin = geom.carry
     T_world_grasp = np.asarray(T_world_grasp, float)
     wps = grasp_waypoints(T_world_grasp, geom.T_tool0_lip, approach=m['approach'],
-                          lift=m['lift'], R_reference=kin.fk(q_now)[:3, :3])
+                          lift=m['lift'], R_reference=kin.fk(q_now)[:3, :3],
+                          standoff=m['seal_standoff'])
     opts = dict(motion_options(geom), obstacles=geom.obstacles())
     lip = geom.T_tool0_lip[:3, 3]
     approach = plan_joint_path(kin, q_now, wps.waypoints()[:2], tool_points=lip[None], **opts)
@@ -267,21 +270,23 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
                                   not len(footprint) else np.vstack([plane_points, footprint]))
     T_tool0_place = T_shift @ wps.grasp
     T_tool0_place[2, 3] += m.get('place_clearance', 0.0)
-    # The held part's extent in tool0 (the plane's points, a few, through the grasp).
-    sample = plane_points[np.linspace(0, len(plane_points) - 1, min(60, len(plane_points)))
-                          .astype(int)]
+    # The held part's extent in tool0 (its points, a few, through the grasp).
+    part = plane_points if part_points is None or not len(part_points) else \
+        np.asarray(part_points, float)
+    sample = part[np.linspace(0, len(part) - 1, min(120, len(part))).astype(int)]
     held = transform_points(invert_transform(wps.grasp), sample)
     # The part leaves the table on the lift and meets the jig only on the final descent (both
     # contact segments); on the way it keeps the margin from the table, the jig and its stops.
     held_points = np.vstack([lip[None], held])
     transfer_wps = [Waypoint(wps.lift, linear=True, contact=True, label='lift')]
-    transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'], m['carry_blend'])
+    transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'], m['carry_blend'],
+                                    m['carry_spacing'])
     transfer_wps += place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
     if payload is None:
         loaded = dict(motion_options(geom, loaded=True), obstacles=geom.obstacles())
     else:
         loaded = dict(opts, payload=held_payload(geom, wps.grasp, payload[0], payload[1],
-                                                 plane_points))
+                                                 part))
     transfer = plan_joint_path(kin, approach.positions[-1], transfer_wps,
                                tool_points=held_points, **loaded)
     retreat_start = transfer.positions[-1]
