@@ -45,11 +45,11 @@ class Waypoint:
     segment starts or ends touching something on purpose (the approach of the cup onto the
     part and the lift off it, the part onto the jig and the retreat, the torch on the seam),
     so its obstacle check allows touching instead of keeping the clearance margin.
-    ``blend`` (0 to 0.5, joint moves only): when the next waypoint is a joint move too, the
-    path cuts this corner, leaving the line ``blend`` times the shorter neighbouring segment
-    (joint space) before the target and joining the next one as far after it (a quadratic
-    Bezier: tangent-continuous, within the joint limits), so that the arm passes without
-    stopping; the target itself is then not reached."""
+    ``blend`` (0 to 0.5, not on a contact segment): when the next waypoint is a joint move,
+    the path cuts this corner, leaving its segment ``blend`` times the shorter of the two
+    (joint-space length) before the target and joining the next one as far after it (a
+    quadratic Bezier in joint space: tangent-continuous, within the joint limits), so that
+    the arm passes without stopping; the target itself is then not reached."""
 
     T_world_tool0: np.ndarray
     linear: bool = False
@@ -198,7 +198,8 @@ def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z, blend=0.0,
     """Waypoints that carry the tool from above one pose to above another at a safe
     height: tool0 raised straight up to at least ``safe_z`` m (world z) over the start, then
     a joint move over the goal at that height, keeping the goal's rotation, with ``blend``
-    (see Waypoint) into whatever joint move follows. With ``spacing`` (m) the move over is
+    (see Waypoint) from the rise into the move over and from it into whatever joint move
+    follows. With ``spacing`` (m) the move over is
     a chain of joint moves through poses on the straight line, ``spacing`` m and 0.2 rad
     apart at most (rotation slerped: a tool turned about the vertical only keeps its tilt,
     and a held part its hang), each blended into the next. (4 x 4 poses, m)"""
@@ -214,7 +215,7 @@ def carry_waypoints(T_world_tool0_from, T_world_tool0_to, safe_z, blend=0.0,
     over[2, 3] = max(B[2, 3], safe_z)
     n = 1 if spacing is None else max(1, int(np.ceil(max(
         np.linalg.norm(over[:3, 3] - up[:3, 3]) / spacing, _rotation_between(up, over) / 0.2))))
-    return [Waypoint(up, linear=True, label='carry_up')] + [
+    return [Waypoint(up, linear=True, label='carry_up', blend=blend)] + [
         Waypoint(_slerp_pose(up, over, k / n), label='carry_over', blend=blend)
         for k in range(1, n + 1)]
 
@@ -376,7 +377,9 @@ class Payload:
     accelerations and gravity) must keep ``safety_factor`` times the pull plus the tipping
     moment over ``outer_radius`` within ``force`` (the lip peels about its rim), and the
     same factor times the shear plus the twist over ``inner_radius`` within ``friction``
-    times the force the pull leaves. The norms are bounded from above by ``sides``-gons.
+    times the force the pull leaves. The norms are taken as inscribed ``sides``-gons (low by
+    at most 1 - cos(pi / sides), 0.4 % for 36, well inside the safety factor; so that every
+    grasp the static wrench check passes can be held at rest here too).
     ``max_speed`` m/s: the fastest the lip, the centre of mass and the points ``extent``
     ((K, 3) TCP frame, the part's outline, optional) may move (a held part lags the cup by a
     distance that grows with the speed, and its turn by an angle that grows with the
@@ -409,7 +412,7 @@ class Payload:
         """(R, 6) coefficients G and (R,) constants h: the hold needs G @ [F, M] + h <= 0
         for the cup's force F (N) and moment M (N m, about the lip) on the part, lip axes."""
         k = np.arange(self.sides) * 2 * np.pi / self.sides
-        d = np.column_stack([np.cos(k), np.sin(k)]) / np.cos(np.pi / self.sides)
+        d = np.column_stack([np.cos(k), np.sin(k)])
         s, mu = self.safety_factor, self.friction
         zero = np.zeros((self.sides, 1))
         peel = np.hstack([np.zeros((self.sides, 2)), zero - s, s * d / self.outer_radius, zero])
@@ -515,36 +518,44 @@ class _Planner:
         pts, owner, straight = [q_start[None]], [0], [False]
         start = q_start
         for k, (wp, qs) in enumerate(zip(waypoints, ends)):
-            if wp.linear:
-                pts.append(qs)
-                owner += [k] * len(qs)
-                straight += [True] * len(qs)
-                start = qs[-1]
-                continue
             Q = qs[-1]
             nxt = waypoints[k + 1] if k + 1 < len(waypoints) else None
             cut = blends and wp.blend > 0 and nxt is not None and not nxt.linear
+            # The path up to Q: the straight line's IK points, or the joint-space line.
+            chain = np.vstack([start[None], qs]) if wp.linear else \
+                start + (np.arange(self._steps(start, Q) + 1) / self._steps(start, Q))[:, None] \
+                * (Q - start)
+            to_end = np.r_[np.cumsum(np.linalg.norm(np.diff(chain, axis=0), axis=1)[::-1])[::-1],
+                           0.0]
             if cut:
                 R = ends[k + 1][-1]
-                r = wp.blend * min(np.linalg.norm(Q - start), np.linalg.norm(R - Q))
+                r = wp.blend * min(to_end[0], np.linalg.norm(R - Q))
                 cut = r > 1e-6
-            if cut:   # leave the line r before Q, rejoin the next one r after it
-                E = Q - r * (Q - start) / np.linalg.norm(Q - start)
+            if cut:   # leave the path r before Q, join the next line r after it
+                i = int(np.flatnonzero(to_end > r)[-1])
+                E = chain[i] + (to_end[i] - r) / (to_end[i] - to_end[i + 1]) \
+                    * (chain[i + 1] - chain[i])
+                if not wp.linear:   # the joint-space line up to E, evenly sampled
+                    n = self._steps(start, E)
+                    chain = start + (np.arange(n + 1) / n)[:, None] * (E - start)
+                    i = n - 1
                 F = Q + r * (R - Q) / np.linalg.norm(R - Q)
-            else:
-                E = F = Q
-            n = self._steps(start, E)
-            seg = [start + (np.arange(1, n + 1) / n)[:, None] * (E - start)]
-            if cut:
                 # Fine enough that each step turns by 0.01 rad at most.
-                turn = np.arccos(np.clip((Q - E) @ (F - Q) / r ** 2, -1.0, 1.0))
+                turn = np.arccos(np.clip((Q - E) @ (F - Q) / (np.linalg.norm(Q - E) * r),
+                                         -1.0, 1.0))
                 m = max(self._steps(E, Q) + self._steps(Q, F), int(np.ceil(turn / 0.01)))
                 tau = (np.arange(1, m + 1) / m)[:, None]
-                seg.append((1 - tau) ** 2 * E + 2 * tau * (1 - tau) * Q + tau ** 2 * F)
-            seg = np.vstack(seg)
+                curve = (1 - tau) ** 2 * E + 2 * tau * (1 - tau) * Q + tau ** 2 * F
+                # A point of the path right before E would make a tiny step: leave it out.
+                keep = chain[1:i + 1]
+                if len(keep) and np.max(np.abs(keep[-1] - E)) < 0.5 * self.joint_step:
+                    keep = keep[:-1]
+                seg, line = np.vstack([keep, E[None], curve]), len(keep)
+            else:
+                seg, line, F = chain[1:], len(chain) - 1, Q
             pts.append(seg)
             owner += [k] * len(seg)
-            straight += [False] * len(seg)
+            straight += [wp.linear and j < line for j in range(len(seg))]
             start = F
         return np.vstack(pts), np.array(owner), np.array(straight)
 
@@ -694,9 +705,9 @@ def plan_joint_path(kin, q_start, waypoints, max_velocity=None, speed_scale=0.5,
                                  'the limits, reached by a joint move (not linear)')
             wp.T_world_tool0 = kin.fk(wp.joints)
         wp.T_world_tool0 = _checked_pose(wp.T_world_tool0, f'waypoint {wp.label!r}')
-        if not 0.0 <= wp.blend <= 0.5 or (wp.blend > 0 and wp.linear):
+        if not 0.0 <= wp.blend <= 0.5 or (wp.blend > 0 and wp.contact):
             raise ValueError(f'waypoint {wp.label!r}: blend must be within [0, 0.5], and 0 '
-                             'on a straight segment')
+                             'on a contact segment')
     if max_velocity is None:
         ids = [kin.model.getJointId(n) for n in UR5_JOINTS]
         max_velocity = np.array([kin.model.velocityLimit[kin.model.joints[i].idx_v]

@@ -273,7 +273,10 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
     # The held part's extent in tool0 (its points, a few, through the grasp).
     part = plane_points if part_points is None or not len(part_points) else \
         np.asarray(part_points, float)
-    sample = part[np.linspace(0, len(part) - 1, min(120, len(part))).astype(int)]
+    sample = part[np.linspace(0, len(part) - 1, min(120, len(part))).astype(int)].copy()
+    # No point of the part lies below the table top: a measured one that does is noise, and
+    # would count as inside the table as the part leaves it.
+    sample[:, 2] = np.maximum(sample[:, 2], 2e-4)
     held = transform_points(invert_transform(wps.grasp), sample)
     # The part leaves the table on the lift and meets the jig only on the final descent (both
     # contact segments); on the way it keeps the margin from the table, the jig and its stops.
