@@ -217,6 +217,9 @@ def test_torch_follows_the_seam_with_constant_angles():
     lambda: mo.torch_waypoints([[0, 0, 0], [0.1, 0, 0]], travel_angle=2.0),
     lambda: mo.torch_waypoints([[0, 0, 0], [0.1, 0, 0]], approach=0.0),
     lambda: mo.carry_waypoints(np.eye(4), np.eye(4), np.nan),
+    lambda: mo.carry_waypoints(np.eye(4), np.eye(4), 0.25, spacing=0.0),
+    lambda: mo.grasp_waypoints(np.eye(4), LIP, standoff=-0.001),
+    lambda: mo.grasp_waypoints(np.eye(4), LIP, approach=0.03, standoff=0.03),
 ])
 def test_bad_input_raises_value_error(call):
     with pytest.raises(ValueError):
@@ -289,7 +292,8 @@ def test_blend_passes_the_via_point_without_stopping(carry):
     assert np.abs(_accelerations(blended)).max() <= 8.0 * 1.1
     assert np.allclose(blended.positions[-1], goal)
     with pytest.raises(ValueError):
-        mo.plan_joint_path(carry, HOME, [mo.Waypoint(carry.fk(via), linear=True, blend=0.2)])
+        mo.plan_joint_path(carry, HOME, [
+            mo.Waypoint(carry.fk(via), linear=True, contact=True, blend=0.2)])
 
 
 def _plate(mass, offset):
@@ -349,3 +353,58 @@ def test_payload_times_the_carry_by_what_the_cup_holds(carry):
     too_heavy = _plate(3.0, [0.05, 0.0])
     with pytest.raises(mo.MotionError, match='cannot be held'):
         mo.plan_joint_path(carry, q0, wps[:1], payload=too_heavy)
+
+
+def test_standoff_stops_the_lip_short_of_the_surface_along_the_normal():
+    g = _tilted_grasp([0.5, 0.2, 0.01], 30.0, 45.0)
+    w = mo.grasp_waypoints(g, LIP, approach=0.03, standoff=0.001)
+    lip = w.grasp @ LIP
+    assert np.allclose(lip[:3, 3], g[:3, 3] + 0.001 * g[:3, 2], atol=1e-12)
+    assert np.allclose(w.T_world_lip, lip) and np.allclose(lip[:3, 2], -g[:3, 2])
+    assert np.allclose((w.pre_grasp @ LIP)[:3, 3], g[:3, 3] + 0.031 * g[:3, 2], atol=1e-12)
+
+
+def test_chained_carry_keeps_the_held_part_hanging_as_it_was(carry):
+    """A grasp tilted 35 degrees, carried to a place turned 80 degrees about the vertical: a
+    single joint move over changes the tilt on the way, the chain through poses on the
+    straight line keeps it (the held part's hang) to within a few degrees."""
+    pick = mo.grasp_waypoints(_tilted_grasp([0.50, 0.22, 0.03], 35.0, 20.0), LIP,
+                              R_reference=carry.fk(HOME)[:3, :3])
+    q0 = mo.plan_joint_path(carry, HOME, pick.waypoints()[:2]).positions[-1]
+    jx, jy, _ = CFG['world']['jig']['position']
+    turn = make_transform(rpy_matrix(0.0, 0.0, np.radians(80.0)))
+    place = make_transform((turn @ pick.grasp)[:3, :3], [jx, jy, pick.grasp[2, 3] + JIG_TOP])
+    tilt0 = np.degrees(np.arccos(-(pick.grasp @ LIP)[2, 2]))
+
+    def tilt_change(spacing):
+        wps = [mo.Waypoint(pick.lift, linear=True, contact=True, label='lift')] \
+            + mo.carry_waypoints(pick.lift, place, 0.25, blend=0.5, spacing=spacing)
+        path = mo.plan_joint_path(carry, q0, wps, obstacles=OBSTACLES,
+                                  tool_points=[LIP[:3, 3]])
+        lips = path.tool_poses @ LIP
+        return np.abs(np.degrees(np.arccos(-lips[:, 2, 2])) - tilt0).max()
+    single, chained = tilt_change(None), tilt_change(0.05)
+    assert chained < 1.0 and single > 10.0, (single, chained)
+
+
+def test_blend_from_the_rise_into_the_carry_does_not_stop(carry):
+    pick = mo.grasp_waypoints(make_transform(t=[0.50, 0.20, 0.002]), LIP,
+                              R_reference=carry.fk(HOME)[:3, :3])
+    q0 = mo.plan_joint_path(carry, HOME, pick.waypoints()[:2]).positions[-1]
+    jx, jy, _ = CFG['world']['jig']['position']
+    place = make_transform(pick.grasp[:3, :3], [jx, jy, pick.grasp[2, 3] + JIG_TOP])
+
+    def plan(blend):
+        wps = [mo.Waypoint(pick.lift, linear=True, contact=True, label='lift')] \
+            + mo.carry_waypoints(pick.lift, place, 0.25, blend=blend)
+        return mo.plan_joint_path(carry, q0, wps, speed_scale=1.0, max_acceleration=15.0,
+                                  linear_speed=0.5, dt=0.004)
+    stop, blended = plan(0.0), plan(0.3)
+    top = blended.tool_poses[:, 2, 3].argmax()
+    up = _segment(stop, 'carry_up')[-1]
+    assert np.linalg.norm(stop.velocities()[up - 1]) < 0.1 * np.abs(stop.velocities()).max()
+    assert np.linalg.norm(blended.velocities()[top]) > 0.3
+    assert blended.duration < stop.duration
+    # The lift itself stays a straight vertical line.
+    lift = blended.tool_poses[_segment(blended, 'lift')]
+    assert np.allclose(lift[:, :2, 3], pick.grasp[:2, 3], atol=1e-5)
