@@ -6,6 +6,10 @@
 # hole_arc 120 (round holes whose rim shows on one side only): 7.09 -> 6.32 % on the 50,
 # 11.87 -> 10.91 % held out (circles only: 6.34 / 10.96; 200 deg: 6.48 / 11.16; 90: 6.40 /
 # 10.97).
+# hole_share 0.1 and hole_margin 9.0 (hole seeds only in small regions or near the polygon's
+# edge, so a face cut off by a bend or a shadow is no hole): 6.32 -> 4.77 % on the 50, 10.91 ->
+# 8.18 % held out (hole_share 0.05 the same, 0.02 and 0.2 worse; hole_margin 6 to 30 the same
+# on the sim; 9 is what the textured-table tests need).
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -23,6 +27,8 @@ segmentation_node:
     seed_share: 0.03
     seed_spread: 2.5
     hole_level: 0.2
+    hole_share: 0.1
+    hole_margin: 9.0
     shading_scale: 8.0
     enclosed_weight: 1.0
     smoothing: 3.0

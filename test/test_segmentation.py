@@ -96,12 +96,13 @@ def test_rfc_segments_plate_better_than_baselines(grey):
 
 
 @pytest.mark.parametrize('feature, connectivity, changes, bound', [
-    ('intensity', 8, {}, 0.03), ('lab', 4, {}, 0.03), ('intensity', 4, {'hole_level': 0.1}, 0.08)])
+    ('intensity', 8, {}, 0.03), ('lab', 4, {}, 0.03), ('intensity', 4, {}, 0.05),
+    ('intensity', 4, {'hole_share': 1.0, 'hole_level': 0.1}, 0.03)])
 def test_intensity_feature_and_4_neighbourhood_work(feature, connectivity, changes, bound):
-    # Bounds above the measured errors (1.1 %, 1.0 %, 6.2 %). The paper's grey level on a
-    # 4-neighbourhood is the weakest combination: its object connectedness is lower, and the
-    # hole_level tuned for CIELAB on 8 neighbours (0.2) makes a third of this plate hole
-    # seeds (30 % error), so it is run with 0.1.
+    # Bounds above the measured errors (0.8 %, 0.6 %, 2.6 %, 0.9 %). The paper's grey level
+    # on a 4-neighbourhood is the weakest combination: its object connectedness is lower, so
+    # that a third of this plate falls below hole_level 0.2; as one large region it is no
+    # hole (hole_share), while seeding every weak region (hole_share 1) needs hole_level 0.1.
     img, polygon, truth = plate_scene(2)
     params = SegmentationParams(feature=feature, connectivity=connectivity).with_(**changes)
     assert error_rate(segment(img, polygon, params).mask, truth) < bound
@@ -142,12 +143,62 @@ def test_region_of_interest_equals_whole_frame_computation():
                                            params.seed_spread, flat=seg._flat(roi_levels),
                                            share=params.seed_share)
     mu_o = connectedness_from_levels(levels, seeds, inside)
-    mu_b = connectedness_from_levels(levels, ~inside | (inside & (mu_o <= params.hole_level)))
+    mu_b = connectedness_from_levels(levels, ~inside | seg.hole_seeds(
+        mu_o, inside, params.hole_level, params.hole_share))
     scale = params.data_weight / params.k
     unary_background = np.maximum(mu_o, params.enclosed_weight * (1.0 - mu_b))
     whole = min_cut(scale * mu_b, scale * unary_background, seg.potts_weights(d2, mean_sq),
                     ~inside)
     np.testing.assert_array_equal(whole, result.mask)
+
+
+def test_hole_seeds_are_small_weak_regions_and_weak_pixels_near_the_polygon_edge():
+    inside = np.zeros((60, 80), bool)
+    inside[5:55, 5:75] = True
+    mu_object = np.where(inside, 0.9, 0.0)
+    mu_object[20:26, 20:26] = 0.1    # a hole: 36 of 3500 pixels
+    mu_object[15:45, 45:65] = 0.05   # a face cut off by an inner edge: 600 pixels
+    mu_object[5:7, 30:40] = 0.15     # table under the polygon, at its edge
+    mu_object[40:44, 10:14] = 0.5    # connected well enough: no seed
+    holes = seg.hole_seeds(mu_object, inside, level=0.2, share=0.1, margin=3.0)
+    assert holes[20:26, 20:26].all() and holes[5:7, 30:40].all()
+    assert not holes[15:45, 45:65].any() and not holes[40:44, 10:14].any()
+    assert not (holes & ~inside).any()
+    # share 1: every weak region is a hole, the face too
+    assert seg.hole_seeds(mu_object, inside, 0.2, 1.0, 3.0)[15:45, 45:65].all()
+    # neither rule: no seed
+    assert seg.hole_seeds(mu_object, inside, 0.2, 0.001, 0.0).sum() == 0
+
+
+def bent_scene(seed=0, h=120, w=160):
+    """A bent part seen from above: a lit face and, across the bend, a dark face (both the
+    target) on a textured table, in a loose polygon. Returns (RGB image, polygon, truth)."""
+    rng = np.random.default_rng(seed)
+    texture = cv2.resize(rng.normal(0, 1, (h // 8, w // 8)).astype(np.float32), (w, h))
+    img = 120.0 + 6.0 * np.repeat(texture[:, :, None], 3, axis=2)
+    truth = np.zeros((h, w), np.uint8)
+    cv2.rectangle(truth, (30, 25), (90, 95), 255, -1)
+    img[truth > 0] = 185.0
+    face = np.zeros((h, w), np.uint8)
+    cv2.rectangle(face, (91, 25), (125, 95), 1, -1)
+    img[face > 0] = 45.0
+    truth[face > 0] = 255
+    img += rng.normal(0, 2.5, img.shape)
+    img = np.clip(cv2.GaussianBlur(img, (0, 0), 0.7), 0, 255).astype(np.uint8)
+    polygon = np.array([[18, 14], [138, 14], [138, 106], [18, 106]], float)
+    edge = cv2.morphologyEx(truth, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    truth[edge] = 128
+    return img, polygon, truth
+
+
+@pytest.mark.parametrize('seed', [1, 2])
+def test_a_face_cut_off_by_a_bend_stays_with_the_target(seed):
+    # The dark face connects weakly to the object seeds (the bend) and to the table (its
+    # outline): seeded as a hole it went to the table (40 % error with hole_share 1).
+    img, polygon, truth = bent_scene(seed)
+    assert error_rate(segment(img, polygon).mask, truth) < 0.01
+    assert error_rate(segment(img, polygon, SegmentationParams(hole_share=1.0)).mask,
+                      truth) > 0.2
 
 
 def test_object_seeds_leave_out_a_hole_that_looks_like_the_plate():
@@ -306,6 +357,7 @@ def test_image_far_too_large(monkeypatch):
     dict(seed_share=0.0), dict(shading_scale=-1.0),
     dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
     dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0),
+    dict(hole_share=0.0), dict(hole_share=1.5), dict(hole_margin=-1.0),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):

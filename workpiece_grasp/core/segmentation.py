@@ -17,8 +17,17 @@ Choices of ours (METHOD.md marks them **(ours)**):
   bits of other parts under a loose polygon are dropped), and of the rest only the largest
   region free of edges (a hole under the core looks like the plate but is ringed by its own
   edge). Background seeds inside the polygon: the pixels whose object connectedness is at
-  most ``hole_level`` (holes, table under the polygon; relative FC alone would give a hole to
-  the object, since its path to the outside crosses the target's edge twice).
+  most ``hole_level`` (relative FC alone would give a hole to the object, since its path to
+  the outside crosses the target's edge twice), but only in regions smaller than
+  ``hole_share`` of the polygon (holes) or within ``hole_margin`` pixels of its edge (the
+  table a loose polygon covers, which a textured table connects only weakly to the outside).
+  A larger weakly connected region away from the edge is a face that a bend or a hard cast
+  shadow cuts off from the object seeds; seeded, it went to the table whatever its outline.
+  Measured: 6.32 % -> 4.77 % mean error on the 50 tuning scenes, 10.91 % -> 8.18 % on 20
+  held out, medians 0.34 / 2.00 % -> 0.34 / 1.55 %; worse in 2 scenes of each set (by at
+  most 1.4 % of the target's area). hole_share 0.05 to 0.1 give the same, 0.02 and 0.2
+  worse; hole_margin 6 to 30 pixels the same on the sim scenes (which have a smooth table),
+  and 9 (3 coarse pixels) is what the textured-table tests need.
 - Data term: eq. 2 as METHOD.md reads it, D_p(1) = lambda mu_B(p), and for the background
   label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face of
   the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold) is
@@ -77,7 +86,7 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, a
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
-           'polygon_mask', 'object_seeds', 'image_features',
+           'polygon_mask', 'object_seeds', 'hole_seeds', 'image_features',
            'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'rim_check', 'error_rate',
            'mask_boundary']
 
@@ -109,6 +118,9 @@ class SegmentationParams:
     seed_spread: float = 2.5         # and within this many robust deviations of its median
     hole_level: float = 0.2          # rfc: inside pixels whose object connectedness is at
     #   most this are background seeds (holes, table under the polygon)
+    hole_share: float = 0.1          # rfc: and that lie in regions smaller than this fraction
+    #   of the polygon's area (larger: a face cut off by a bend or a shadow)
+    hole_margin: float = 9.0         # rfc: or within this many pixels of the polygon's edge
     shading_scale: float = 8.0       # rfc: lightness less its local mean of this width (px)
     enclosed_weight: float = 1.0     # rfc: labelling background costs at least this times
     #   the pixel's disconnection from the background, 1 - mu_B (0: plain relative FC)
@@ -151,6 +163,10 @@ class SegmentationParams:
             raise ValueError('enclosed_weight must lie in [0, 1]')
         if not 0.0 <= self.hole_level < 1.0:
             raise ValueError('hole_level must lie in [0, 1)')
+        if not 0.0 < self.hole_share <= 1.0:
+            raise ValueError('hole_share must lie in (0, 1]')
+        if not np.isfinite(self.hole_margin) or self.hole_margin < 0:
+            raise ValueError('hole_margin must be a number >= 0')
         if not np.isfinite(self.shading_scale) or self.shading_scale < 0:
             raise ValueError('shading_scale must be a number >= 0')
         if int(self.band_radius) < 0:
@@ -309,6 +325,27 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
             keep = np.flatnonzero(area >= share * area.max()) + 1
             seeds = np.isin(labels, keep)
     return seeds if seeds.sum() >= 10 else core_mask
+
+
+def hole_seeds(mu_object, inside, level: float = 0.2, share: float = 0.1,
+               margin: float = 3.0) -> np.ndarray:
+    """Background seeds inside the polygon: holes and the table that a loose polygon covers.
+
+    mu_object: H x W float object connectedness (0 to 1); inside: H x W bool (the polygon).
+    Of the inside pixels whose connectedness is at most ``level``, those in 8-connected
+    regions of fewer than ``share`` times the polygon's pixel count (holes) and those within
+    ``margin`` pixels of the polygon's edge (table). Returns H x W bool. A larger weakly
+    connected region away from the edge is a face of the target that an inner edge (a bend, a
+    hard cast shadow) cuts off from the object seeds.
+    """
+    inside = np.asarray(inside, dtype=bool)
+    weak = inside & (np.asarray(mu_object) <= level)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(weak.astype(np.uint8),
+                                                               connectivity=8)
+    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < share * np.count_nonzero(inside))
+    edge_distance = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2,
+                                          5)[1:-1, 1:-1]
+    return np.isin(labels, small + 1) | (weak & (edge_distance <= margin))
 
 
 def potts_weights(sq_differences, mean_sq: float) -> np.ndarray:
@@ -558,10 +595,12 @@ def _rfc_terms(image, inside, params):
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
-    # Holes and uncovered table under a loose polygon: however well the target's pixels
-    # connect to the object seeds, these connect only weakly (every path crosses the target's
-    # edge), and no background seed lies on their side of it, so they become background seeds.
-    mu_background = connectedness_from_levels(levels, ~inside | (mu_object <= params.hole_level))
+    # Holes: however well the target's pixels connect to the object seeds, a hole connects
+    # only weakly (every path crosses the target's edge), and no background seed lies on its
+    # side of that edge, so its pixels become background seeds.
+    holes = hole_seeds(mu_object, inside, params.hole_level, params.hole_share,
+                       params.hole_margin / params.scale)
+    mu_background = connectedness_from_levels(levels, ~inside | holes)
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
     unary_background = mu_object

@@ -47,7 +47,12 @@ PARAMETERS = {
     'seed_spread': ('object seeds: within this many robust deviations of the median', 0.5,
                     20.0),
     'hole_level': ('rfc: inside pixels whose object connectedness is at most this (0 to 1) '
-                   'become background seeds (holes)', 0.0, 0.99),
+                   'become background seeds (holes), if in a small region or near the '
+                   'polygon\'s edge', 0.0, 0.99),
+    'hole_share': ('rfc: weakly connected regions smaller than this fraction of the polygon '
+                   'are holes (larger: a face cut off by a bend or a shadow)', 0.001, 1.0),
+    'hole_margin': ('rfc: weakly connected pixels within this many pixels of the polygon\'s '
+                    'edge are table (background seeds)', 0.0, 500.0),
     'seed_share': ('object seeds: keep edge-free core regions of at least this fraction of the '
                    'largest one\'s area', 0.001, 1.0),
     'shading_scale': ('rfc: lightness less its Gaussian local mean of this width (pixels); 0 '
