@@ -26,7 +26,7 @@ jig:
   stop_margin: 0.008
 motion:
   safe_z: 0.25               # carry height of tool0 over the table, m
-  approach: 0.03             # pre-grasp distance along the normal, m
+  approach: 0.02             # pre-grasp distance along the normal, m
   seal_standoff: 0.001       # the cup stops this far short of the estimated surface and seals
                              # within its bellows' 3 mm compliance (pressed into a part on
                              # the table, it fights the table and peels at once)
@@ -48,9 +48,10 @@ motion:
   # the cup's wrench on the part from the path's accelerations and gravity stays within
   # the vacuum force and the lip's friction, with the grasp's safety factor (the numbers of
   # the wrench check, config/grasp.yaml), and no point of the part (the lip, its centre of
-  # mass, its outline) moves faster than max_speed (m/s): the held part lags the cup the
-  # more the faster it goes (in the sim about 2.3 mm per m/s; the compliance is 3 mm).
-  hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.5, max_speed: 0.8}
+  # mass, its outline) moves faster than max_speed (m/s): the sim checks the hold with the
+  # arm back at its commanded pose after each step, where the part is up to one step's
+  # travel (4.2 ms times its speed) off the cup; the bellows' compliance is 3 mm.
+  hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.5, max_speed: 0.6}
   # Without an estimate: slow joint and Cartesian speeds.
   carry_speed_scale: 0.35
   carry_linear_speed: 0.15   # m/s
