@@ -449,3 +449,26 @@ def test_rim_check_keeps_a_mask_without_dark_lines():
     mask[10:70, 10:90] = True
     assert np.array_equal(seg.rim_check(img, mask), mask)
     assert not seg.rim_check(img, np.zeros_like(mask)).any()
+
+
+def test_tune_lowers_the_mean_error_and_writes_a_yaml_the_node_reads(tmp_path, monkeypatch):
+    # --tune's coordinate search from a poor start (a K so high that the cut is empty) over
+    # a small grid: the error falls, every chosen value is in the grid, and the YAML written
+    # reads back as the same parameters.
+    from workpiece_grasp.commands import segment as command
+    samples = []
+    for seed in (1, 2):
+        img, polygon, truth = plate_scene(seed)
+        samples.append((f's{seed}', img, polygon, truth))
+    monkeypatch.setattr(command, 'TUNE_GRID', {'k': [1.0, 4.0], 'hole_arc': [0.0, 120.0]})
+    start = SegmentationParams(k=1000.0, k_steps=1)
+    before = np.mean([e for e, _, _ in command.evaluate(samples, start, 'rfc')])
+    tuned = command.tune(samples, start, log=lambda _line: None)
+    after = np.mean([e for e, _, _ in command.evaluate(samples, tuned, 'rfc')])
+    assert after < before and after < 0.05
+    assert tuned.k in (1.0, 4.0) and tuned.hole_arc in (0.0, 120.0)
+    path = tmp_path / 'segmentation.yaml'
+    command.write_params(path, tuned, 'test')
+    assert command.load_params(path) == tuned
+    with pytest.raises(ValueError, match='NAME_mask'):
+        command.tune([(n, i, p, None) for n, i, p, _ in samples], start)

@@ -25,6 +25,10 @@ DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / 'config' / 'segmentation.
 TUNE_GRID = {
     'sigma_psi': [0.5, 0.7, 1.0, 1.5, 2.0],
     'hole_level': [0.05, 0.1, 0.2, 0.3],
+    'hole_share': [0.02, 0.05, 0.1, 0.2],
+    'hole_margin': [3.0, 9.0, 30.0],
+    'hole_arc': [0.0, 90.0, 120.0, 200.0],
+    'rim_level': [0.0, 3.0, 4.0, 6.0],
     'seed_share': [0.01, 0.03, 0.1, 0.3],
     'smoothing': [0.0, 1.5, 3.0, 5.0],
     'shading_scale': [0.0, 8.0, 16.0, 32.0],
