@@ -52,6 +52,10 @@ motion:
   # arm back at its commanded pose after each step, where the part is up to one step's
   # travel (4.2 ms times its speed) off the cup; the bellows' compliance is 3 mm.
   hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.5, max_speed: 0.6}
+  # The welding arm waits here between welds, turned and bent away from the jig, touching
+  # nothing (at home it stands over the jig, where the carry arm's wrist and forearm met it
+  # placing a part: 1022), rad.
+  weld_park: [-2.5, -1.3, 2.0, -2.3, -1.571, 0.0]
   # Without an estimate: slow joint and Cartesian speeds.
   carry_speed_scale: 0.35
   carry_linear_speed: 0.15   # m/s

@@ -302,7 +302,7 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     ``footprint``: the part's silhouette on the grasped plane (world), kept off the stops."""
     from workpiece_grasp.core.motion import MotionError
     from workpiece_grasp.orchestration.pick import (motion_options, plan_pick, plan_weld,
-                                                    pose_error)
+                                                    plan_weld_park, pose_error)
     t0 = time.monotonic()
     carry, weld = geom.carry, geom.weld
     planes = _planes(markers)
@@ -342,6 +342,12 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
         if not ok:
             record['reason'] = f'motion ({what}): {reason}'
         return ok
+    q_weld = cmd.joint_positions(weld.joint_names)
+    park = np.asarray(geom.cfg['motion']['weld_park'], float)
+    if q_weld is not None and np.max(np.abs(q_weld - park)) > 1e-3:
+        # Out of the carry arm's way before the first carry (later welds end there).
+        if not move('welding_arm', plan_weld_park(geom, q_weld), 'welding arm to its park'):
+            return
     if not move('carry_arm', plan.approach, 'approach'):
         return
     sim_seconds += plan.approach.duration

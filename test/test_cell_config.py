@@ -75,8 +75,10 @@ def test_plan_pick_and_weld_reach_their_targets(geom):
     assert np.allclose(centre, geom.cfg['jig']['position'][:2], atol=1e-9)
     assert np.allclose(plan.retreat.positions[-1], geom.home['carry_arm'], atol=1e-3)
     weld = plan_weld(geom, geom.home['welding_arm'], plan.seam)
-    assert weld.duration > 0 and np.allclose(weld.positions[-1], geom.home['welding_arm'],
-                                             atol=1e-3)
+    park = geom.cfg['motion']['weld_park']   # it waits there, out of the carry arm's way
+    assert weld.duration > 0 and np.allclose(weld.positions[-1], park, atol=1e-3)
+    again = plan_weld(geom, weld.positions[-1], plan.seam)
+    assert np.allclose(again.positions[-1], park, atol=1e-3)
 
 
 def test_obstacles_are_the_sim_jig_and_its_stops(geom):

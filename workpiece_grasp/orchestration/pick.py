@@ -21,8 +21,9 @@ from workpiece_grasp.core.motion import (MotionError, Payload, Waypoint, carry_w
                                          grasp_waypoints, place_waypoints, plan_joint_path,
                                          torch_waypoints)
 
-__all__ = ['CellGeometry', 'PickPlan', 'plan_pick', 'plan_weld', 'placement_transform',
-           'pose_error', 'silhouette_on_plane', 'held_payload', 'motion_options']
+__all__ = ['CellGeometry', 'PickPlan', 'plan_pick', 'plan_weld', 'plan_weld_park',
+           'placement_transform', 'pose_error', 'silhouette_on_plane', 'held_payload',
+           'motion_options']
 
 
 def _yaw(deg_or_rad) -> np.ndarray:
@@ -303,14 +304,27 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
                     _seam(T_shift, plane_points, T_world_grasp))
 
 
+def _torch_kinematics(geom: CellGeometry) -> ArmKinematics:
+    return ArmKinematics(geom.weld.T_world_base, prefix=geom.weld.prefix,
+                         T_tip_tcp=geom.T_tool0_torch)
+
+
 def plan_weld(geom: CellGeometry, q_now, seam) -> object:
     """The welding arm's path from ``q_now`` along ``seam`` (world polyline on the placed part)
-    and back home: torch tip on the seam, tilted as mounted. Raises MotionError."""
-    kin = ArmKinematics(geom.weld.T_world_base, prefix=geom.weld.prefix,
-                        T_tip_tcp=geom.T_tool0_torch)
+    and back to its park pose (``motion.weld_park``): torch tip on the seam, tilted as
+    mounted. Raises MotionError."""
     wps = torch_waypoints(np.asarray(seam, float))
-    home = Waypoint(None, joints=geom.home['welding_arm'], label='home')
-    return plan_joint_path(kin, q_now, wps + [home], **motion_options(geom))
+    park = Waypoint(None, joints=geom.cfg['motion']['weld_park'], label='park')
+    return plan_joint_path(_torch_kinematics(geom), q_now, wps + [park],
+                           **motion_options(geom))
+
+
+def plan_weld_park(geom: CellGeometry, q_now) -> object:
+    """The welding arm's joint move from ``q_now`` to its park pose, turned away from the jig
+    (at home its wrist stands over the jig, in the way of the carry arm's wrist placing a
+    part). Raises MotionError."""
+    park = Waypoint(None, joints=geom.cfg['motion']['weld_park'], label='park')
+    return plan_joint_path(_torch_kinematics(geom), q_now, [park], **motion_options(geom))
 
 
 def pose_error(T_actual, T_goal) -> tuple:
