@@ -51,6 +51,12 @@ def summarise(method, metrics) -> dict:
     cycle = [c['cycle_sim_seconds'] + lat for c, lat in
              zip([c for c in cycles if 'planes_grasp' in c['stage_seconds']], latency)
              if 'cycle_sim_seconds' in c]
+    # Where the simulated cycle goes: each part's median (moves summed over their waypoints).
+    parts = {}
+    for c in cycles:
+        for key, value in c.get('cycle_parts', {}).items():
+            parts.setdefault(key, []).append(sum(value.values()) if isinstance(value, dict)
+                                             else value)
     errors = [c['placement_error'] for c in cycles if c.get('placement_error')]
     reasons = {}
     for c in cycles:
@@ -62,6 +68,7 @@ def summarise(method, metrics) -> dict:
         'success_rate': len(ok) / max(1, len(cycles)),
         'latency_median_s': float(np.median(latency)) if latency else None,
         'cycle_median_s': float(np.median(cycle)) if cycle else None,
+        'cycle_parts_median_s': {k: round(float(np.median(v)), 3) for k, v in parts.items()},
         'placement_error_max': {'m': max((e['m'] for e in errors), default=None),
                                 'deg': max((e['deg'] for e in errors), default=None)},
         'failures': reasons,
@@ -91,6 +98,10 @@ def main() -> int:
         cyc = f'{s["cycle_median_s"]:.2f} s' if s['cycle_median_s'] is not None else '-'
         print(f'{s["method"]:14s} {s["successes"]:4d}/{s["scenes"]:<4d} '
               f'{100 * s["success_rate"]:5.1f}% {lat:>12s} {cyc:>10s} {place:>16s}')
+    for s in summaries:
+        if s['cycle_parts_median_s']:
+            print(f'{s["method"]}: cycle parts (median s): ' + ', '.join(
+                f'{k} {v:.3f}' for k, v in s['cycle_parts_median_s'].items()))
     print(f'targets: success >= {TARGETS["success"]:.0%}, perception latency median <= '
           f'{TARGETS["latency_s"]} s, cycle <= {TARGETS["cycle_s"]} s (simulated motion + '
           'perception)')
