@@ -154,7 +154,7 @@ def test_no_plane_and_bad_input():
 
 
 def test_wrench_check_by_hand():
-    params = GraspParams(safety_factor=2.0)
+    params = GraspParams(safety_factor=2.0, lift_acceleration=0.0)
     force = 60000.0 * np.pi * 0.015 ** 2                  # 42.41 N
     up = np.array([0.0, 0.0, 1.0])
     ok = wrench_check(np.zeros(3), up, 1.0, np.zeros(3), params)
@@ -164,13 +164,27 @@ def test_wrench_check_by_hand():
     off = wrench_check(np.zeros(3), up, 1.0, np.array([0.05, 0.0, 0.0]), params)
     assert not off.ok and off.normal_load == pytest.approx(9.81 * (1 + 0.05 / 0.020))
     assert wrench_check(np.zeros(3), up, 1.0, np.array([0.05, 0.0, 0.0]),
-                        GraspParams(safety_factor=1.0)).ok
+                        GraspParams(safety_factor=1.0, lift_acceleration=0.0)).ok
     assert 'wrench' in off.reason
     # Grasped on a vertical face: no pull, all shear; friction 0.5 * 42.41 = 21.2 N.
     side = wrench_check(np.zeros(3), np.array([1.0, 0, 0]), 1.0, np.zeros(3), params)
     assert side.shear_load == pytest.approx(9.81) and side.normal_load == 0.0 and side.ok
     heavy = wrench_check(np.zeros(3), np.array([1.0, 0, 0]), 1.2, np.zeros(3), params)
     assert not heavy.ok and 'friction' in heavy.reason
+
+
+def test_wrench_check_counts_the_lift_acceleration():
+    """A 1 kg part held 40 mm off its centre: 9.81 * (1 + 0.04 / 0.020) = 29.4 N at rest
+    passes 1.4 x 29.4 = 41.2 N < 42.4 N; lifted off at 2 m/s^2 it weighs 11.81 N and fails."""
+    up, com = np.array([0.0, 0.0, 1.0]), np.array([0.04, 0.0, 0.0])
+    rest = wrench_check(np.zeros(3), up, 1.0, com,
+                        GraspParams(safety_factor=1.4, lift_acceleration=0.0))
+    lifted = wrench_check(np.zeros(3), up, 1.0, com,
+                          GraspParams(safety_factor=1.4, lift_acceleration=2.0))
+    assert rest.ok and rest.normal_load == pytest.approx(9.81 * 3)
+    assert not lifted.ok and lifted.normal_load == pytest.approx(11.81 * 3)
+    with pytest.raises(ValueError):
+        GraspParams(lift_acceleration=-1.0).validate()
 
 
 def test_heavy_part_fails_the_wrench_check_for_every_candidate():

@@ -61,7 +61,8 @@ camera saw of it, each mask pixel's ray meeting its plane (mass and centre of ma
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
 the normal plus the tipping moment over the outer radius (the lip peels about its rim, as in
 the sim's hold model), and friction (``friction`` times the force left after the pull) the
-shear plus the twisting moment over r_inner.
+shear plus the twisting moment over r_inner, all with the part's weight as the lift takes it
+off at ``lift_acceleration`` (the carry is then timed by what the grasp holds: core.motion).
 
 The grasp pose: position on the plane, +z the outward normal (the cup approaches along -z),
 x along the plane's longest extent (principal axis), quaternion [x, y, z, w]. Metres, SI.
@@ -109,6 +110,7 @@ class GraspParams:
     areal_density: float = 15.7      # kg/m^2 (2 mm steel sheet)
     friction: float = 0.5
     safety_factor: float = 1.5
+    lift_acceleration: float = 2.0   # m/s^2: upwards, as the lift takes the part off
 
     def validate(self):
         """Raise ValueError for inconsistent values."""
@@ -121,9 +123,11 @@ class GraspParams:
             if not getattr(self, name) > 0:
                 raise ValueError(f'GraspParams.{name} must be > 0')
         if self.alpha < 0 or self.friction < 0 or self.clearance_margin < 0 or \
-                self.hidden_hole_radius < 0 or self.bend_margin < 0:
+                self.hidden_hole_radius < 0 or self.bend_margin < 0 or \
+                not self.lift_acceleration >= 0:
             raise ValueError('GraspParams: alpha, friction, clearance_margin, '
-                             'hidden_hole_radius and bend_margin must be >= 0')
+                             'hidden_hole_radius, bend_margin and lift_acceleration must be '
+                             '>= 0')
         if not 1.0 <= self.gap_fill < 2.0:
             raise ValueError('GraspParams.gap_fill must be in [1, 2) (2 bridges a lost stripe)')
         if self.candidates < 1 or self.max_checks < 1 or self.rim_samples < 8:
@@ -593,10 +597,14 @@ def view_mass(planes, view, areal_density, step=8):
 
 def wrench_check(position, normal, mass, com, params, gravity=GRAVITY) -> WrenchCheck:
     """Whether the vacuum holds a part of ``mass`` (kg) with centre of mass ``com`` (3,) m
-    from a cup at ``position`` (3,) m pressed along -``normal`` (module docstring)."""
+    from a cup at ``position`` (3,) m pressed along -``normal`` (module docstring), as the
+    lift takes it off with ``params.lift_acceleration`` upwards (against ``gravity`` (3,)
+    m/s^2): the part then weighs ``mass * (g + a)``, and its grasp leaves the carry that
+    much acceleration at least."""
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     force = params.vacuum_pressure * np.pi * params.inner_radius ** 2
-    weight = mass * np.asarray(gravity, float)
+    g = np.asarray(gravity, float)
+    weight = mass * (g + params.lift_acceleration * g / np.linalg.norm(g))
     pull = max(0.0, -float(weight @ n))
     shear = float(np.linalg.norm(weight - (weight @ n) * n))
     lever = (np.asarray(com, float) - position) if com is not None else np.zeros(3)

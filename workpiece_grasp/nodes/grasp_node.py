@@ -59,6 +59,8 @@ _PARAMETERS = {
     'areal_density': ('mass per area of the sheet, kg/m^2', 0.1, 500.0),
     'friction': ('cup-to-part friction coefficient', 0.0, 2.0),
     'safety_factor': ('factor on the loads of the wrench check', 1.0, 10.0),
+    'lift_acceleration': ('upward acceleration of the lift the wrench check allows for, '
+                          'm/s^2', 0.0, 50.0),
     'alpha': ('lambda = alpha * clearance of the initial point', 0.0, 10.0),
     'max_shift': ('largest distance of the grasp from the initial point, m', 0.001, 1.0),
     'score_unit': ('length unit inside the score logarithms, m', 1e-5, 0.01),
