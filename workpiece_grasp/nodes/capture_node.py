@@ -69,6 +69,7 @@ class CaptureNode(Node):
         q = RELIABLE_QOS
         self._lock = threading.Lock()
         self._frame_event = threading.Event()
+        self._info_event = threading.Event()
         self._frame = None
         self._info = None
         self._joints = None
@@ -97,6 +98,7 @@ class CaptureNode(Node):
     def _on_info(self, msg: CameraInfo):
         with self._lock:
             self._info = msg
+        self._info_event.set()
 
     def _on_joints(self, msg: JointState):
         try:
@@ -142,9 +144,12 @@ class CaptureNode(Node):
             ambient = self._grab(False)
             with self._lock:
                 joints = self._joints  # the arm's pose when the first frame was taken
+            # The camera publishes its CameraInfo just after the image: on the first capture
+            # it may not be here yet.
+            if not self._info_event.wait(self.timeout):
+                raise CaptureError(f'no camera/camera_info within {self.timeout:.1f} s')
+            with self._lock:
                 info = self._info
-            if info is None:
-                raise CaptureError('no camera/camera_info received')
             header = ambient.header
             # Out at once: segmentation works on it while the stripe frame is taken.
             self.pub_ambient.publish(ambient)
