@@ -18,9 +18,11 @@ def start_node(module, *ros_args, log=None):
                             start_new_session=True)
 
 
-def stop_node(proc, timeout=20.0) -> int:
+def stop_node(proc, timeout=60.0) -> int:
     """SIGINT to the node's process group (as ros2 run users do); its exit code. A node that
-    does not stop in ``timeout`` seconds is killed and reported as -9."""
+    does not stop in ``timeout`` seconds is killed and reported as -9 (generous: a node still
+    compiling its kernels in native code takes the signal only when that returns, and under a
+    loaded machine that took more than 20 s once)."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGINT)
         try:
