@@ -217,8 +217,9 @@ def _cycle(cmd, group, twin, geom, seed, args, folder, k, calibration) -> dict:
     called = time.monotonic()
     stamp, seconds, reason = cmd.capture(t)
     record['stage_seconds']['capture'] = round(seconds, 3)
-    if stamp is None:
+    if stamp is None:   # a camera frame that never came, say: the cycle is tried again
         record['reason'] = f'capture: {reason}'
+        record['lost'] = 'capture'
         return record
     got = {'capture/ambient': cmd.wait_for('capture/ambient', stamp, t),
            'capture/stripes': cmd.wait_for('capture/stripes', stamp, t),
