@@ -380,9 +380,11 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     sim_seconds += RELEASE_WAIT + plan.retreat.times[up]
     try:
         weld_path = plan_weld(geom, cmd.joint_positions(weld.joint_names), plan.seam)
-        welded = move('welding_arm', weld_path, 'weld')
+        back = plan_weld_park(geom, weld_path.positions[-1])
+        welded = move('welding_arm', weld_path, 'weld') and \
+            move('welding_arm', back, 'welding arm to its park')
         # The welding arm works while the carry arm fetches the next part: not in the cycle.
-        record['weld_sim_seconds'] = round(weld_path.duration, 3)
+        record['weld_sim_seconds'] = round(weld_path.duration + back.duration, 3)
     except (MotionError, ValueError) as exc:
         welded = False
         record['reason'] = f'weld: {exc}'

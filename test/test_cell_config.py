@@ -8,7 +8,7 @@ import yaml
 
 from workpiece_grasp.core.geometry import make_transform
 from workpiece_grasp.orchestration.pick import (CellGeometry, placement_transform, plan_pick,
-                                                plan_weld)
+                                                plan_weld, plan_weld_park)
 from workpiece_grasp_sim.robot_model import carry_tool_transforms, load_cell_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,10 +75,12 @@ def test_plan_pick_and_weld_reach_their_targets(geom):
     assert np.allclose(centre, geom.cfg['jig']['position'][:2], atol=1e-9)
     assert np.allclose(plan.retreat.positions[-1], geom.home['carry_arm'], atol=1e-3)
     weld = plan_weld(geom, geom.home['welding_arm'], plan.seam)
+    assert weld.duration > 0 and weld.labels[-1] == 'weld_retreat'
     park = geom.cfg['motion']['weld_park']   # it waits there, out of the carry arm's way
-    assert weld.duration > 0 and np.allclose(weld.positions[-1], park, atol=1e-3)
-    again = plan_weld(geom, weld.positions[-1], plan.seam)
-    assert np.allclose(again.positions[-1], park, atol=1e-3)
+    back = plan_weld_park(geom, weld.positions[-1])
+    assert np.allclose(back.positions[-1], park, atol=1e-3)
+    again = plan_weld(geom, back.positions[-1], plan.seam)   # and welds from there
+    assert np.allclose(again.positions[-1], weld.positions[-1], atol=1e-3)
 
 
 def test_obstacles_are_the_sim_jig_and_its_stops(geom):

@@ -324,7 +324,7 @@ def test_payload_times_the_carry_by_what_the_cup_holds(carry):
     for part in (light, heavy):   # both pass the grasp's static check, in the world
         com = transform_points(pick.grasp, part.com[None])[0]
         assert wrench_check(pick.T_world_lip[:3, 3], [0, 0, 1.0], part.mass, com,
-                            GraspParams()).ok
+                            GraspParams(lift_acceleration=0.0)).ok
     paths = {}
     for name, part in (('light', light), ('heavy', heavy)):
         path = mo.plan_joint_path(carry, q0, [mo.Waypoint(w.T_world_tool0, w.linear,

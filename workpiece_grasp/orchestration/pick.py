@@ -311,12 +311,11 @@ def _torch_kinematics(geom: CellGeometry) -> ArmKinematics:
 
 def plan_weld(geom: CellGeometry, q_now, seam) -> object:
     """The welding arm's path from ``q_now`` along ``seam`` (world polyline on the placed part)
-    and back to its park pose (``motion.weld_park``): torch tip on the seam, tilted as
-    mounted. Raises MotionError."""
-    wps = torch_waypoints(np.asarray(seam, float))
-    park = Waypoint(None, joints=geom.cfg['motion']['weld_park'], label='park')
-    return plan_joint_path(_torch_kinematics(geom), q_now, wps + [park],
-                           **motion_options(geom))
+    and off it (the torch's retreat): torch tip on the seam, tilted as mounted; then
+    ``plan_weld_park`` takes it back (two moves: a path that ends where it started would be
+    taken as done before it ran). Raises MotionError."""
+    return plan_joint_path(_torch_kinematics(geom), q_now,
+                           torch_waypoints(np.asarray(seam, float)), **motion_options(geom))
 
 
 def plan_weld_park(geom: CellGeometry, q_now) -> object:
