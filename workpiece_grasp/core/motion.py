@@ -385,15 +385,6 @@ class Payload:
     distance that grows with the speed, and its turn by an angle that grows with the
     turning speed; the cup's compliance bounds both)."""
 
-    def points(self, poses) -> tuple:
-        """World positions (N, 3) of the lip and of the centre of mass at TCP ``poses``
-        (N, 4, 4), and (N, K, 3) of the ``extent`` points (K = 0 without)."""
-        R, t = poses[:, :3, :3], poses[:, :3, 3]
-        extent = np.zeros((0, 3)) if self.extent is None else np.asarray(self.extent, float)
-        return (np.einsum('nij,j->ni', R, self.T_tcp_lip[:3, 3]) + t,
-                np.einsum('nij,j->ni', R, self.com) + t,
-                np.einsum('nij,kj->nki', R, extent) + t[:, None])
-
     mass: float
     com: np.ndarray
     inertia: np.ndarray
@@ -423,6 +414,15 @@ class Payload:
             rows.append(slip)
             consts.append(np.full(self.sides, -mu * self.force))
         return np.vstack(rows), np.concatenate(consts)
+
+    def points(self, poses) -> tuple:
+        """World positions (N, 3) of the lip and of the centre of mass at TCP ``poses``
+        (N, 4, 4), and (N, K, 3) of the ``extent`` points (K = 0 without)."""
+        R, t = poses[:, :3, :3], poses[:, :3, 3]
+        extent = np.zeros((0, 3)) if self.extent is None else np.asarray(self.extent, float)
+        return (np.einsum('nij,j->ni', R, self.T_tcp_lip[:3, 3]) + t,
+                np.einsum('nij,j->ni', R, self.com) + t,
+                np.einsum('nij,kj->nki', R, extent) + t[:, None])
 
 
 def _wrench_rows(payload: Payload, poses, s):
