@@ -6,7 +6,10 @@ grasp_node:
     # Suction cup (robot geometry, sim/assets/cell.yaml: carry_arm.suction_cup)
     inner_radius: 0.015          # m; the vacuum acts inside it (the paper's criterion)
     outer_radius: 0.020          # m; the lip's rim: the whole footprint must be sheet
-    clearance_margin: 0.002      # m; criterion: boundary clearance > outer radius + margin
+    clearance_margin: 0.0        # m; criterion: boundary clearance > outer radius + margin
+                                 # (0: the measured clearance is conservative, by at least
+                                 # 1.1 mm on the 72 sim scenes of bench_planes_grasp; 2 mm
+                                 # refused 9 of 200 cell scenes that the cup seals)
     vacuum_pressure: 60000.0     # Pa below ambient
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
     areal_density: 23.55         # kg/m^2: 3 mm steel, the heaviest sheet the cell takes (set the job's)
@@ -14,7 +17,8 @@ grasp_node:
     safety_factor: 1.5           # on the loads: the carry's accelerations, the mass estimate
     # Algorithm 1
     alpha: 0.5                   # lambda = alpha * clearance of the initial point
-    max_shift: 0.06              # m; criterion: distance from the initial point
+    max_shift: 0.1               # m; criterion: distance from the initial point (the
+                                 # wrench check judges the centre of mass's moment)
     score_unit: 0.001            # m; the length unit inside the score's logarithms
     candidates: 5
     candidate_spacing: 0.005     # m between candidates

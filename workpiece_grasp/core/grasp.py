@@ -91,12 +91,12 @@ class GraspParams:
     """Cup, criteria and checks (metres, pascals, kilograms, degrees)."""
 
     inner_radius: float = 0.015      # m: the paper's criterion; the vacuum's area
-    clearance_margin: float = 0.002  # m: over the outer radius (plane image and cloud errors)
+    clearance_margin: float = 0.0    # m: over the outer radius (plane image and cloud errors)
     outer_radius: float = 0.020      # m: the lip's rim: seal footprint, peel lever
     pixel: float = 0.001             # m: plane image resolution
     alpha: float = 0.5               # lambda = alpha * delta_1(c_0)
     score_unit: float = 0.001        # m: the length unit inside the logs of P
-    max_shift: float = 0.06          # m: criterion delta_2 <= max_shift
+    max_shift: float = 0.1           # m: criterion delta_2 <= max_shift
     candidates: int = 5
     candidate_spacing: float = 0.005  # m: between two candidates
     max_checks: int = 200            # candidates examined before giving up
