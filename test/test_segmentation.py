@@ -34,12 +34,20 @@ def plate_scene(seed=0, h=120, w=160, grey=True):
     truth[hole > 0] = 0
     yy, xx = np.mgrid[0:h, 0:w]
     img += 90.0 * np.exp(-(((xx - 95) / 8.0) ** 2 + ((yy - 45) / 5.0) ** 2))[:, :, None]
-    img += rng.normal(0, 3.0, img.shape)
-    img = np.clip(cv2.GaussianBlur(img, (0, 0), 0.7), 0, 255).astype(np.uint8)
+    img, truth = _sensed(img, truth, rng, 3.0)
     polygon = np.array([[32, 18], [126, 14], [130, 100], [36, 104]], float)
-    edge = cv2.morphologyEx(truth, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
-    truth[edge] = 128
     return img, polygon, truth
+
+
+def _sensed(img, truth, rng, noise):
+    # The sensor's noise (``noise`` grey levels) and blur on a float image, as uint8; the
+    # truth (255 / 0) with its unsure one-pixel band (128) along the edge.
+    img = img + rng.normal(0, noise, img.shape)
+    img = np.clip(cv2.GaussianBlur(img, (0, 0), 0.7), 0, 255).astype(np.uint8)
+    edge = cv2.morphologyEx(truth, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    truth = truth.copy()
+    truth[edge] = 128
+    return img, truth
 
 
 # --- the graph cut is exact --------------------------------------------------------------
@@ -183,11 +191,8 @@ def bent_scene(seed=0, h=120, w=160):
     cv2.rectangle(face, (91, 25), (125, 95), 1, -1)
     img[face > 0] = 45.0
     truth[face > 0] = 255
-    img += rng.normal(0, 2.5, img.shape)
-    img = np.clip(cv2.GaussianBlur(img, (0, 0), 0.7), 0, 255).astype(np.uint8)
+    img, truth = _sensed(img, truth, rng, 2.5)
     polygon = np.array([[18, 14], [138, 14], [138, 106], [18, 106]], float)
-    edge = cv2.morphologyEx(truth, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
-    truth[edge] = 128
     return img, polygon, truth
 
 
