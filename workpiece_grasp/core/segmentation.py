@@ -692,8 +692,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
     rim = np.isin(labels, pieces)
     if hole_arc > 0:
-        mask = mask & ~_round_holes(labels, stats, pieces, mask, hole_arc, share * mask.sum(),
-                                    3 * int(width))
+        mask = mask & ~_round_holes(labels, stats, pieces, rim, mask, hole_arc,
+                                    share * mask.sum(), int(width))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(
         (mask & ~rim).astype(np.uint8), connectivity=4)
     if count <= 2:
@@ -733,14 +733,15 @@ def _rim_ellipse(xs, ys):
     return None
 
 
-def _round_holes(labels, stats, pieces, mask, arc_deg, max_area, min_piece, bins=36,
+def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bins=36,
                  within=0.97):
     """H x W bool: the discs inside ``mask`` of the rim pieces (``labels`` ids ``pieces``,
-    stats from cv2.connectedComponentsWithStats) that lie on a circle or a slanted one's
-    ellipse (``_rim_ellipse``) around at least ``arc_deg`` degrees (``bins`` angular sectors
-    with a rim pixel), whose centre is on the mask, whose area is below ``max_area`` pixels,
-    that lies within the mask with its holes filled and holds no other rim piece of
-    ``min_piece`` pixels. The disc stops one pixel inside the rim's inner edge."""
+    stats from cv2.connectedComponentsWithStats; ``rim`` H x W bool, their pixels) that lie
+    on a circle or a slanted one's ellipse (``_rim_ellipse``) around at least ``arc_deg``
+    degrees (``bins`` angular sectors with a rim pixel), whose centre is on the mask, whose
+    area is below ``max_area`` pixels, that lies within the mask with its holes filled and
+    holds, ``width`` pixels inside its edge, fewer than a rim piece's least size (3 *
+    ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
     out, filled = np.zeros(mask.shape, dtype=bool), None
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
@@ -769,12 +770,12 @@ def _round_holes(labels, stats, pieces, mask, arc_deg, max_area, min_piece, bins
         disc, core = np.zeros(mask.shape, np.uint8), np.zeros(mask.shape, np.uint8)
         cv2.ellipse(disc, ((cx, cy), (2 * a * inner, 2 * b * inner), angle), 1, thickness=-1)
         # No other rim inside (the same rim's other arcs lie on the ellipse, not within it).
-        shrink = max(1.0 - (min_piece // 3) / max(min(a, b) * inner, 1e-9), 0.0)
+        shrink = max(1.0 - width / max(min(a, b) * inner, 1e-9), 0.0)
         if shrink > 0:
             cv2.ellipse(core, ((cx, cy), (2 * a * inner * shrink, 2 * b * inner * shrink),
                                angle), 1, thickness=-1)
-        disc, core = disc.astype(bool), labels[core > 0]
-        if np.count_nonzero(np.isin(core, pieces) & (core != i)) < min_piece and \
+        disc, core = disc.astype(bool), core > 0
+        if np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width and \
                 np.count_nonzero(disc & (filled > 0)) >= within * np.count_nonzero(disc):
             out |= disc
     return out
