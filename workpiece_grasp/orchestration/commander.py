@@ -185,8 +185,9 @@ class CellCommander:
         return self.truth.get(stamp)
 
     def move(self, arm, joint_names, times, positions, timeout=30.0, tolerance=1e-4):
-        """Send a joint trajectory and wait until the arm reports its last point; returns
-        (ok, seconds, reason)."""
+        """Send a joint trajectory and wait until the arm reports its last point (having
+        left it first, when the path leaves it: a path that ends where it starts, like a weld
+        and back, is not done at once); returns (ok, seconds, reason)."""
         msg = JointTrajectory(joint_names=list(joint_names))
         for t, q in zip(times, positions):
             pt = JointTrajectoryPoint(positions=[float(v) for v in q])
@@ -199,13 +200,16 @@ class CellCommander:
             return False, 0.0, f'nobody subscribes {arm}/joint_trajectory'
         pub.publish(msg)
         goal = np.asarray(positions[-1], float)
+        left = [not np.any(np.abs(np.asarray(positions, float) - goal) >= tolerance)]
 
         def reached():
             try:
                 q = np.array([self.joints[n] for n in joint_names])
             except KeyError:
                 return False
-            return bool(np.all(np.abs(q - goal) < tolerance))
+            there = bool(np.all(np.abs(q - goal) < tolerance))
+            left[0] = left[0] or not there
+            return there and left[0]
         ok = self.spin_until(reached, timeout)
         return ok, time.monotonic() - t0, '' if ok else f'{arm} did not reach its goal'
 

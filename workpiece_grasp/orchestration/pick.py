@@ -312,8 +312,7 @@ def _torch_kinematics(geom: CellGeometry) -> ArmKinematics:
 def plan_weld(geom: CellGeometry, q_now, seam) -> object:
     """The welding arm's path from ``q_now`` along ``seam`` (world polyline on the placed part)
     and off it (the torch's retreat): torch tip on the seam, tilted as mounted; then
-    ``plan_weld_park`` takes it back (two moves: a path that ends where it started would be
-    taken as done before it ran). Raises MotionError."""
+    ``plan_weld_park`` takes it back to where it waits. Raises MotionError."""
     return plan_joint_path(_torch_kinematics(geom), q_now,
                            torch_waypoints(np.asarray(seam, float)), **motion_options(geom))
 
