@@ -36,7 +36,7 @@ grasp_node:
     gap: 0.006                   # m; S1
     seed_neighbours: 30          # S2: M
     distance_threshold: 0.001    # m; S6: th
-    inlier_threshold: 0.00085    # m; a plane keeps (and gains, point by point) points this close
+    inlier_threshold: 0.001      # m; a plane keeps (and gains, point by point) points this close
     line_outliers: 0.1           # S6: share of a stripe line allowed beyond th
     min_line_points: 8           # S1: shortest stripe line
     knn: 16                      # S5, unorganised clouds: neighbours of a local normal

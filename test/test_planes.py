@@ -173,14 +173,15 @@ def test_ransac_baseline_finds_the_bent_part():
 
 
 def test_points_off_a_joined_line_leave_the_plane():
-    # One stripe line joins whole (all its points within th), but 5 % of its points lie
-    # 0.95 mm off the plane, beyond the inlier threshold: the plane keeps the line, not them.
+    # One stripe line joins whole (all its points within th = 1 mm), but 5 % of its points
+    # lie 0.95 mm off the plane, beyond an inlier threshold of 0.85 mm: the plane keeps the
+    # line, not them.
     faces = posed(plate())
     points, stripe, _ = stripe_cloud(faces, noise=5e-5, outliers=0.0)
     line = np.flatnonzero(stripe == 4)
     off = line[::20]
     points[off, 2] += 0.00095
-    seg = segment_planes(points, stripe)
+    seg = segment_planes(points, stripe, PlaneParams(inlier_threshold=0.00085))
     assert len(seg.planes) == 1
     assert (seg.labels[off] == -1).all()
     rest = np.setdiff1d(np.arange(points.shape[0]), off)

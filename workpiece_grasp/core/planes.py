@@ -60,7 +60,7 @@ class PlaneParams:
     seed_neighbours: int = 30         # S2: M
     distance_threshold: float = 0.001  # S6: th
     line_outliers: float = 0.1        # S6: share of an element's points allowed beyond th
-    inlier_threshold: float = 0.00085  # m: a plane's points, after S6, lie this close to it
+    inlier_threshold: float = 0.001   # m: a plane's points, after S6, lie this close to it
     normal_angle_deg: float = 8.0     # S5, S6: normals closer than this are the same direction
     knn: int = 16                     # S5 for unorganised clouds: neighbours of a local normal
     min_points: int = 40              # a plane needs this many points
