@@ -35,6 +35,13 @@ class Cell:
         p.resetSimulation(physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         p.setTimeStep(time_step, physicsClientId=self.client)
+        # Bullet keeps a contact point until its bodies part by this much (default 20 mm, for
+        # metre-sized bodies). A 1.5 mm sheet on the table then keeps stale points from the
+        # other side of its thickness: a corner of it could sink 1.3 mm into the table and
+        # rock there for good (0.35 rad/s, seeds 1050, 1110, 1186, 1193), and a cup sealing
+        # on it read the table pushing the part out against the seal (a -9 N pull, 1.5 N m).
+        p.setPhysicsEngineParameter(contactBreakingThreshold=0.001,
+                                    physicsClientId=self.client)
         self.time_step = time_step
         self._urdf_dir = tempfile.TemporaryDirectory(prefix='workpiece_grasp_cell_')
         urdfs = write_arm_urdfs(self.cfg, Path(self._urdf_dir.name))
