@@ -25,6 +25,8 @@ grasp_node:
     pixel: 0.001                 # m; plane image resolution
     gap_fill: 1.25               # closing across stripes, times the stripe spacing
     bend_margin: 0.003           # m; a support grown into the camera view stays off a bend
+    stripe_gap: 0.004            # m; a seen stripe stretch this long whose light fell off the
+                                 # plane (hole, past an edge) is no sheet, whatever the mask
     seal_tolerance: 0.001        # m; cloud points under the cup off the plane
     seal_height: 0.01            # m; cloud points this far off the plane count as under it
     rim_samples: 48              # points on the seal check's rim circle

@@ -22,7 +22,13 @@ Algorithm 1 as implemented here:
      stripes, up to the outline the mask shows, where that outline is so near that no
      further stripe could have lit it; a seen patch that runs on further, a flange no stripe
      lit, is left out), but not past a line where the plane meets another plane of the
-     part, nor within ``bend_margin`` of it, nor near cloud points well off the plane.
+     part, nor within ``bend_margin`` of it, nor near cloud points well off the plane, nor
+     within one stripe spacing of a stripe's *shadow* (:func:`stripe_shadows`): a stretch
+     of a stripe line, ``stripe_gap`` long or more, that the camera saw as part but where
+     the stripe has no point of the plane and points of its own more than
+     ``seal_tolerance`` off it: its light fell through a hole or past an edge that the
+     mask took in, so the mask is wrong there. A stretch with no point at all (glare, a
+     faint stripe) proves nothing.
 
    The boundary I_B is every support pixel with a non-support 4-neighbour (the outline and
    every hole); the distance of a point to I_B is read from a Euclidean distance transform
@@ -79,8 +85,8 @@ from workpiece_grasp.core.geometry import make_transform, quat_from_matrix
 from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
-           'plane_image', 'view_support', 'score', 'seal_check', 'wrench_check', 'sheet_mass',
-           'view_mass',
+           'plane_image', 'view_support', 'stripe_shadows', 'score', 'seal_check', 'wrench_check',
+           'sheet_mass', 'view_mass',
            'grasp_frame', 'plan_grasp', 'baseline_grasp', 'BASELINES']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
@@ -102,6 +108,7 @@ class GraspParams:
     max_checks: int = 200            # candidates examined before giving up
     gap_fill: float = 1.25           # stripe clouds: closing length / stripe spacing
     bend_margin: float = 0.003       # m: grown support stays off bends and off-plane points
+    stripe_gap: float = 0.004        # m: shortest stripe shadow (its light off the plane)
     rim_samples: int = 48
     seal_tolerance: float = 0.001    # m: cloud points under the cup off the plane
     seal_height: float = 0.01        # m: points this far above/below count as under the cup
@@ -118,7 +125,7 @@ class GraspParams:
             raise ValueError('GraspParams: need 0 < inner_radius < outer_radius')
         if not 0 < self.score_unit < self.inner_radius:
             raise ValueError('GraspParams: need 0 < score_unit < inner_radius (log guard)')
-        for name in ('pixel', 'max_shift', 'candidate_spacing', 'seal_tolerance',
+        for name in ('pixel', 'max_shift', 'candidate_spacing', 'seal_tolerance', 'stripe_gap',
                      'seal_height', 'vacuum_pressure', 'areal_density', 'safety_factor'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'GraspParams.{name} must be > 0')
@@ -252,7 +259,7 @@ def _in_plane_axes(normal, direction):
 
 
 def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25, view=None,
-                others=(), bend_margin=0.003, foreign=None):
+                others=(), bend_margin=0.003, foreign=None, shadows=None, stripe_gap=0.004):
     """The support image of a plane from its points (Algorithm 1 step 2, module docstring).
 
     ``points`` (N x 3, m, N >= 3) of one plane ``normal . x = offset``; ``stripe`` (N,) their
@@ -263,7 +270,10 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     further is left out whole), never past a line where the plane meets one of ``others`` (their
     ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round), and
     never within that reach of a ``foreign`` point (M x 3: the part's cloud points well off
-    this plane, a flange too narrow to be a plane, say: the sheet there may bend away).
+    this plane, a flange too narrow to be a plane, say: the sheet there may bend away), nor
+    of a stripe's shadow (:func:`stripe_shadows`, stretches ``stripe_gap`` m long or more)
+    found from ``shadows``: ``(points (K x 3), stripe (K,))``, the cloud's points off this
+    plane with their stripe indices (stripe clouds only).
     Returns a PlaneImage whose u axis follows the stripes (stripe clouds) or the points'
     principal axis. Raises ValueError for fewer than 3 points.
     """
@@ -311,15 +321,21 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     img.support = support.astype(bool)
     if view is not None:
         near = cv2.distanceTransform(1 - support, cv2.DIST_L2, cv2.DIST_MASK_3)  # a bound
-        band = (near <= 1.5 * grow_px) & ~img.support
-        band &= _own_side(img, points, others, bend_margin)
+        own = _own_side(img, points, others, bend_margin)
+        band = (near <= 1.5 * grow_px) & ~img.support & own
+        seen = view_support(img, view, np.ones((h, w), bool))
+        # Negative evidence: the sheet is not near a foreign point, nor near a stretch of a
+        # stripe line that the camera saw as part but where the light found no plane.
+        alien = np.ones((h, w), np.uint8)
         if foreign is not None and len(foreign):
             rc = img.pixels(img.uv(foreign))
             on = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-            alien = np.ones((h, w), np.uint8)
             alien[rc[on, 0], rc[on, 1]] = 0
+        if spacing is not None and shadows is not None and len(shadows[0]):
+            alien[stripe_shadows(img, uv, stripe, img.uv(shadows[0]), shadows[1], seen & own,
+                                 max(1, int(np.ceil(stripe_gap / pixel))))] = 0
+        if not alien.all():
             band &= cv2.distanceTransform(alien, cv2.DIST_L2, cv2.DIST_MASK_3) > grow_px
-        seen = view_support(img, view, img.support | band)
         # A patch the camera saw beyond the stripes is this plane's sheet only where its
         # outline comes within one stripe spacing (else a stripe would have measured it):
         # a patch that runs on further (a flange no stripe lit) is left out whole.
@@ -333,6 +349,72 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     img.distance = np.where(img.support, np.maximum(dt - 0.5, 0.0) * pixel, 0.0)
     img.measured = measured.astype(bool)
     return img
+
+
+def stripe_shadows(image, uv, stripe, off_uv, off_stripe, seen, gap_px):
+    """(H, W) bool over a PlaneImage: the stretches of the plane's stripe lines where the
+    camera saw the part but the stripe's light fell off the plane *(ours)*. A light plane
+    meets the plane on a straight line; where the mask takes in a hole, a notch or the table
+    past an edge, the stripe crosses it too, but its light lands through the hole or past the
+    edge: the stripe has no point of the plane there and points of its own off the plane
+    (the table, a part below), which prove that the sheet is not there, whatever the mask
+    says. A stretch with no point at all (glare, a faint stripe) proves nothing and is not
+    returned.
+
+    ``uv`` (N x 2, m) the plane's points in plane coordinates and ``stripe`` (N,) their
+    stripe indices; ``off_uv`` (M x 2, m) and ``off_stripe`` (M,) the cloud's points off the
+    plane, projected onto it; ``seen`` (H x W bool) where the camera saw the part (and the
+    plane may lie); ``gap_px``: the shortest stretch that counts, pixels (shorter ones are a
+    stripe's end profile cut by the outline onto the sheet's side wall, or the mask's error
+    there). Each stripe's line is the least-squares fit v(u) of its points (u runs along the
+    stripes); one with fewer than 3 points or under ``gap_px`` long is skipped. An off-plane
+    point lies on its stripe's line in u (its offset from the line, the parallax of its
+    height, is across it)."""
+    h, w = seen.shape
+    ids, group = np.unique(np.asarray(stripe), return_inverse=True)
+    rc = image.pixels(uv)
+    u, v = uv[:, 0], uv[:, 1]
+    n = np.bincount(group, minlength=ids.size).astype(float)
+    su, sv = np.bincount(group, u, ids.size), np.bincount(group, v, ids.size)
+    suu, suv = np.bincount(group, u * u, ids.size), np.bincount(group, u * v, ids.size)
+    det = n * suu - su * su
+    first = np.full(ids.size, w)
+    last = np.full(ids.size, -1)
+    np.minimum.at(first, group, rc[:, 1])
+    np.maximum.at(last, group, rc[:, 1])
+    usable = (n >= 3) & (last - first >= gap_px) & (det > 0)
+    # The off-plane points of the plane's usable stripes, by column.
+    off_stripe = np.asarray(off_stripe)
+    k_off = np.searchsorted(ids, off_stripe)
+    mine = (k_off < ids.size) & (ids[np.minimum(k_off, ids.size - 1)] == off_stripe)
+    c_off = image.pixels(off_uv[mine])[:, 1] if mine.any() else np.zeros(0, np.int64)
+    k_off = k_off[mine]
+    inside = (c_off >= 0) & (c_off < w)
+    k_off, c_off = k_off[inside], c_off[inside]
+    usable &= np.bincount(k_off, minlength=ids.size) > 0
+    if not usable.any():
+        return np.zeros((h, w), bool)
+    slope = np.where(usable, (n * suv - su * sv) / np.where(usable, det, 1.0), 0.0)
+    at = (sv - slope * su) / np.maximum(n, 1.0)
+    cols = np.arange(w)
+    rows = np.rint((at[:, None] + slope[:, None] * (image.lo[0] + cols * image.pixel)[None, :] -
+                    image.lo[1]) / image.pixel).astype(np.int64)      # (K, W)
+    on = usable[:, None] & (rows >= 0) & (rows < h)
+    # Stripe k on row 2 k of the run images: a blank row between stripes keeps runs apart.
+    lit = np.zeros((2 * ids.size, w), np.uint8)
+    lit[::2][on] = seen[rows[on], np.broadcast_to(cols, rows.shape)[on]]
+    covered = np.zeros_like(lit)
+    covered[2 * group, rc[:, 1]] = 1
+    covered = cv2.dilate(covered, np.ones((1, 3), np.uint8))          # along-stripe pinholes
+    dark = cv2.morphologyEx(lit & (1 - covered), cv2.MORPH_OPEN, np.ones((1, gap_px), np.uint8))
+    count, runs = cv2.connectedComponents(dark, connectivity=4)
+    proof = np.zeros(count, bool)
+    proof[runs[2 * k_off, c_off]] = True
+    proof[0] = False
+    k, c = np.nonzero(proof[runs[::2]])
+    out = np.zeros((h, w), bool)
+    out[rows[k, c], c] = True
+    return out
 
 
 def _own_side(image, points, others, margin):
@@ -654,13 +736,18 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     kept = np.isfinite(points).all(axis=1) & ~segmentation.dropped
     # Every plane's image weighs the sheet without a camera view; with one, the view does
     # and only the largest plane's image is needed.
-    images = [plane_image(points[p.indices], p.normal, p.offset,
-                          None if stripe is None else stripe[p.indices], params.pixel,
-                          params.gap_fill, view,
-                          [(o.normal, o.offset) for o in segmentation.planes if o is not p],
-                          params.bend_margin, points[kept & (np.abs(
-                              points @ p.normal - p.offset) > params.bend_margin)])
-              for p in segmentation.planes[:1 if view is not None else None]]
+    images = []
+    for p in segmentation.planes[:1 if view is not None else None]:
+        height = np.abs(points @ p.normal - p.offset)
+        # The cloud's points off this plane: well off it (the sheet may bend away near
+        # them), and off it at all, with their stripes (light that missed it: no sheet there).
+        off = kept & (height > params.seal_tolerance)
+        images.append(plane_image(
+            points[p.indices], p.normal, p.offset,
+            None if stripe is None else stripe[p.indices], params.pixel, params.gap_fill, view,
+            [(o.normal, o.offset) for o in segmentation.planes if o is not p],
+            params.bend_margin, points[kept & (height > params.bend_margin)],
+            None if stripe is None else (points[off], stripe[off]), params.stripe_gap))
     if view is not None:   # the sheet as the camera saw it, lit by stripes or not
         mass, com = view_mass([(p.normal, p.offset, points[p.indices])
                                for p in segmentation.planes], view, params.areal_density)

@@ -47,6 +47,8 @@ _PARAMETERS = {
     'clearance_margin': ('boundary clearance needed over the outer radius, m', 0.0, 0.05),
     'bend_margin': ('a support grown into the camera view stays this far off a bend line, m',
                     0.0, 0.05),
+    'stripe_gap': ('a stripe stretch the camera saw as part, this long without a point of the '
+                   'plane and with its light off the plane, is no sheet, m', 0.0005, 0.05),
     'hidden_hole_radius': ('smallest hole that must not hide unmeasured under the cup, m '
                            '(0: check off)', 0.0, 0.05),
     'rim_samples': ('points on the rim circle of the seal check', 8, 1000),
