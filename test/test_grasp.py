@@ -6,7 +6,8 @@ import pytest
 
 from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, plan_grasp, plane_image, score,
-                                        seal_check, sheet_mass, view_mass, wrench_check)
+                                        seal_check, sheet_mass, stripe_shadows, view_mass,
+                                        view_support, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
 
@@ -418,3 +419,61 @@ def test_baseline_grasps():
     assert baseline_grasp(empty, 'centroid').grasp is None
     with pytest.raises(ValueError):
         baseline_grasp(result, 'random')
+
+
+def _hole_under_a_stripe(table_light=True):
+    """A plate with a 12 mm hole at its centre, on the middle stripe line; the mask takes the
+    hole in (a segmentation that missed it). ``table_light``: the stripe's light through the
+    hole lands on the table 2 mm below and is measured there (else it is lost)."""
+    hole = (0.08, 0.06, 0.012)
+    faces = posed(plate(size=(0.16, 0.12), holes=[hole]))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    if table_light:
+        table = posed(plate(size=(0.16, 0.12), height=0.0))[0]
+        below, lit, _ = stripe_cloud([table], noise=1e-4, outliers=0.0)
+        q = below - table.origin
+        through = np.hypot(q @ table.U - hole[0], q @ table.V - hole[1]) < hole[2] - 0.001
+        points = np.concatenate([points, below[through]])
+        stripe = np.concatenate([stripe, lit[through]])
+    view = CameraView(*camera_view(posed(plate(size=(0.16, 0.12)))[0]))   # no hole in it
+    return faces[0], points, stripe, view
+
+
+def test_stripe_light_through_a_hole_the_mask_took_in_is_no_support():
+    face, points, stripe, view = _hole_under_a_stripe()
+    seg = segment_planes(points, stripe)
+    assert len(seg.planes) == 1 and seg.planes[0].size < points.shape[0]  # the table's: off
+    params = GraspParams()
+    result = plan_grasp(points, seg, stripe, params, view=view)
+    img = result.image
+    centre = face.to_world(np.array([[0.08, 0.06]]))
+    assert not img.lookup(img.support, img.uv(centre), outside=False)[0]
+    g = result.grasp
+    assert g is not None
+    assert _true_clearance(face, g.position) > params.outer_radius
+    assert _true_clearance(face, g.position) >= g.clearance - 0.0015
+    # The shadow itself: the middle stripe's stretch over the hole, on its line, and nothing
+    # shorter than stripe_gap.
+    plane = seg.planes[0]
+    off = np.abs(points @ plane.normal - plane.offset) > params.seal_tolerance
+    seen = view_support(img, view, np.ones(img.support.shape, bool))
+    mine = plane.indices
+    args = (img, img.uv(points[mine]), stripe[mine], img.uv(points[off]), stripe[off], seen)
+    shadow = stripe_shadows(*args, 4)
+    rows, cols = np.nonzero(shadow)
+    uv = img.lo + np.column_stack([cols, rows]) * img.pixel
+    q = img.to_world(uv) - face.origin
+    u, v = q @ face.U, q @ face.V
+    assert shadow.sum() > 15
+    assert np.all(np.abs(u - 0.08) < 0.003) and np.all(np.abs(v - 0.06) < 0.0125)
+    assert not stripe_shadows(*args, 40).any()      # the 24 mm chord is under 40 px
+
+
+def test_a_stripe_stretch_with_no_light_at_all_is_no_shadow():
+    # The light through the hole is lost (not measured): no proof, the mask's word stands.
+    face, points, stripe, view = _hole_under_a_stripe(table_light=False)
+    seg = segment_planes(points, stripe)
+    result = plan_grasp(points, seg, stripe, GraspParams(), view=view)
+    img = result.image
+    assert img.lookup(img.support, img.uv(face.to_world(np.array([[0.08, 0.06]]))),
+                      outside=False)[0]
