@@ -6,31 +6,32 @@ import subprocess
 import sys
 import time
 
+from workpiece_grasp.orchestration.processes import dump_and_kill, spawn_node
+
 
 def start_node(module, *ros_args, log=None):
     """Start ``python -m module --ros-args ros_args`` in its own process group with this
-    test's environment (its ROS_DOMAIN_ID); output goes to ``log`` (a path) or is dropped."""
+    test's environment (its ROS_DOMAIN_ID), SIGINT held until it can take it
+    (``processes.spawn_node``); output goes to ``log`` (a path) or is dropped."""
     cmd = [sys.executable, '-m', module]
     if ros_args:
         cmd += ['--ros-args', *ros_args]
     out = open(log, 'w') if log else subprocess.DEVNULL
-    return subprocess.Popen(cmd, env=os.environ.copy(), stdout=out, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    return spawn_node(cmd, env=os.environ.copy(), stdout=out, stderr=subprocess.STDOUT)
 
 
 def stop_node(proc, timeout=60.0) -> int:
     """SIGINT to the node's process group (as ros2 run users do); its exit code. A node that
-    does not stop in ``timeout`` seconds is killed and reported as -9 (generous: a node still
-    compiling its kernels in native code takes the signal only when that returns, and under a
-    loaded machine that took more than 20 s once)."""
+    does not stop in ``timeout`` seconds has its stacks written to its log and is killed,
+    reported as -9 (``processes.dump_and_kill``; generous: a node still compiling its kernels
+    in native code takes the signal only when that returns, and under a loaded machine that
+    took more than 20 s once)."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGINT)
         try:
             return proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-            return -9
+            return dump_and_kill(proc)
     return proc.returncode
 
 

@@ -1,7 +1,9 @@
 """What every node shares: the Jazzy main() pattern, parameter declaration with descriptors
 and ranges, the QoS profile, and throttled warnings."""
+import faulthandler
 import os
 from pathlib import Path
+import signal
 import time
 
 import rclpy
@@ -127,12 +129,20 @@ def warm_up(node, what, fn) -> None:
 def run_node(node_factory, args=None, executor_factory=None):
     """Jazzy's main(): init, build the node, spin until Ctrl-C or shutdown, clean up; exit 0.
     ``executor_factory`` gives another executor (for example a MultiThreadedExecutor).
-    Points FASTRTPS_DEFAULT_PROFILES_FILE at ``FASTDDS_PROFILE`` unless it is set."""
+    Points FASTRTPS_DEFAULT_PROFILES_FILE at ``FASTDDS_PROFILE`` unless it is set.
+
+    SIGINT is unblocked once rclpy's handler is in place: a node started by
+    ``orchestration.processes.spawn_node`` has it blocked until then, so that a SIGINT sent
+    while it was starting stops it here, with exit 0, and not out of an import. SIGUSR1
+    writes every thread's Python stack to stderr (faulthandler): what a node that does not
+    stop is doing (``processes.dump_and_kill`` sends it before SIGKILL)."""
     if FASTDDS_PROFILE.exists():
         os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(FASTDDS_PROFILE))
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         node = node_factory()
         rclpy.spin(node, executor=executor_factory() if executor_factory else None)
     except (KeyboardInterrupt, ExternalShutdownException):

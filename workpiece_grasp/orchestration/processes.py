@@ -3,6 +3,12 @@
 Each node runs as ``python -m MODULE --ros-args ...`` in its own process group, with local-only
 DDS discovery and the group's own ROS_DOMAIN_ID; it is stopped with SIGINT to its group (what
 `ros2 run` users do) and must exit 0. A node that died is started again by ``restart_dead``.
+
+A node starts with SIGINT blocked (``spawn_node``); ``run_node`` unblocks it once it can take
+it. A SIGINT sent while the interpreter starts, imports numpy, numba and rclpy or runs
+``rclpy.init`` otherwise hit code with no handler: a KeyboardInterrupt traceback out of an
+import (exit -2 or 1), or the default action (exit -2) in the instant after the ROS wheels'
+start-up re-exec. Blocked, it waits as pending and stops the node the moment it is unblocked.
 """
 from dataclasses import dataclass, field
 import os
@@ -12,7 +18,10 @@ import subprocess
 import sys
 import time
 
-__all__ = ['NodeSpec', 'ProcessGroup', 'NodeStartError']
+__all__ = ['NodeSpec', 'ProcessGroup', 'NodeStartError', 'spawn_node', 'dump_and_kill']
+
+# Seconds a node that did not stop is given to write its stacks (SIGUSR1) before SIGKILL.
+DUMP_WAIT = 2.0
 
 
 class NodeStartError(RuntimeError):
@@ -56,8 +65,8 @@ class ProcessGroup:
         cmd = [sys.executable, '-m', spec.module]
         if spec.ros_args:
             cmd += ['--ros-args', *spec.ros_args]
-        proc = subprocess.Popen(cmd, env=self.env, stdout=stream, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = spawn_node(cmd, env=self.env, stdout=stream, stderr=subprocess.STDOUT,
+                          stdin=subprocess.DEVNULL)
         stream.close()
         return _Running(spec, proc, log, starts)
 
@@ -137,7 +146,8 @@ class ProcessGroup:
                 time.sleep(0.1)
 
     def stop_all(self, timeout=20.0) -> dict:
-        """SIGINT to every node's process group, wait, SIGKILL what is left; exit codes."""
+        """SIGINT to every node's process group, wait, SIGKILL what is left (after a SIGUSR1
+        that writes its threads' stacks to its log); exit codes."""
         for r in self.running.values():
             if r.proc.poll() is None:
                 try:
@@ -150,11 +160,39 @@ class ProcessGroup:
             try:
                 codes[name] = r.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                os.killpg(r.proc.pid, signal.SIGKILL)
-                r.proc.wait(timeout=5)
-                codes[name] = -9
+                codes[name] = dump_and_kill(r.proc)
         self.running = {}
         return codes
+
+
+def spawn_node(cmd, **popen_kwargs) -> subprocess.Popen:
+    """``subprocess.Popen(cmd, start_new_session=True, **popen_kwargs)`` with SIGINT blocked
+    in the child (the signal mask survives exec): a SIGINT before the node's ``run_node``
+    unblocks it stays pending instead of interrupting its start-up. Only for node
+    programs, whose main() goes through ``run_node``: anything else would never see
+    SIGINT."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        return subprocess.Popen(cmd, start_new_session=True, **popen_kwargs)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def dump_and_kill(proc) -> int:
+    """A node that did not stop on SIGINT: SIGUSR1 (``run_node``'s faulthandler writes every
+    thread's stack to the node's stderr, its log), ``DUMP_WAIT`` s, then SIGKILL to its
+    process group; returns -9."""
+    try:
+        os.kill(proc.pid, signal.SIGUSR1)
+        proc.wait(timeout=DUMP_WAIT)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait(timeout=5)
+    return -9
 
 
 def _has_endpoints(graph_node, name) -> bool:
