@@ -55,6 +55,7 @@ def test_each_node_starts_and_stops_on_sigint(workspace, rclpy_context, tmp_path
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from node_harness import stop_node
+    from workpiece_grasp.orchestration.processes import spawn_node
     prefix = workspace / 'install' / 'workpiece_grasp'
     env = os.environ.copy()
     # The installed copy, not the source tree's editable install.
@@ -76,9 +77,9 @@ def test_each_node_starts_and_stops_on_sigint(workspace, rclpy_context, tmp_path
     try:
         for node in NODES:
             log = open(tmp_path / f'{node}.log', 'w')
-            procs[node] = subprocess.Popen([str(prefix / 'lib' / 'workpiece_grasp' / node)],
-                                           env=env, cwd=tmp_path, stdout=log,
-                                           stderr=subprocess.STDOUT, start_new_session=True)
+            procs[node] = spawn_node([str(prefix / 'lib' / 'workpiece_grasp' / node)],
+                                     env=env, cwd=tmp_path, stdout=log,
+                                     stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             names = set(watcher.get_node_names())

@@ -1,0 +1,49 @@
+"""Every node exits 0 on SIGINT in any state (issue 6). Here the state that can be hit on
+purpose: the SIGINT sent the moment the process exists, while its interpreter starts and
+imports numpy, numba and rclpy. Before nodes were started with SIGINT held (processes
+.spawn_node) it stopped them out of an import (exit -2 or 1); now it waits until run_node can
+take it. Idle and busy nodes are stopped the same way by test_package, test_pipeline and
+test_demo."""
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from node_harness import start_node, stop_node
+
+MODULES = {
+    'sim_node': 'workpiece_grasp_sim.sim_node',
+    'capture_node': 'workpiece_grasp.nodes.capture_node',
+    'segmentation_node': 'workpiece_grasp.nodes.segmentation_node',
+    'cloud_node': 'workpiece_grasp.nodes.cloud_node',
+    'grasp_node': 'workpiece_grasp.nodes.grasp_node',
+}
+DEADLINE = 120.0  # s for each exit: imports, rclpy.init and teardown on a loaded machine
+
+
+@pytest.mark.usefixtures('ros_domain')
+def test_sigint_while_starting_exits_0(tmp_path):
+    procs = {name: start_node(module, log=tmp_path / f'{name}.log')
+             for name, module in MODULES.items()}
+    for proc in procs.values():
+        os.killpg(proc.pid, signal.SIGINT)  # the interpreter is not even up yet
+    codes = {name: stop_node(proc, timeout=DEADLINE) for name, proc in procs.items()}
+    logs = {name: (tmp_path / f'{name}.log').read_text() for name in MODULES}
+    assert codes == {name: 0 for name in MODULES}, {n: logs[n][-1500:] for n in MODULES}
+    assert not [n for n, text in logs.items() if 'Traceback' in text], logs
+
+
+@pytest.mark.usefixtures('ros_domain')
+def test_sigint_held_only_until_run_node():
+    # A child spawned with SIGINT held has it blocked (so the test above tests the hold), and
+    # the parent's own mask is left as it was.
+    from workpiece_grasp.orchestration.processes import spawn_node
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    probe = spawn_node([sys.executable, '-c', 'import signal; print(signal.SIGINT in '
+                        'signal.pthread_sigmask(signal.SIG_BLOCK, set()))'],
+                       stdout=subprocess.PIPE, text=True)
+    out, _ = probe.communicate(timeout=60)
+    assert out.strip() == 'True'
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == before
