@@ -31,7 +31,7 @@ motion:
                              # within its bellows' 3 mm compliance (pressed into a part on
                              # the table, it fights the table and peels at once)
   lift: 0.04                 # lift after the seal, m
-  place_approach: 0.03       # descent onto the jig, m
+  place_approach: 0.04       # descent onto the jig, m
   place_clearance: 0.001     # the part is let go this far above the jig (a rigid lip pressing
                              # it down would fight the contact; it settles by gravity)
   speed_scale: 1.0           # fraction of the URDF joint velocity limits
@@ -40,8 +40,13 @@ motion:
   linear_speed: 0.5          # Cartesian speed on the straight segments, m/s
   carry_spacing: 0.05        # the carry over: joint moves through poses this far apart (m)
                              # on the straight line, so that the held part keeps its hang
-  carry_blend: 0.5           # each passed on a curve (fraction of the shorter joint move),
-                             # and so the corner over the jig into the descent: no stops
+  carry_blend: 0.5           # each passed on a curve (fraction of the shorter joint move)
+  corner_blend: 0.5          # the joint move into the straight approach, and the rise off
+                             # the jig into the move to the next view pose, passed on curves
+                             # (fraction of the shorter move, see carry_blend): no stops there
+  place_blend: 0.25          # the carry's corner into that descent, passed on a curve that
+                             # joins it 1 cm down (the held part stays the clearance margin
+                             # over the 2 cm stops): no stop over the jig
   point_spacing: 0.004       # s between trajectory points (about one physics step of the
                              # sim: a held part follows the profile, not its chords' kinks)
   # A part of known mass (the grasp node's estimate) is carried as fast as the cup holds it:

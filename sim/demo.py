@@ -302,8 +302,8 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
     """Pick, carry, place and weld; fills ``record`` (success, placement error, reasons).
     ``footprint``: the part's silhouette on the grasped plane (world), kept off the stops."""
     from workpiece_grasp.core.motion import MotionError
-    from workpiece_grasp.orchestration.pick import (motion_options, plan_pick, plan_weld,
-                                                    plan_weld_park, pose_error)
+    from workpiece_grasp.orchestration.pick import (plan_pick, plan_weld, plan_weld_park,
+                                                    pose_error)
     t0 = time.monotonic()
     carry, weld = geom.carry, geom.weld
     planes = _planes(markers)
@@ -316,21 +316,20 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
         record['payload'] = {'mass': round(payload[0], 4), 'com': payload[1].round(5).tolist()}
     try:
         plan = plan_pick(geom, q_now, T_grasp, planes[0], footprint, payload,
-                         np.vstack(planes))
+                         np.vstack(planes), q_next=q_now)
     except (MotionError, ValueError) as exc:
         record['reason'] = f'motion: {exc}'
         return
     before = cmd.get_truth(timeout)
     T_pick = np.asarray(before['target']['T_world_part']).reshape(4, 4)
     # The sim puts the arm at its view pose with the scene; in a steady run the arm comes
-    # there from above the jig, where the last cycle let go of its part: that move counts.
-    from workpiece_grasp.core.motion import Waypoint, plan_joint_path
+    # there from the jig, where the last cycle let go of its part: the retreat goes on to
+    # this view pose (the next one's stand-in), and that move counts.
     up = max(i for i, label in enumerate(plan.retreat.labels) if label == 'retreat')
-    to_view = plan_joint_path(carry, plan.retreat.positions[up], [Waypoint(None, joints=q_now)],
-                              **motion_options(geom))
-    sim_seconds = to_view.duration
+    to_view = plan.retreat.duration - float(plan.retreat.times[up])
+    sim_seconds = to_view
     # Where the simulated cycle goes (s): each move by waypoint, the waits.
-    record['cycle_parts'] = {'to_view': round(to_view.duration, 3),
+    record['cycle_parts'] = {'to_view': round(to_view, 3),
                              'approach': _rounded(plan.approach.durations()),
                              'seal_wait': SEAL_WAIT,
                              'transfer': _rounded(plan.transfer.durations()),

@@ -45,11 +45,13 @@ class Waypoint:
     segment starts or ends touching something on purpose (the approach of the cup onto the
     part and the lift off it, the part onto the jig and the retreat, the torch on the seam),
     so its obstacle check allows touching instead of keeping the clearance margin.
-    ``blend`` (0 to 0.5, not on a contact segment): when the next waypoint is a joint move,
-    the path cuts this corner, leaving its segment ``blend`` times the shorter of the two
-    (joint-space length) before the target and joining the next one as far after it (a
-    quadratic Bezier in joint space: tangent-continuous, within the joint limits), so that
-    the arm passes without stopping; the target itself is then not reached."""
+    ``blend`` (0 to 0.5, not on a contact segment): the path cuts the corner into the next
+    segment, leaving its own ``blend`` times the shorter of the two (joint-space length)
+    before the target and joining the next one as far after it (a quadratic Bezier in joint
+    space: tangent-continuous, within the joint limits), so that the arm passes without
+    stopping; the target itself is then not reached. A next straight line is joined at
+    that point of its IK chain (the curve is this segment's, checked with the clearance
+    margin), the rest of the line kept straight."""
 
     T_world_tool0: np.ndarray
     linear: bool = False
@@ -520,16 +522,18 @@ class _Planner:
         for k, (wp, qs) in enumerate(zip(waypoints, ends)):
             Q = qs[-1]
             nxt = waypoints[k + 1] if k + 1 < len(waypoints) else None
-            cut = blends and wp.blend > 0 and nxt is not None and not nxt.linear
+            cut = blends and wp.blend > 0 and nxt is not None
             # The path up to Q: the straight line's IK points, or the joint-space line.
             chain = np.vstack([start[None], qs]) if wp.linear else \
                 start + (np.arange(self._steps(start, Q) + 1) / self._steps(start, Q))[:, None] \
                 * (Q - start)
             to_end = np.r_[np.cumsum(np.linalg.norm(np.diff(chain, axis=0), axis=1)[::-1])[::-1],
                            0.0]
-            if cut:
-                R = ends[k + 1][-1]
-                r = wp.blend * min(to_end[0], np.linalg.norm(R - Q))
+            if cut:   # the next segment's joint-space chain from Q, and its length so far
+                ahead = np.vstack([Q[None], ends[k + 1]]) if nxt.linear else \
+                    np.vstack([Q[None], ends[k + 1][-1:]])
+                along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))]
+                r = wp.blend * min(to_end[0], along[-1])
                 cut = r > 1e-6
             if cut:   # leave the path r before Q, join the next line r after it
                 i = int(np.flatnonzero(to_end > r)[-1])
@@ -539,9 +543,14 @@ class _Planner:
                     n = self._steps(start, E)
                     chain = start + (np.arange(n + 1) / n)[:, None] * (E - start)
                     i = n - 1
-                F = Q + r * (R - Q) / np.linalg.norm(R - Q)
+                at = min(int(np.searchsorted(along, r, side='right')), len(along) - 1)
+                F = ahead[at - 1] + (r - along[at - 1]) / (along[at] - along[at - 1]) \
+                    * (ahead[at] - ahead[at - 1])
+                if nxt.linear:   # the line goes on from F
+                    ends[k + 1] = ends[k + 1][at - 1:]
                 # Fine enough that each step turns by 0.01 rad at most.
-                turn = np.arccos(np.clip((Q - E) @ (F - Q) / (np.linalg.norm(Q - E) * r),
+                turn = np.arccos(np.clip((Q - E) @ (F - Q) / (np.linalg.norm(Q - E)
+                                                              * np.linalg.norm(F - Q)),
                                          -1.0, 1.0))
                 m = max(self._steps(E, Q) + self._steps(Q, F), int(np.ceil(turn / 0.01)))
                 tau = (np.arange(1, m + 1) / m)[:, None]

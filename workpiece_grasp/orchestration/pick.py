@@ -26,6 +26,11 @@ __all__ = ['CellGeometry', 'PickPlan', 'plan_pick', 'plan_weld', 'plan_weld_park
            'motion_options']
 
 
+# m: the retreat's first, touching, part: the lip rises off the part by the planner's
+# clearance margin (plan_joint_path's default) before its path may curve.
+_CONTACT_RISE = 0.01
+
+
 def _yaw(deg_or_rad) -> np.ndarray:
     c, s = np.cos(deg_or_rad), np.sin(deg_or_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -101,9 +106,9 @@ class CellGeometry:
 
 @dataclass
 class PickPlan:
-    """The carry arm's three trajectories (to the grasp; lift, carry and place; retreat home),
-    the rigid motion the part should make (``T_shift``: world, pick pose to jig pose) and the
-    seam the welding arm follows (world polyline, m)."""
+    """The carry arm's three trajectories (to the grasp; lift, carry and place; retreat to
+    where the next cycle starts), the rigid motion the part should make (``T_shift``: world,
+    pick pose to jig pose) and the seam the welding arm follows (world polyline, m)."""
 
     approach: object
     transfer: object
@@ -245,9 +250,12 @@ def held_payload(geom: CellGeometry, T_world_tool0_grasp, mass, com, part_points
 
 
 def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
-              footprint=None, payload=None, part_points=None) -> PickPlan:
+              footprint=None, payload=None, part_points=None, q_next=None) -> PickPlan:
     """Plan the carry arm from ``q_now`` (6,) through pre-grasp, grasp (contact), lift,
-    carry at the safe height, place on the jig (contact) and back home. ``plane_points``
+    carry at the safe height, place on the jig (contact) and off to ``q_next`` ((6,) rad:
+    where the next cycle starts, its view pose; default home). The joint move into the
+    straight approach and the rise off the jig into the move to ``q_next`` are passed on
+    curves (``motion.corner_blend``), without stopping. ``plane_points``
     (N, 3, world): the grasped plane's points, whose edge is the seam; ``part_points`` ((K, 3)
     world, default the plane's points): all the part's measured points (every plane of it),
     whose extent the held part sweeps (kept out of the table, the jig and its stops: a bent
@@ -265,7 +273,9 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
                           standoff=m['seal_standoff'])
     opts = dict(motion_options(geom), obstacles=geom.obstacles())
     lip = geom.T_tool0_lip[:3, 3]
-    approach = plan_joint_path(kin, q_now, wps.waypoints()[:2], tool_points=lip[None], **opts)
+    pre, grasp = wps.waypoints()[:2]
+    pre.blend = m['corner_blend']
+    approach = plan_joint_path(kin, q_now, [pre, grasp], tool_points=lip[None], **opts)
     T_shift = placement_transform(geom, T_world_grasp, centre=plane_points.mean(axis=0),
                                   footprint=plane_points if footprint is None or
                                   not len(footprint) else np.vstack([plane_points, footprint]))
@@ -285,7 +295,9 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
     transfer_wps = [Waypoint(wps.lift, linear=True, contact=True, label='lift')]
     transfer_wps += carry_waypoints(wps.lift, T_tool0_place, m['safe_z'], m['carry_blend'],
                                     m['carry_spacing'])
-    transfer_wps += place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
+    pre_place, place = place_waypoints(T_tool0_place, approach=m['place_approach'])[:2]
+    pre_place.blend = m['place_blend']
+    transfer_wps += [pre_place, place]
     if payload is None:
         loaded = dict(motion_options(geom, loaded=True), obstacles=geom.obstacles())
     else:
@@ -293,12 +305,17 @@ def plan_pick(geom: CellGeometry, q_now, T_world_grasp, plane_points,
                                                  part))
     transfer = plan_joint_path(kin, approach.positions[-1], transfer_wps,
                                tool_points=held_points, **loaded)
-    retreat_start = transfer.positions[-1]
-    above = T_tool0_place.copy()
-    above[2, 3] += m['place_approach']
-    retreat = plan_joint_path(kin, retreat_start,
-                              [Waypoint(above, linear=True, contact=True, label='retreat'),
-                               Waypoint(None, joints=geom.home['carry_arm'], label='home')],
+    # Off the part straight up: touching it at first, then, clear by the planner's margin,
+    # straight on and curving into the move to where the next cycle starts.
+    off, above = T_tool0_place.copy(), T_tool0_place.copy()
+    off[2, 3] += _CONTACT_RISE
+    above[2, 3] += max(m['place_approach'], 2 * _CONTACT_RISE)
+    q_next = geom.home['carry_arm'] if q_next is None else np.asarray(q_next, float)
+    retreat = plan_joint_path(kin, transfer.positions[-1],
+                              [Waypoint(off, linear=True, contact=True, label='retreat'),
+                               Waypoint(above, linear=True, label='retreat',
+                                        blend=m['corner_blend']),
+                               Waypoint(None, joints=q_next, label='next')],
                               tool_points=lip[None], **opts)
     return PickPlan(approach, transfer, retreat, T_shift,
                     _seam(T_shift, plane_points, T_world_grasp))
