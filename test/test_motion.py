@@ -296,6 +296,30 @@ def test_blend_passes_the_via_point_without_stopping(carry):
             mo.Waypoint(carry.fk(via), linear=True, contact=True, blend=0.2)])
 
 
+def test_blend_into_a_straight_line_joins_it_and_keeps_its_end_straight(carry):
+    T_end = carry.fk(HOME).copy()
+    T_end[:3, 3] += [0.15, -0.1, -0.15]
+    T_start = T_end.copy()
+    T_start[2, 3] += 0.04
+
+    def plan(blend):
+        return mo.plan_joint_path(carry, HOME, [
+            mo.Waypoint(T_start, label='pre', blend=blend),
+            mo.Waypoint(T_end, linear=True, contact=True, label='down')],
+            max_velocity=np.full(6, 2.0), max_acceleration=8.0, dt=0.004)
+    stop, blended = plan(0.0), plan(0.5)
+    assert blended.duration < stop.duration
+    speed = np.linalg.norm(blended.velocities(), axis=1)
+    near = np.linalg.norm(blended.tool_poses[1:, :3, 3] - T_start[:3, 3], axis=1).argmin()
+    assert speed[near] > 0.05                     # no stop at the pre-pose
+    # The line's last part is straight: on the vertical through the end, reached exactly.
+    tail = blended.tool_poses[_segment(blended, 'down'), :3, 3]
+    assert np.abs(tail[:, :2] - T_end[:2, 3]).max() < 1e-3
+    assert tail[:, 2].max() > T_end[2, 3] + 0.01  # it joined the line above its middle
+    assert np.allclose(blended.tool_poses[-1], T_end, atol=1e-6)
+    _check_limits(carry, blended, np.full(6, 2.0))
+
+
 def _plate(mass, offset):
     """A 120 x 80 mm sheet of ``mass`` held by the cup ``offset`` (2,) m off its centre."""
     xy = np.stack(np.meshgrid(np.linspace(-0.06, 0.06, 7), np.linspace(-0.04, 0.04, 5)),
