@@ -358,7 +358,7 @@ def _pick(cmd, geom, T_grasp, markers, record, timeout, footprint=None) -> None:
         info = cmd.get_truth(timeout) or {}
         record['reason'] = f'no seal: {info.get("suction", {}).get("reason", "?")}'
         cmd.suction(False, timeout)
-        move('carry_arm', plan.retreat, 'retreat')
+        move('carry_arm', plan.approach.reversed(), 'back off')  # the arm is at the grasp
         return
     sim_seconds += SEAL_WAIT
     if not move('carry_arm', plan.transfer, 'carry and place'):

@@ -273,6 +273,27 @@ def test_joint_move_is_time_optimal_within_velocity_and_acceleration_limits(carr
     assert sum(path.durations().values()) == pytest.approx(path.duration)
 
 
+def test_reversed_path_runs_back_within_the_same_limits(carry):
+    """Backing off along an approach (no seal): the reversed path starts where the approach
+    ends, ends where it started, in the same time and within the same limits."""
+    mid = HOME + np.array([0.6, 0.2, -0.2, 0.1, 0.2, 0.3])
+    goal = HOME + np.array([1.0, 0.3, -0.3, 0.2, 0.4, 1.0])
+    v_max, a_max = np.full(6, 2.0), 8.0
+    path = mo.plan_joint_path(carry, HOME, [mo.Waypoint(None, joints=mid, label='a'),
+                                            mo.Waypoint(None, joints=goal, label='b')],
+                              max_velocity=v_max, max_acceleration=a_max, dt=0.004)
+    back = path.reversed()
+    assert np.allclose(back.positions[0], goal) and np.allclose(back.positions[-1], HOME)
+    assert back.times[0] == 0.0 and np.all(np.diff(back.times) > 0)
+    assert back.duration == pytest.approx(path.duration)
+    _check_limits(carry, back, v_max)
+    assert np.abs(_accelerations(back)).max() == \
+        pytest.approx(np.abs(_accelerations(path)).max())
+    assert back.durations() == pytest.approx({'b': path.durations()['b'],
+                                              'a': path.durations()['a']})
+    assert np.allclose(back.tool_poses[0], path.tool_poses[-1])
+
+
 def test_blend_passes_the_via_point_without_stopping(carry):
     via = HOME + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
     goal = via + np.array([0.0, 0.5, -0.5, 0.0, 0.0, 0.0])

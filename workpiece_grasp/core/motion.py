@@ -104,6 +104,14 @@ class JointPath:
             out[label] = out.get(label, 0.0) + float(dt)
         return out
 
+    def reversed(self) -> 'JointPath':
+        """The same path run backwards in the same time (velocity and acceleration limits
+        are symmetric, so it keeps them): back off along an approach, say. A point's label
+        names the interval that ends at it, so the labels shift by one."""
+        return JointPath(self.duration - self.times[::-1], self.positions[::-1].copy(),
+                         [self.labels[0], *self.labels[:0:-1]], self.tool_poses[::-1].copy(),
+                         list(self.joint_names))
+
     def velocities(self) -> np.ndarray:
         """(T - 1, 6) rad/s: the constant joint velocity of each interval."""
         return np.diff(self.positions, axis=0) / np.diff(self.times)[:, None]
