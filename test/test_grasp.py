@@ -1,13 +1,14 @@
 """Algorithm 1, the plane image, the seal and wrench checks, the baselines and the command."""
 import json
 
+import cv2
 import numpy as np
 import pytest
 
 from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
-from workpiece_grasp.core.grasp import (CameraView, GraspParams, plan_grasp, plane_image, score,
-                                        seal_check, sheet_mass, stripe_shadows, view_mass,
-                                        view_support, wrench_check)
+from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, plan_grasp,
+                                        plane_image, score, seal_check, sheet_mass,
+                                        stripe_shadows, view_mass, view_support, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
 
@@ -477,3 +478,45 @@ def test_a_stripe_stretch_with_no_light_at_all_is_no_shadow():
     img = result.image
     assert img.lookup(img.support, img.uv(face.to_world(np.array([[0.08, 0.06]]))),
                       outside=False)[0]
+
+
+def _bend_scene():
+    """Pixel (row, col) points of three stripes on a plane, the lowest leaving it at column
+    40 (its light past the bend, off the plane: ``bend`` pixels below the line's end)."""
+    cols = np.arange(20, 181)
+    plane = np.concatenate([np.column_stack([np.full(cols.size, r), cols]) for r in (20, 60)] +
+                           [np.column_stack([np.full(21, 100), np.arange(20, 41)])])
+    bend = np.zeros((160, 200), bool)
+    c = np.arange(42, 181)
+    bend[np.rint(100 + 0.1 * (c - 40)).astype(int), c] = True
+    return plane, bend
+
+
+def test_bend_reach_blocks_only_the_side_a_bend_could_cut():
+    plane, bend = _bend_scene()
+    band = np.ones((160, 200), bool)
+    blocked = _bend_reach(plane, bend, np.zeros_like(bend), band, 40)
+    # Between the middle stripe and the line from the lowest stripe's end (40, 100) to the
+    # middle stripe's end (180, 60) every straight bend leaves the sheet: not blocked.
+    assert not blocked[62:76, 50:120].any()
+    assert not blocked[80, 60] and not blocked[90, 45]
+    # On the far side of that line a bend could run: blocked within the reach.
+    assert blocked[95, 100] and blocked[80, 150] and blocked[110, 60]
+    # Far from the evidence nothing is blocked; outside the band nothing either.
+    assert not blocked[:15].any()
+    assert not _bend_reach(plane, bend, np.zeros_like(bend), np.zeros_like(band), 40).any()
+
+
+def test_bend_reach_blocks_whole_reach_of_shadows_and_of_unseparable_points():
+    plane, bend = _bend_scene()
+    band = np.ones((160, 200), bool)
+    near = np.zeros((160, 200), np.uint8)
+    near[bend] = 1
+    reach = cv2.distanceTransform(1 - near, cv2.DIST_L2, cv2.DIST_MASK_3) <= 40
+    # Shadows alone (light past an edge: an outline need not be straight): the whole reach.
+    assert (_bend_reach(plane, np.zeros_like(bend), bend, band, 40) == reach).all()
+    # A point off the plane amid its points (a bump): no line parts them, the whole reach.
+    bump = np.zeros_like(bend)
+    bump[40, 100] = True
+    got = _bend_reach(plane, bump, np.zeros_like(bend), band, 10)
+    assert got[40, 95] and got[48, 100] and not got[40, 115]

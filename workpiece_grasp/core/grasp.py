@@ -22,7 +22,9 @@ Algorithm 1 as implemented here:
      stripes, up to the outline the mask shows, where that outline is so near that no
      further stripe could have lit it; a seen patch that runs on further, a flange no stripe
      lit, is left out), but not past a line where the plane meets another plane of the
-     part, nor within ``bend_margin`` of it, nor near cloud points well off the plane, nor
+     part, nor within ``bend_margin`` of it, nor within one stripe spacing of cloud points
+     well off the plane (where a straight line, a bend, can part these and the shadows near
+     them from the plane's points: only on their side of some such line), nor
      within one stripe spacing of a stripe's *shadow* (:func:`stripe_shadows`): a stretch
      of a stripe line, ``stripe_gap`` long or more, that the camera saw as part but where
      the stripe has no point of the plane and points of its own more than
@@ -270,7 +272,9 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
     further is left out whole), never past a line where the plane meets one of ``others`` (their
     ``(normal (3,), offset)``) nor within ``bend_margin`` m of it (the bend's round), and
     never within that reach of a ``foreign`` point (M x 3: the part's cloud points well off
-    this plane, a flange too narrow to be a plane, say: the sheet there may bend away), nor
+    this plane, a flange too narrow to be a plane, say: the sheet there may bend away; where
+    a straight line, the bend, can part them and the shadows near them from the plane's
+    points, only the pixels on their side of some such line: :func:`_bend_reach`), nor
     of a stripe's shadow (:func:`stripe_shadows`, stretches ``stripe_gap`` m long or more)
     found from ``shadows``: ``(points (K x 3), stripe (K,))``, the cloud's points off this
     plane with their stripe indices (stripe clouds only).
@@ -326,16 +330,17 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
         seen = view_support(img, view, np.ones((h, w), bool))
         # Negative evidence: the sheet is not near a foreign point, nor near a stretch of a
         # stripe line that the camera saw as part but where the light found no plane.
-        alien = np.ones((h, w), np.uint8)
+        bend = np.zeros((h, w), bool)
         if foreign is not None and len(foreign):
-            rc = img.pixels(img.uv(foreign))
-            on = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-            alien[rc[on, 0], rc[on, 1]] = 0
+            at = img.pixels(img.uv(foreign))
+            on = (at[:, 0] >= 0) & (at[:, 0] < h) & (at[:, 1] >= 0) & (at[:, 1] < w)
+            bend[at[on, 0], at[on, 1]] = True
+        shade = np.zeros((h, w), bool)
         if spacing is not None and shadows is not None and len(shadows[0]):
-            alien[stripe_shadows(img, uv, stripe, img.uv(shadows[0]), shadows[1], seen & own,
-                                 max(1, int(np.ceil(stripe_gap / pixel))))] = 0
-        if not alien.all():
-            band &= cv2.distanceTransform(alien, cv2.DIST_L2, cv2.DIST_MASK_3) > grow_px
+            shade = stripe_shadows(img, uv, stripe, img.uv(shadows[0]), shadows[1], seen & own,
+                                   max(1, int(np.ceil(stripe_gap / pixel))))
+        if bend.any() or shade.any():
+            band &= ~_bend_reach(rc, bend, shade, band, grow_px)
         # A patch the camera saw beyond the stripes is this plane's sheet only where its
         # outline comes within one stripe spacing (else a stripe would have measured it):
         # a patch that runs on further (a flange no stripe lit) is left out whole.
@@ -415,6 +420,67 @@ def stripe_shadows(image, uv, stripe, off_uv, off_stripe, seen, gap_px):
     out = np.zeros((h, w), bool)
     out[rows[k, c], c] = True
     return out
+
+
+def _bend_reach(plane_rc, bend, shade, band, reach_px):
+    """(H, W) bool: the pixels of ``band`` (H x W bool, over a PlaneImage) that growth must
+    not take near evidence that the sheet is not there *(ours)*: ``bend`` (H x W bool, cloud
+    points well off the plane) and ``shade`` (H x W bool, stripe shadows). ``plane_rc``
+    (N x 2) int: the (row, col) of the plane's own points. Within ``reach_px`` pixels of the
+    evidence the sheet may bend away or end, but a sheet metal bend is a straight line
+    between the plane's points and the light that left the plane: the evidence in groups
+    (two pixels within ``reach_px`` of each other are one group), a group with a ``bend``
+    pixel that some line separates from the plane's points blocks only the pixels that some
+    such line puts on its side (a pixel on the plane's side of every line that could be the
+    bend is sheet); a group that no line separates (a bump inside the plane) or one of
+    ``shade`` pixels only (light through a hole or past an edge: an outline need not be
+    straight) blocks its whole reach. Each group's lines are found by direction, every
+    ``_BEND_STEP`` radians (one step more at either end of a range, so that the sampled
+    range holds the exact one); the plane's side of all of them is that of the ends' lines
+    and of the plane's hull edges between (a corner of the hull supports the plane over a
+    range of directions)."""
+    h, w = band.shape
+    blocked = np.zeros((h, w), bool)
+    alien = (bend | shade).astype(np.uint8)
+    size = 2 * (reach_px // 2) + 1
+    count, group = cv2.connectedComponents(
+        cv2.dilate(alien, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))),
+        connectivity=8)
+    hull = cv2.convexHull(np.ascontiguousarray(plane_rc[:, ::-1], dtype=np.int32))[:, 0]
+    hull = hull.astype(np.float64)                                      # (col, row)
+    theta = np.arange(0.0, 2 * np.pi, _BEND_STEP)
+    n = np.column_stack([np.cos(theta), np.sin(theta)])                 # (K, 2)
+    support = (hull @ n.T).min(0)                # the plane's extent along each direction
+    # The hull's edges' inward normals: the directions where the supporting corner changes.
+    edge = np.roll(hull, -1, axis=0) - hull
+    normal = np.column_stack([-edge[:, 1], edge[:, 0]])
+    keep = np.linalg.norm(normal, axis=1) > 0
+    normal = normal[keep] / np.linalg.norm(normal[keep], axis=1)[:, None]
+    normal *= np.where(((hull.mean(0) - hull[keep]) * normal).sum(1) < 0, -1.0, 1.0)[:, None]
+    k_edge = np.rint(np.arctan2(normal[:, 1], normal[:, 0]) % (2 * np.pi) /
+                     _BEND_STEP).astype(np.int64) % theta.size
+    for g in range(1, count):
+        rows, cols = np.nonzero((group == g) & (alien > 0))
+        own = cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32))[:, 0]
+        lines = (own.astype(np.float64) @ n.T).max(0) < support          # separating
+        mine = np.ones((h, w), np.uint8)
+        mine[rows, cols] = 0
+        near = cv2.distanceTransform(mine, cv2.DIST_L2, cv2.DIST_MASK_3) <= reach_px
+        near &= band
+        if not lines.any() or not bend[rows, cols].any():
+            blocked |= near
+            continue
+        lines |= np.roll(lines, 1) | np.roll(lines, -1)
+        ends = np.flatnonzero(lines & ~(np.roll(lines, 1) & np.roll(lines, -1)))
+        at = np.concatenate([ends, k_edge[lines[k_edge]]])
+        r, c = np.nonzero(near)
+        xy = np.column_stack([c, r]).astype(np.float64)
+        beyond = ((xy @ n[at].T) < support[at] - 1e-9).any(1)
+        blocked[r[beyond], c[beyond]] = True
+    return blocked
+
+
+_BEND_STEP = np.radians(0.1)   # direction step of the bend lines in _bend_reach
 
 
 def _own_side(image, points, others, margin):
