@@ -10,6 +10,9 @@
 # edge, so a face cut off by a bend or a shadow is no hole): 6.32 -> 4.77 % on the 50, 10.91 ->
 # 8.18 % held out (hole_share 0.05 the same, 0.02 and 0.2 worse; hole_margin 6 to 30 the same
 # on the sim; 9 is what the textured-table tests need).
+# hole_cover 0.6 (a slot whose rim shows on three sides: the rim piece's convex hull is
+# dropped): 4.77 -> 4.72 % on the 50 (scenes 8, 11, 46 better, none worse), 8.18 % held out
+# unchanged, 4.05 -> 4.02 % on 10 more (0.45 the same; 0.65 and 0.7 keep fewer: 4.74, 4.05).
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -38,6 +41,7 @@ segmentation_node:
     rim_width: 7
     rim_share: 0.5
     hole_arc: 120.0
+    hole_cover: 0.6
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

@@ -361,7 +361,7 @@ def test_image_far_too_large(monkeypatch):
     dict(hole_level=1.0), dict(band_radius=-1), dict(scale=0), dict(enclosed_weight=1.5),
     dict(seed_share=0.0), dict(shading_scale=-1.0),
     dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
-    dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0),
+    dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0), dict(hole_cover=1.5),
     dict(hole_share=0.0), dict(hole_share=1.5), dict(hole_margin=-1.0),
 ])
 def test_bad_parameters(changes):
@@ -436,6 +436,28 @@ def test_rim_check_drops_a_round_hole_whose_rim_shows_on_one_side_only(axes):
     assert np.array_equal(seg.rim_check(img, plate, hole_arc=300.0), off)
 
 
+def test_rim_check_drops_a_slot_whose_rim_shows_on_three_sides():
+    # A slot's rim dark around both ends and one long side (the other side's wall is lit):
+    # no region closes and no circle fits; the rim runs along 2/3 of its convex hull.
+    img, plate, _ = _rimmed_plate()
+    img = np.full_like(img, 150)
+    cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
+    slot = np.zeros(plate.shape, np.uint8)
+    cv2.ellipse(img, (60, 60), (10, 10), 0, 90, 270, (80, 80, 80), 2)
+    cv2.ellipse(img, (100, 60), (10, 10), 0, -90, 90, (80, 80, 80), 2)
+    cv2.line(img, (60, 70), (100, 70), (80, 80, 80), 2)
+    cv2.rectangle(slot, (60, 51), (100, 69), 1, -1)
+    img = np.clip(img + np.random.default_rng(7).normal(0.0, 2.0, img.shape), 0, 255)
+    img = img.astype(np.uint8)
+    out = seg.rim_check(img, plate, hole_arc=120.0, hole_cover=0.6)
+    inner = cv2.erode(slot, np.ones((5, 5), np.uint8)).astype(bool)
+    assert out[inner].sum() <= 0.1 * inner.sum()     # the slot is gone
+    body = cv2.erode((plate & ~cv2.dilate(slot, np.ones((25, 25), np.uint8)).astype(bool))
+                     .astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert out[body].all()                           # the plate is kept
+    assert seg.rim_check(img, plate, hole_arc=120.0, hole_cover=0.0)[inner].all()
+
+
 def test_rim_check_keeps_the_plate_under_a_dark_line_that_is_no_circle():
     # A cast shadow's corner: an L of dark lines inside the plate is not a hole's rim.
     img, plate, _ = _rimmed_plate()
@@ -443,7 +465,7 @@ def test_rim_check_keeps_the_plate_under_a_dark_line_that_is_no_circle():
     cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
     cv2.polylines(img, [np.array([[60, 35], [60, 80], [110, 80]])], False, (80, 80, 80), 2)
     img = np.clip(img + np.random.default_rng(6).normal(0.0, 2.0, img.shape), 0, 255)
-    out = seg.rim_check(img.astype(np.uint8), plate, hole_arc=90.0)
+    out = seg.rim_check(img.astype(np.uint8), plate, hole_arc=90.0, hole_cover=0.6)
     assert np.count_nonzero(plate & ~out) < 0.02 * plate.sum()
 
 

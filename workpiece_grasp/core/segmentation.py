@@ -65,7 +65,12 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
   ``hole_arc`` degrees, centred on the mask, inside the mask with its holes filled, with no
   other rim within it, has its disc dropped (7.09 % -> 6.32 % on the 50 scenes, 11.87 % ->
-  10.91 % on 20 held out; no scene worse).
+  10.91 % on 20 held out; no scene worse). A slot's rim, open the same way, is no circle:
+  a rim piece that runs along at least ``hole_cover`` of its convex hull's outline (a U
+  covers about two thirds; an L, two sides of a triangle, 0.59 at most), whose hull is at
+  least two line widths thick (not a line), with the mask all round it (a hole, not a corner
+  of the outline) and no other rim inside, has its hull dropped (4.77 % -> 4.72 % on the
+  50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10 more; no scene worse).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
@@ -135,6 +140,8 @@ class SegmentationParams:
     #   fraction of the largest one's area
     hole_arc: float = 120.0          # rfc: rim check, a rim piece on a circle around at least
     #   this many degrees is a round hole's rim, its disc dropped (0: off)
+    hole_cover: float = 0.6          # rfc: rim check, a rim piece along at least this share
+    #   of its convex hull's outline, inside the mask all round, is a slot's rim (0: off)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -179,6 +186,8 @@ class SegmentationParams:
             raise ValueError('rim_share must lie in (0, 1]')
         if not 0.0 <= self.hole_arc <= 360.0:
             raise ValueError('hole_arc must lie in [0, 360] degrees')
+        if not 0.0 <= self.hole_cover <= 1.0:
+            raise ValueError('hole_cover must lie in [0, 1]')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -655,13 +664,13 @@ def _rfc(crop, inside, params):
     if params.rim_level > 0:
         t = time.perf_counter()
         mask = rim_check(crop, mask, params.rim_level, params.rim_width, params.rim_share,
-                         params.hole_arc)
+                         params.hole_arc, params.hole_cover)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
-              hole_arc: float = 120.0):
+              hole_arc: float = 120.0, hole_cover: float = 0.0):
     """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
     cut off and that are smaller than ``share`` of the largest such region.
 
@@ -670,7 +679,9 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     nor black (at least 0.5 L* levels on OpenCV's 0 to 255 scale); width: odd line width
     limit in pixels; connected line pieces smaller than 3 * width pixels are noise.
     hole_arc: degrees of a circle a rim piece must cover to be a round hole's rim, whose disc
-    is dropped first (0: no such test). Returns H x W bool.
+    is dropped first (0: no such test). hole_cover: share of its convex hull's outline a rim
+    piece must run along to be a slot's or a hole's rim, open on its lit side, whose hull is
+    dropped too (0: no such test; ``_hull_holes``). Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
@@ -694,6 +705,9 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     if hole_arc > 0:
         mask = mask & ~_round_holes(labels, stats, pieces, rim, mask, hole_arc,
                                     share * mask.sum(), int(width))
+    if hole_cover > 0:
+        mask = mask & ~_hull_holes(labels, stats, pieces, rim, mask, hole_cover,
+                                   share * mask.sum(), int(width))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(
         (mask & ~rim).astype(np.uint8), connectivity=4)
     if count <= 2:
@@ -778,6 +792,69 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
         if np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width and \
                 np.count_nonzero(disc & (filled > 0)) >= within * np.count_nonzero(disc):
             out |= disc
+    return out
+
+
+def _turn_sectors(hull, near, sectors=12):
+    """How many of ``sectors`` directions the outward normals of the convex polygon
+    ``hull`` (M x 2 int, x y) take on its edges whose middle lies on ``near`` (bool image):
+    how far round the rim along it turns."""
+    p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
+    mid = 0.5 * (p + q)
+    ok = near[np.clip(np.round(mid[:, 1]).astype(int), 0, near.shape[0] - 1),
+              np.clip(np.round(mid[:, 0]).astype(int), 0, near.shape[1] - 1)]
+    d = q - p
+    normal = np.column_stack([d[:, 1], -d[:, 0]])
+    normal *= np.where(np.sum(normal * (mid - hull.mean(0)), axis=1) < 0, -1.0, 1.0)[:, None]
+    angle = np.arctan2(normal[ok, 1], normal[ok, 0])
+    return int(np.unique(((angle + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors).size)
+
+
+def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_sectors=7):
+    """H x W bool: the convex hulls of the rim pieces that run along at least ``cover`` of
+    their hull's outline (a slot's or a hole's rim, open on its lit side), at least 2 *
+    ``width`` thick (area over half the outline: not a line), below ``max_area`` pixels,
+    with the mask all round them (a ring ``width`` to 2 * ``width`` pixels out, 90 % mask: a
+    hole, not a corner of the outline), turning through ``turn_sectors`` of 12 directions
+    (210 degrees: a U's ends, not an L's corner) and no other rim inside; each hull two
+    pixels in from its outline and off the piece."""
+    out = np.zeros(mask.shape, dtype=bool)
+    ring_el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * width + 1, 4 * width + 1))
+    in_el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * width + 1, 2 * width + 1))
+    pad = 2 * width + 2
+    for i in pieces:
+        x0, y0, w, h = stats[i, :4]
+        if w * h >= 2 * max_area or min(w, h) < 2 * width:
+            continue
+        ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == i)
+        hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+        area, length = cv2.contourArea(hull), cv2.arcLength(hull, True)
+        if area >= max_area or area < width * length:
+            continue
+        # A window around the piece, in which the hull, its outline and the ring are drawn.
+        r0, c0 = max(y0 - pad, 0), max(x0 - pad, 0)
+        r1, c1 = min(y0 + h + pad, mask.shape[0]), min(x0 + w + pad, mask.shape[1])
+        shift = np.array([x0 - c0, y0 - r0], np.int32)
+        disc = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        cv2.drawContours(disc, [hull + shift], -1, 1, thickness=-1)
+        edge = np.zeros_like(disc)
+        cv2.drawContours(edge, [hull + shift], -1, 1, thickness=1)
+        mine = labels[r0:r1, c0:c1] == i
+        near = cv2.dilate(mine.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if np.count_nonzero(near & (edge > 0)) < cover * np.count_nonzero(edge):
+            continue
+        if _turn_sectors(hull[:, 0, :] + shift, near) < turn_sectors:
+            continue   # straight lines with a corner (an L): a cast shadow's, not a rim
+        ring = (cv2.dilate(disc, ring_el) > 0) & ~(cv2.dilate(disc, in_el) > 0)
+        if np.count_nonzero(mask[r0:r1, c0:c1] & ring) < 0.9 * np.count_nonzero(ring):
+            continue
+        core = cv2.erode(disc, in_el) > 0
+        other = rim[r0:r1, c0:c1] & ~mine & core
+        if np.count_nonzero(other) >= 3 * width:
+            continue
+        # Inside the rim only: two pixels in from the hull and off the rim's ragged edge.
+        inner = cv2.erode(disc, np.ones((5, 5), np.uint8)) > 0
+        out[r0:r1, c0:c1] |= inner & ~near
     return out
 
 

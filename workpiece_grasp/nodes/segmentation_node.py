@@ -72,6 +72,9 @@ PARAMETERS = {
                   0.001, 1.0),
     'hole_arc': ('rfc: rim check, a rim piece on a circle around at least this many degrees is '
                  "a round hole's rim and its disc is dropped (0: off)", 0.0, 360.0),
+    'hole_cover': ('rfc: rim check, a rim piece along at least this share of its convex '
+                   "hull's outline, with the mask all round, is a slot's rim and its hull is "
+                   'dropped (0: off)', 0.0, 1.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
