@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
-from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, plan_grasp,
+from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, _holds, plan_grasp,
                                         plane_image, score, seal_check, sheet_mass,
                                         stripe_shadows, view_mass, view_support, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
@@ -192,9 +192,19 @@ def test_wrench_check_counts_the_lift_acceleration():
 def test_heavy_part_fails_the_wrench_check_for_every_candidate():
     faces = posed(plate(size=(0.16, 0.12)))
     *_, result = _plan(faces, GraspParams(areal_density=400.0), noise=1e-4)
-    assert result.grasp is None and 'wrench' in result.reason
-    reasons = [why.split(':')[0] for _, why in result.rejected]
-    assert 'wrench' in reasons and set(reasons) <= {'wrench', 'seal'}
+    assert result.grasp is None and 'no admissible point holds' in result.reason
+    assert 'wrench' in result.reason and not result.candidates
+
+
+def test_points_are_ranked_only_where_the_wrench_check_passes():
+    params = GraspParams()
+    rng = np.random.default_rng(3)
+    com = np.array([0.5, 0.0, 0.001])
+    positions = com + rng.uniform(-0.08, 0.08, (400, 3)) * [1, 1, 0]
+    normal = np.array([0.05, 0.0, 1.0])
+    got = _holds(positions, normal, 0.8, com, params)
+    want = [wrench_check(x, normal, 0.8, com, params).ok for x in positions]
+    assert got.tolist() == want and 0 < got.sum() < got.size
 
 
 def test_seal_check_edge_and_bump():

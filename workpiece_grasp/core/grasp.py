@@ -52,8 +52,10 @@ Algorithm 1 as implemented here:
    candidates out of the band where the seal's verdict turns on a millimetre of error;
 5. the five points with the largest P are the candidates; *(ours)* they are taken in order
    of P at least ``candidate_spacing`` apart (a stripe line carries hundreds of points
-   0.3 mm apart, which would otherwise be five copies of one point), and a candidate that
-   fails the seal or wrench check is skipped (with its reason) for the next one;
+   0.3 mm apart, which would otherwise be five copies of one point), among the points where
+   the wrench check passes (beyond the paper: P favours points near c_0, which may lie
+   further from the centre of mass than the cup can hold), and a candidate that fails the
+   seal check is skipped (with its reason) for the next one;
 6. the grasp is the candidate with the largest delta_1.
 
 Seal check *(ours)*: the lip seals on the annulus between the inner and the outer radius and
@@ -749,18 +751,9 @@ def wrench_check(position, normal, mass, com, params, gravity=GRAVITY) -> Wrench
     lift takes it off with ``params.lift_acceleration`` upwards (against ``gravity`` (3,)
     m/s^2): the part then weighs ``mass * (g + a)``, and its grasp leaves the carry that
     much acceleration at least."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    force = params.vacuum_pressure * np.pi * params.inner_radius ** 2
-    g = np.asarray(gravity, float)
-    weight = mass * (g + params.lift_acceleration * g / np.linalg.norm(g))
-    pull = max(0.0, -float(weight @ n))
-    shear = float(np.linalg.norm(weight - (weight @ n) * n))
-    lever = (np.asarray(com, float) - position) if com is not None else np.zeros(3)
-    moment = np.cross(lever, weight)
-    twist = abs(float(moment @ n))
-    tip = float(np.linalg.norm(moment - (moment @ n) * n))
-    normal_load = pull + tip / params.outer_radius
-    shear_load = shear + twist / params.inner_radius
+    force, pull, normal_load, shear_load = _wrench_loads(
+        np.asarray(position, float)[None], normal, mass, com, params, gravity)
+    normal_load, shear_load = float(normal_load[0]), float(shear_load[0])
     s = params.safety_factor
     if s * normal_load > force:
         return WrenchCheck(False, force, normal_load, shear_load,
@@ -772,6 +765,32 @@ def wrench_check(position, normal, mass, com, params, gravity=GRAVITY) -> Wrench
                            f'wrench: {s:g} x shear load {shear_load:.1f} N > friction '
                            f'{grip:.1f} N')
     return WrenchCheck(True, force, normal_load, shear_load)
+
+
+def _wrench_loads(positions, normal, mass, com, params, gravity=GRAVITY):
+    """The vacuum force (N), the pull along the normal (N) and, for cups at ``positions``
+    (N x 3, m), the normal loads (N,) (pull + tipping moment / outer radius) and shear loads
+    (N,) (shear + twisting moment / inner radius) of :func:`wrench_check`, N."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    force = params.vacuum_pressure * np.pi * params.inner_radius ** 2
+    g = np.asarray(gravity, float)
+    weight = mass * (g + params.lift_acceleration * g / np.linalg.norm(g))
+    pull = max(0.0, -float(weight @ n))
+    shear = float(np.linalg.norm(weight - (weight @ n) * n))
+    lever = (np.asarray(com, float) - positions) if com is not None else \
+        np.zeros_like(positions)
+    moment = np.cross(lever, weight)
+    along = moment @ n
+    tip = np.linalg.norm(moment - along[:, None] * n, axis=1)
+    return (force, pull, pull + tip / params.outer_radius,
+            shear + np.abs(along) / params.inner_radius)
+
+
+def _holds(positions, normal, mass, com, params):
+    """(N,) bool: where :func:`wrench_check` passes for cups at ``positions`` (N x 3, m)."""
+    force, pull, normal_load, shear_load = _wrench_loads(positions, normal, mass, com, params)
+    s = params.safety_factor
+    return (s * normal_load <= force) & (s * shear_load <= params.friction * (force - pull))
 
 
 def _pose(img, uv, x_axis):
@@ -845,7 +864,17 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
                          f'initial point (best clearance {reach.max() * 1e3:.1f} mm there, '
                          f'{delta1.max() * 1e3:.1f} mm on the whole plane)')
         return result
+    # (ours) Only points where the cup holds the part are ranked: the score's best points
+    # lie near c_0, which may be further from the centre of mass than the wrench allows.
     cand = np.flatnonzero(admissible)
+    cand = cand[_holds(img.to_world(uv[cand]), img.normal, mass, com, params)]
+    if cand.size == 0:
+        near = img.to_world(uv[admissible])
+        lever = np.linalg.norm(near - com, axis=1).min() if com is not None else 0.0
+        result.reason = (f'no admissible point holds the part ({mass:.3f} kg): the wrench '
+                         f'check fails at all {int(admissible.sum())}, the nearest '
+                         f'{lever * 1e3:.1f} mm from its centre of mass')
+        return result
     P = score(delta1[cand], delta2[cand], lam, params.score_unit)     # step 4
     order = cand[np.lexsort((cand, -P))]
     P_of = dict(zip(cand.tolist(), P.tolist()))
