@@ -8,7 +8,8 @@ import pytest
 from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, _holds, plan_grasp,
                                         plane_image, score, seal_check, sheet_mass,
-                                        stripe_shadows, view_mass, view_support, wrench_check)
+                                        sheet_thickness, stripe_shadows, view_mass,
+                                        view_support, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
 
@@ -194,6 +195,27 @@ def test_heavy_part_fails_the_wrench_check_for_every_candidate():
     *_, result = _plan(faces, GraspParams(areal_density=400.0), noise=1e-4)
     assert result.grasp is None and 'no admissible point holds' in result.reason
     assert 'wrench' in result.reason and not result.candidates
+
+
+def test_sheet_thickness_is_the_level_plane_height_over_the_table():
+    # A 3 mm plate on the table: its top 3 mm up. The job's areal density (2 mm steel) is
+    # replaced by steel's density times the height measured.
+    faces = posed(plate(size=(0.16, 0.12), height=0.003))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4)
+    seg = segment_planes(points, stripe)
+    assert sheet_thickness(points, seg) == pytest.approx(0.003, abs=5e-5)
+    measured = plan_grasp(points, seg, stripe,
+                          GraspParams(areal_density=15.7, material_density=7850.0))
+    given = plan_grasp(points, seg, stripe, GraspParams(areal_density=15.7))
+    assert given.thickness is None and measured.thickness == pytest.approx(0.003, abs=5e-5)
+    assert measured.mass == pytest.approx(given.mass * 7850.0 * measured.thickness / 15.7)
+    # Not lying on the table (50 mm up: on something else), or tilted: the job's density.
+    assert sheet_thickness(points, seg, table_height=-0.05) is None
+    tilted = posed(plate(size=(0.16, 0.12), height=0.003), tilt=np.radians(10.0))
+    points, stripe, _ = stripe_cloud(tilted, noise=1e-4)
+    assert sheet_thickness(points, segment_planes(points, stripe)) is None
+    with pytest.raises(ValueError):
+        GraspParams(material_density=-1.0).validate()
 
 
 def test_points_are_ranked_only_where_the_wrench_check_passes():

@@ -112,6 +112,7 @@ def result_to_dict(segmentation, result, timings):
                       for name, (p, c, q) in result.baselines.items()},
         'mass': result.mass,
         'com': _vec(result.com) if result.com is not None else None,
+        'thickness': result.thickness,
         'mode': segmentation.mode,
         'seconds': timings,
     }

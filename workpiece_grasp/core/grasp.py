@@ -66,7 +66,9 @@ within the footprint that S1 kept must be within ``seal_tolerance`` of the plane
 bump or neighbouring part under or into the cup). The sim's cup (sim/suction.py) refuses
 the same: a ray off the sheet, an edge or hole within the outer radius of the centre.
 Wrench check *(ours)*: the part is a uniform sheet of
-``areal_density`` over the supports of all its planes, or with a camera view over all the
+``areal_density`` (or, with ``material_density`` > 0, that times the sheet's thickness
+measured as the height of its lowest level plane over ``table_height``: sheet_thickness)
+over the supports of all its planes, or with a camera view over all the
 camera saw of it, each mask pixel's ray meeting its plane (mass and centre of mass); the vacuum
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
 the normal plus the tipping moment over the outer radius (the lip peels about its rim, as in
@@ -90,7 +92,7 @@ from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
            'plane_image', 'view_support', 'stripe_shadows', 'score', 'seal_check', 'wrench_check',
-           'sheet_mass', 'view_mass',
+           'sheet_thickness', 'sheet_mass', 'view_mass',
            'grasp_frame', 'plan_grasp', 'baseline_grasp', 'BASELINES']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
@@ -119,6 +121,8 @@ class GraspParams:
     hidden_hole_radius: float = 0.0  # m: smallest hole that must not hide under the cup; 0 off
     vacuum_pressure: float = 60000.0  # Pa below ambient
     areal_density: float = 15.7      # kg/m^2 (2 mm steel sheet)
+    material_density: float = 0.0    # kg/m^3: > 0: areal density = it x measured thickness
+    table_height: float = 0.0        # m: world z of the surface the part lies on
     friction: float = 0.5
     safety_factor: float = 1.5
     lift_acceleration: float = 2.0   # m/s^2: upwards, as the lift takes the part off
@@ -133,6 +137,9 @@ class GraspParams:
                      'seal_height', 'vacuum_pressure', 'areal_density', 'safety_factor'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'GraspParams.{name} must be > 0')
+        if not self.material_density >= 0 or not np.isfinite(self.table_height):
+            raise ValueError('GraspParams: material_density must be >= 0 and table_height '
+                             'finite')
         if self.alpha < 0 or self.friction < 0 or self.clearance_margin < 0 or \
                 self.hidden_hole_radius < 0 or self.bend_margin < 0 or \
                 not self.lift_acceleration >= 0:
@@ -241,6 +248,7 @@ class GraspResult:
     image: PlaneImage = None
     mass: float = 0.0                                 # kg
     com: np.ndarray = None                            # (3,) m
+    thickness: float = None                           # m, measured (sheet_thickness)
 
 
 def grasp_frame(normal, x_hint) -> np.ndarray:
@@ -675,6 +683,24 @@ def _worst_height(uvh, centre, r2, height):
     return worst
 
 
+LEVEL_DEG = 3.0                    # a plane this close to level may lie on the table
+THICKNESS_RANGE = (0.0003, 0.01)   # m: heights of a sheet lying flat on the table
+
+
+def sheet_thickness(points, segmentation, table_height=0.0):
+    """The sheet's thickness (m) as the height over ``table_height`` (world z, m) of the
+    lowest of the part's planes within LEVEL_DEG of level (median z of its points), or None
+    when no plane is level or that height is outside THICKNESS_RANGE (the part does not lie
+    flat on the table). A part resting on another reads thicker: heavier, the safe side.
+    On the 72 sim scenes of bench_planes_grasp: -0.02 to +0.11 mm of the true thickness."""
+    level = [p for p in segmentation.planes
+             if abs(p.normal[2]) >= np.cos(np.radians(LEVEL_DEG))]
+    if not level:
+        return None
+    height = min(float(np.median(points[p.indices, 2])) for p in level) - table_height
+    return height if THICKNESS_RANGE[0] <= height <= THICKNESS_RANGE[1] else None
+
+
 def sheet_mass(images, areal_density):
     """Mass (kg) and centre of mass (3,) m of a uniform sheet over the supports of
     ``images`` (PlaneImage list); (0, None) when they have no support."""
@@ -833,11 +859,16 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
             [(o.normal, o.offset) for o in segmentation.planes if o is not p],
             params.bend_margin, points[kept & (height > params.bend_margin)],
             None if stripe is None else (points[off], stripe[off]), params.stripe_gap))
+    # The sheet's areal density: the job's, or its material's times the thickness measured.
+    thickness = sheet_thickness(points, segmentation, params.table_height) \
+        if params.material_density > 0 else None
+    density = params.areal_density if thickness is None else \
+        params.material_density * thickness
     if view is not None:   # the sheet as the camera saw it, lit by stripes or not
         mass, com = view_mass([(p.normal, p.offset, points[p.indices])
-                               for p in segmentation.planes], view, params.areal_density)
+                               for p in segmentation.planes], view, density)
     else:
-        mass, com = sheet_mass(images, params.areal_density)
+        mass, com = sheet_mass(images, density)
     plane, img = segmentation.planes[0], images[0]                     # step 1
     # The plane's points c_i are the support pixels' centres: measured on the stripes and
     # interpolated between them, so that a grasp between two stripe lines can be found.
@@ -854,7 +885,8 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
     x_axis = np.linalg.eigh(flat.T @ flat)[1][:, -1]                   # longest extent
     baselines = _baselines(img, img.uv(mine).mean(0), x_axis)
     result = GraspResult(None, '', plane=0, initial=img.to_world(uv[i0][None])[0], lam=lam,
-                         baselines=baselines, image=img, mass=mass, com=com)
+                         baselines=baselines, image=img, mass=mass, com=com,
+                         thickness=thickness)
     needed = params.outer_radius + params.clearance_margin   # > inner radius (validated)
     admissible = (delta1 > needed) & (delta2 <= params.max_shift)
     if not admissible.any():

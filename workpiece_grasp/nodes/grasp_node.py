@@ -58,7 +58,12 @@ _PARAMETERS = {
     'outer_radius': ('suction cup outer radius (the seal footprint, the peel lever), m',
                      0.002, 0.25),
     'vacuum_pressure': ('vacuum below ambient, Pa', 1000.0, 101325.0),
-    'areal_density': ('mass per area of the sheet, kg/m^2', 0.1, 500.0),
+    'areal_density': ('mass per area of the sheet, kg/m^2 (the job\'s; with material_density '
+                      '> 0 only where the thickness cannot be measured)', 0.1, 500.0),
+    'material_density': ('density of the sheet\'s material, kg/m^3: > 0: the areal density is '
+                         'it times the thickness measured as the height of the part\'s lowest '
+                         'level plane over table_height (0: areal_density)', 0.0, 30000.0),
+    'table_height': ('world z of the surface the part lies on, m', -10.0, 10.0),
     'friction': ('cup-to-part friction coefficient', 0.0, 2.0),
     'safety_factor': ('factor on the loads of the wrench check', 1.0, 10.0),
     'lift_acceleration': ('upward acceleration of the lift the wrench check allows for, '
@@ -248,6 +253,10 @@ class GraspNode(Node):
                  f'{len(seg.planes)} planes, {"with" if view else "without"} camera view, '
                  f'planes {(t1 - t0) * 1e3:.0f} ms, grasp {(t2 - t1) * 1e3:.0f} ms, out '
                  f'{out:.0f} ms after the stamp')
+        if result.mass > 0:
+            sheet = ('areal_density' if result.thickness is None
+                     else f'{result.thickness * 1e3:.2f} mm measured')
+            stats += f'; part {result.mass:.3f} kg ({sheet})'
         if result.grasp is None:
             self._log.warn('noplane' if not seg.planes else 'nograsp',
                            f'grasp: no grasp: {result.reason} ({stats})')
