@@ -56,7 +56,12 @@ motion:
   # mass, its outline) moves faster than max_speed (m/s): the sim checks the hold with the
   # arm back at its commanded pose after each step, where the part is up to one step's
   # travel (4.2 ms times its speed) off the cup; the bellows' compliance is 3 mm.
-  hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.5, max_speed: 0.6}
+  # safety_factor 1.8, over the wrench check's 1.5: the estimate of mass and centre of mass
+  # (the sheet the camera saw) runs low, by 12 % on 1007 and 10 % (the centre 20 mm off) on
+  # 1047, and at 1.5 the carry used the whole margin: both peeled in the lift; at 1.8 both
+  # hold. The check's 1.5 at the lift's 2 m/s^2 is 1.5 x 11.81 / 9.81 = 1.81 times the
+  # static load, so a grasp that passes it can always be carried (slowly enough) at 1.8.
+  hold: {vacuum_pressure: 60000.0, friction: 0.5, safety_factor: 1.8, max_speed: 0.6}
   # The welding arm waits here between welds, turned and bent away from the jig, touching
   # nothing (at home it stands over the jig, where the carry arm's wrist and forearm met it
   # placing a part: 1022), rad.
