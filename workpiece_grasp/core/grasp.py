@@ -353,10 +353,14 @@ def plane_image(points, normal, offset, stripe=None, pixel=0.001, gap_fill=1.25,
             band &= ~_bend_reach(rc, bend, shade, band, grow_px)
         # A patch the camera saw beyond the stripes is this plane's sheet only where its
         # outline comes within one stripe spacing (else a stripe would have measured it):
-        # a patch that runs on further (a flange no stripe lit) is left out whole.
+        # a patch that runs on further (a flange no stripe lit) is left out whole. Past the
+        # next stripe's line by less than stripe_gap it runs too short for a stripe segment
+        # (min_length rows, a window inside the mask) to be measured there: that proves
+        # nothing either.
         grown = (seen & band).astype(np.uint8)
         _, patch = cv2.connectedComponents(grown, connectivity=8)
-        far = np.unique(patch[(grown > 0) & (near > grow_px)])
+        reach = grow_px + (int(np.ceil(stripe_gap / pixel)) if spacing is not None else 0)
+        far = np.unique(patch[(grown > 0) & (near > reach)])
         img.support = (seen & img.support) | ((grown > 0) & ~np.isin(patch, far))
         support = img.support.astype(np.uint8)
     img.closing_px = length
