@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stripe_clouds import bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
+from stripe_clouds import Face, bent_part, camera_view, dense_cloud, plate, posed, stripe_cloud
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, _holds, plan_grasp,
                                         plane_image, score, seal_check, sheet_mass,
                                         sheet_thickness, stripe_shadows, view_mass,
@@ -400,6 +400,29 @@ def test_camera_view_grows_the_support_to_the_outline():
     u = q @ faces[0].U
     assert u.min() < 0.0015 and u.max() > 0.1585    # to the short edges (1 mm pixels) ...
     assert u.min() > -0.0015 and u.max() < 0.1615   # ... not past them
+
+
+@pytest.mark.parametrize('past, grown', [(0.002, True), (0.008, False)])
+def test_seen_patch_past_the_next_stripe_line(past, grown):
+    # The camera sees the plate run on beyond its outermost stripe line to ``past`` m past
+    # where the next line would lie: by less than stripe_gap (4 mm) no stripe segment could
+    # have been measured there and the patch is sheet; by more, a stripe would have lit it.
+    faces = posed(plate(size=(0.16, 0.12)))
+    points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
+    p = segment_planes(points, stripe).planes[0]
+    f = faces[0]
+    lines = np.sort([np.median((points[stripe == k] - f.origin) @ f.U)
+                     for k in np.unique(stripe)])
+    extra = lines[1] - lines[0] + past - lines[0]    # the patch: spacing + past beyond
+    seen = Face(f.origin - extra * f.U, f.U, f.V, (f.size[0] + extra, f.size[1]))
+    img = plane_image(points[p.indices], p.normal, p.offset, stripe[p.indices],
+                      view=CameraView(*camera_view(seen)))
+    rows, cols = np.nonzero(img.support)
+    u = (img.to_world(img.lo + np.column_stack([cols, rows]) * img.pixel) - f.origin) @ f.U
+    if grown:
+        assert u.min() < -extra + 0.0015                    # to the seen outline
+    else:
+        assert u.min() > lines[0] - 0.0015                  # not past the outermost line
 
 
 def test_grown_support_stops_before_a_bend():
