@@ -405,8 +405,10 @@ def test_camera_view_grows_the_support_to_the_outline():
 @pytest.mark.parametrize('past, grown', [(0.005, True), (0.01, False)])
 def test_seen_patch_past_the_next_stripe_line(past, grown):
     # The camera sees the plate run on beyond its outermost stripe line to ``past`` m past
-    # where the next line would lie: by less than stripe_gap (4 mm) no stripe segment could
-    # have been measured there and the patch is sheet; by more, a stripe would have lit it.
+    # where the next line would lie (at the widest spacing): a little past (5 mm, within the
+    # support's own spacing estimate plus stripe_gap) no stripe segment could have been
+    # measured there and the patch is sheet (without the stripe_gap allowance it is left
+    # out); 10 mm past, a stripe would have lit it.
     faces = posed(plate(size=(0.16, 0.12)))
     points, stripe, _ = stripe_cloud(faces, noise=1e-4, outliers=0.0)
     p = segment_planes(points, stripe).planes[0]
