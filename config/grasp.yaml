@@ -7,9 +7,11 @@ grasp_node:
     inner_radius: 0.015          # m; the vacuum acts inside it (the paper's criterion)
     outer_radius: 0.020          # m; the lip's rim: the whole footprint must be sheet
     clearance_margin: 0.0        # m; criterion: boundary clearance > outer radius + margin
-                                 # (0: the measured clearance is conservative, by at least
-                                 # 1.1 mm on the 72 sim scenes of bench_planes_grasp; 2 mm
-                                 # refused 9 of 200 cell scenes that the cup seals)
+                                 # (0: on the 71 grasps of the 72 sim scenes of
+                                 # bench_planes_grasp the measured clearance is 0.6 mm under
+                                 # the true one (median), at most 0.6 mm over it, and every
+                                 # true clearance >= 20.6 mm; 2 mm refused 9 of 200 cell
+                                 # scenes that the cup seals)
     vacuum_pressure: 60000.0     # Pa below ambient
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
     areal_density: 23.55         # kg/m^2: 3 mm steel, the heaviest sheet the cell takes (set the job's),
