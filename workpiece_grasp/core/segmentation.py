@@ -3,8 +3,9 @@
 Three methods on the same inputs (an H x W x 3 uint8 RGB image and a polygon in pixels):
 
 - ``rfc``: graph cut whose data term is relative fuzzy connectedness (eq. 2 to 5) and whose
-  boundary term is the generalised Potts model (eq. 6), solved exactly by Boykov-Kolmogorov
-  max-flow (PyMaxflow), with the Potts parameter K chosen per image by a stopping rule;
+  boundary term is the generalised Potts model (eq. 6), solved exactly by max-flow (the coarse
+  cut by push-relabel, ``grid_flow``; the full-resolution band by Boykov-Kolmogorov,
+  PyMaxflow), with the Potts parameter K chosen per image by a stopping rule;
 - ``graphcut``: basic Boykov-Jolly graph cut, data term from the seeds' feature histograms,
   same boundary term (the paper's first comparison);
 - ``grabcut``: OpenCV GrabCut initialised from the polygon's mask.
@@ -73,7 +74,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10 more; no scene worse).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
-  continuing from the previous flow (exact: BK accepts t-link increases on its residual graph).
+  continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -88,6 +89,7 @@ import numpy as np
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       neighbour_sq_differences)
+from workpiece_grasp.core.grid_flow import GridFlow
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
@@ -405,6 +407,27 @@ class _CutSolver:
         return ~self.graph.get_grid_segments(self.ids)
 
 
+class _FlowSolver:
+    """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: on the coarse rfc
+    graph, whose large-K cut sends the object's whole source capacity to the polygon's edge
+    along long paths, several times faster than BK (at full resolution, as the basic graph
+    cut has it, slower)."""
+
+    def __init__(self, pair_weights, hard_background):
+        self.flow = GridFlow(pair_weights, hard_background)
+        self.scale = 0.0
+
+    def solve(self, unary_object, unary_background, scale):
+        """Mask minimising scale * D + W; scale must not decrease between calls."""
+        delta = scale - self.scale
+        if delta < 0:
+            raise ValueError('unary scale must not decrease')
+        # Source side = object: a node on the source side pays its sink capacity.
+        self.flow.add_terminals(delta * unary_background, delta * unary_object)
+        self.scale = scale
+        return self.flow.min_cut()
+
+
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
     """Exact minimiser of eq. 1 by Boykov-Kolmogorov max-flow.
 
@@ -648,7 +671,7 @@ def _rfc(crop, inside, params):
                                                                      params)
     timings.update(times)
     t = time.perf_counter()
-    solver = _CutSolver(pairs, ~small_inside)
+    solver = _FlowSolver(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     t = time.perf_counter()
     small_mask, ks, changes = _k_sequence(solver, unary_object, unary_background, params)

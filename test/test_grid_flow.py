@@ -1,0 +1,77 @@
+"""Push-relabel grid cut: the same mask as Boykov-Kolmogorov (the minimal sink side), for
+fresh and continued solves, and every bad-input path."""
+import numpy as np
+import pytest
+
+from workpiece_grasp.core import segmentation as seg
+from workpiece_grasp.core.grid_flow import GridFlow
+from workpiece_grasp.core.segmentation import cut_energy, min_cut
+
+
+@pytest.mark.parametrize('directions', [2, 4])
+@pytest.mark.parametrize('case', range(6))
+def test_same_mask_as_boykov_kolmogorov(directions, case):
+    rng = np.random.default_rng(40 + case)
+    h, w = rng.integers(5, 40, 2)
+    u1, u0 = rng.random((h, w)), rng.random((h, w))
+    # Smooth regions and sharp edges: long paths and ties between equal weights.
+    pw = np.where(rng.random((directions, h, w)) < 0.2, 0.05, 1.0) * rng.integers(1, 4)
+    hard = rng.random((h, w)) < 0.1
+    hard[0, :] = True
+    for scale in (0.05, 0.5, 3.0):
+        flow = GridFlow(pw, hard)
+        flow.add_terminals(scale * u0, scale * u1)
+        mask = flow.min_cut()
+        expected = min_cut(scale * u1, scale * u0, pw, hard)
+        assert np.array_equal(mask, expected)
+        assert not mask[hard].any()
+
+
+def test_continued_solves_equal_fresh_ones():
+    rng = np.random.default_rng(7)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    solver = seg._FlowSolver(pw, hard)
+    masks = []
+    for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
+        mask = solver.solve(u1, u0, scale)
+        fresh = min_cut(scale * u1, scale * u0, pw, hard)
+        assert np.array_equal(mask, fresh)
+        assert cut_energy(mask, scale * u1, scale * u0, pw) == pytest.approx(
+            cut_energy(fresh, scale * u1, scale * u0, pw), rel=1e-9)
+        masks.append(mask)
+    assert len({m.tobytes() for m in masks}) >= 3  # the labelling really changed
+    with pytest.raises(ValueError, match='decrease'):
+        solver.solve(u1, u0, 1.0)
+
+
+def test_a_degenerate_cut_sends_everything_to_the_edge():
+    # A flat square whose unaries barely favour the object: with strong n-links the whole
+    # source capacity must cross the grid to the hard border (the slow case for BK).
+    h = w = 60
+    pw = np.ones((4, h, w))
+    hard = np.zeros((h, w), bool)
+    hard[[0, -1], :] = hard[:, [0, -1]] = True
+    flow = GridFlow(pw, hard)
+    flow.add_terminals(np.full((h, w), 0.01), np.zeros((h, w)))
+    assert not flow.min_cut().any()
+    flow.add_terminals(np.full((h, w), 10.0), np.zeros((h, w)))
+    assert np.array_equal(flow.min_cut(), ~hard)
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match='2 or 4'):
+        GridFlow(np.ones((3, 4, 4)))
+    with pytest.raises(ValueError, match='non-negative'):
+        GridFlow(-np.ones((2, 4, 4)))
+    with pytest.raises(ValueError, match='hard background'):
+        GridFlow(np.ones((2, 4, 4)), np.zeros((3, 4), bool))
+    flow = GridFlow(np.ones((2, 4, 4)))
+    with pytest.raises(ValueError, match='terminal'):
+        flow.add_terminals(np.ones((4, 3)), np.ones((4, 3)))
+    with pytest.raises(ValueError, match='non-negative'):
+        flow.add_terminals(-np.ones((4, 4)), np.ones((4, 4)))
+    with pytest.raises(ValueError, match='non-negative'):
+        flow.add_terminals(np.full((4, 4), np.nan), np.ones((4, 4)))

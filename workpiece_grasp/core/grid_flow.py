@@ -1,0 +1,181 @@
+"""Minimum s-t cut of a pixel grid by push-relabel (the coarse rfc cut's solver).
+
+The graph: one node per free pixel, an undirected n-link of capacity ``pair_weights[k, y, x]``
+from (y, x) to (y, x) + FORWARD_OFFSETS[k] (2 or 4 directions), terminal links added by
+``GridFlow.add_terminals``. Pixels that are not free are tied to the sink (hard background):
+they are left out of the graph and each n-link to them becomes sink capacity of its free end
+(exact: the cut pays that weight exactly when the free end is on the source side).
+
+Why not Boykov-Kolmogorov **(ours)**: on the coarse rfc graph with a large Potts K nearly all
+the object's source capacity must travel to the polygon's edge, so BK finds tens of thousands
+of augmenting paths a hundred pixels long (PyMaxflow: 150 to 350 ms for 80k nodes). Push-
+relabel (FIFO, a global relabelling by breadth-first search from the sink every n relabels)
+moves the excess of many pixels in one push: 15 to 30 ms on the same graphs.
+
+Exactness: the returned cut is the one whose sink side is the set of nodes that can still
+reach the sink in the residual graph. At the end of push-relabel's first phase (no active
+node can reach the sink) that set is the sink side of every minimum cut's intersection, the
+same for every maximum flow, and it is what BK's sink tree holds when BK stops: both solvers
+give the same mask (bit-identical on the 80 sim scenes). Capacities may be added to the
+terminal links between solves; the preflow stays valid and the next solve continues from it.
+"""
+import numba
+import numpy as np
+
+from workpiece_grasp.core.fuzzy_connectedness import FORWARD_OFFSETS
+
+__all__ = ['GridFlow']
+
+
+@numba.njit(cache=True)
+def _sink_distances(res, sink, h, w, offsets, label, order):
+    # Breadth-first search backwards from the sink over arcs with residual capacity: label[i]
+    # is the length of i's shortest residual path to the sink, n where there is none.
+    # Returns how many nodes were reached (their order in ``order``).
+    n = h * w
+    arcs = res.shape[1]
+    half = arcs // 2
+    label[:] = n
+    m = 0
+    for i in range(n):
+        if sink[i] > 0:
+            label[i] = 1
+            order[m] = i
+            m += 1
+    head = 0
+    while head < m:
+        i = order[head]
+        head += 1
+        iy = i // w
+        ix = i - iy * w
+        for k in range(arcs):
+            jy = iy + offsets[k, 0]
+            jx = ix + offsets[k, 1]
+            if jy < 0 or jy >= h or jx < 0 or jx >= w:
+                continue
+            j = jy * w + jx
+            back = k + half if k < half else k - half
+            if label[j] == n and res[j, back] > 0:
+                label[j] = label[i] + 1
+                order[m] = j
+                m += 1
+    return m
+
+
+@numba.njit(cache=True)
+def _push_relabel(res, excess, sink, h, w, offsets, label):
+    # FIFO push-relabel on the residual arrays (changed in place) until no node with excess
+    # can reach the sink; then ``label`` holds the final sink distances (n: cannot reach).
+    n = h * w
+    arcs = res.shape[1]
+    half = arcs // 2
+    order = np.empty(n, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    queued = np.zeros(n, dtype=np.bool_)
+    while True:
+        reached = _sink_distances(res, sink, h, w, offsets, label, order)
+        head = 0
+        count = 0
+        for t in range(reached - 1, -1, -1):   # farthest from the sink first
+            i = order[t]
+            if excess[i] > 0:
+                queue[count] = i
+                queued[i] = True
+                count += 1
+        if count == 0:
+            return
+        relabels = 0
+        while count > 0 and relabels < n:
+            i = queue[head]
+            head = (head + 1) % n
+            count -= 1
+            queued[i] = False
+            e = excess[i]
+            if sink[i] > 0:
+                d = min(e, sink[i])
+                sink[i] -= d
+                e -= d
+            iy = i // w
+            ix = i - iy * w
+            while e > 0 and label[i] < n:
+                here = label[i]
+                low = n
+                for k in range(arcs):
+                    if res[i, k] <= 0:
+                        continue
+                    j = (iy + offsets[k, 0]) * w + ix + offsets[k, 1]
+                    there = label[j]
+                    if there == here - 1:
+                        d = min(e, res[i, k])
+                        res[i, k] -= d
+                        res[j, k + half if k < half else k - half] += d
+                        excess[j] += d
+                        e -= d
+                        if not queued[j]:
+                            queue[(head + count) % n] = j
+                            queued[j] = True
+                            count += 1
+                        if e <= 0:
+                            break
+                    elif there + 1 < low:
+                        low = there + 1
+                if e > 0:
+                    label[i] = min(low, n)
+                    relabels += 1
+            excess[i] = e
+
+
+class GridFlow:
+    """Residual graph of a grid cut; terminal capacities may grow between ``min_cut`` calls.
+
+    pair_weights: (D, H, W) non-negative n-link capacities (D = 2 or 4, FORWARD_OFFSETS;
+    entries whose neighbour lies outside the grid are ignored). hard_background: optional
+    H x W bool, pixels tied to the sink.
+    """
+
+    def __init__(self, pair_weights, hard_background=None):
+        pw = np.asarray(pair_weights, dtype=float)
+        if pw.ndim != 3 or pw.shape[0] not in (2, 4):
+            raise ValueError(f'pair weights must be (2 or 4, H, W), got shape {pw.shape}')
+        if not (pw >= 0).all() or not np.isfinite(pw).all():
+            raise ValueError('pair weights must be non-negative numbers')
+        d, h, w = pw.shape
+        free = np.ones((h, w), dtype=bool) if hard_background is None \
+            else ~np.asarray(hard_background, dtype=bool)
+        if free.shape != (h, w):
+            raise ValueError(f'hard background must be {h} x {w}, got {free.shape}')
+        res = np.zeros((h, w, 2 * d))
+        sink = np.zeros((h, w))
+        for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:d]):
+            ys, yq = slice(0, h - dy), slice(dy, h)
+            xs, xq = slice(max(0, -dx), w - max(0, dx)), slice(max(0, dx), w + min(0, dx))
+            weight = pw[k, ys, xs]
+            fp, fq = free[ys, xs], free[yq, xq]
+            res[ys, xs, k] = np.where(fp & fq, weight, 0.0)
+            res[yq, xq, k + d] = res[ys, xs, k]
+            sink[ys, xs] += np.where(fp & ~fq, weight, 0.0)
+            sink[yq, xq] += np.where(fq & ~fp, weight, 0.0)
+        self.shape, self.free = (h, w), free
+        self.res = res.reshape(h * w, 2 * d)
+        self.sink = np.where(free, sink, 0.0).ravel()
+        self.excess = np.zeros(h * w)
+        self.offsets = np.ascontiguousarray(
+            np.concatenate([FORWARD_OFFSETS[:d], -FORWARD_OFFSETS[:d]]))
+
+    def add_terminals(self, source, sink):
+        """Add H x W non-negative capacities from the source and to the sink (free pixels)."""
+        src, snk = np.asarray(source, dtype=float), np.asarray(sink, dtype=float)
+        if src.shape != self.shape or snk.shape != self.shape:
+            raise ValueError(f'terminal capacities must be {self.shape}')
+        if not (src >= 0).all() or not (snk >= 0).all():
+            raise ValueError('terminal capacities must be non-negative numbers')
+        self.excess += np.where(self.free, src, 0.0).ravel()
+        self.sink += np.where(self.free, snk, 0.0).ravel()
+
+    def min_cut(self) -> np.ndarray:
+        """Solve (continuing the flow); H x W bool, True on the source side (the free pixels
+        that cannot reach the sink in the residual graph)."""
+        label = np.empty(self.res.shape[0], dtype=np.int64)
+        _push_relabel(self.res, self.excess, self.sink, self.shape[0], self.shape[1],
+                      self.offsets, label)
+        return (label == self.res.shape[0]).reshape(self.shape) & self.free
