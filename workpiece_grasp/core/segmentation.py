@@ -3,9 +3,9 @@
 Three methods on the same inputs (an H x W x 3 uint8 RGB image and a polygon in pixels):
 
 - ``rfc``: graph cut whose data term is relative fuzzy connectedness (eq. 2 to 5) and whose
-  boundary term is the generalised Potts model (eq. 6), solved exactly by max-flow (the coarse
-  cut by push-relabel, ``grid_flow``; the full-resolution band by Boykov-Kolmogorov,
-  PyMaxflow), with the Potts parameter K chosen per image by a stopping rule;
+  boundary term is the generalised Potts model (eq. 6), solved exactly by max-flow
+  (Boykov-Kolmogorov, PyMaxflow; the coarse cut by push-relabel, ``grid_flow``, where the
+  smoothness term dominates), with the Potts parameter K chosen per image by a stopping rule;
 - ``graphcut``: basic Boykov-Jolly graph cut, data term from the seeds' feature histograms,
   same boundary term (the paper's first comparison);
 - ``grabcut``: OpenCV GrabCut initialised from the polygon's mask.
@@ -408,10 +408,9 @@ class _CutSolver:
 
 
 class _FlowSolver:
-    """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: on the coarse rfc
-    graph, whose large-K cut sends the object's whole source capacity to the polygon's edge
-    along long paths, several times faster than BK (at full resolution, as the basic graph
-    cut has it, slower)."""
+    """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: faster where the cut
+    sends the object's whole source capacity to the polygon's edge along long paths
+    (``_smoothness_dominates``), slower where the paths are short."""
 
     def __init__(self, pair_weights, hard_background):
         self.flow = GridFlow(pair_weights, hard_background)
@@ -660,6 +659,20 @@ def rfc_energy(image, polygon, mask, params: SegmentationParams, k: float) -> fl
     return cut_energy(m[y0:y1, x0:x1], lam * u1, lam * u0, k * pairs)
 
 
+def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) -> bool:
+    """Whether the all-background labelling costs less at ``scale`` (scale * D + W) than the
+    unaries' own labelling inside the polygon: then nearly all the object's source capacity
+    must flow to the polygon's edge along paths that BK finds one by one (29 of the 80 sim
+    scenes; push-relabel takes a median 0.52 of BK's time there, 0.26 in the slowest tenth);
+    otherwise the cut follows the unaries, the paths are short and BK takes a median 0.42 of
+    push-relabel's time. The rule picks the faster solver in 72 of the 80 scenes. Only the
+    time depends on it: both solvers give the same mask."""
+    own = (unary_background > unary_object) & inside
+    return cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
+                      pairs) < cut_energy(own, scale * unary_object, scale * unary_background,
+                                          pairs)
+
+
 def _rfc(crop, inside, params):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
     exact cut in a band around its boundary at full resolution."""
@@ -671,7 +684,9 @@ def _rfc(crop, inside, params):
                                                                      params)
     timings.update(times)
     t = time.perf_counter()
-    solver = _FlowSolver(pairs, ~small_inside)
+    long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
+                                       params.data_weight / params.k)
+    solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     t = time.perf_counter()
     small_mask, ks, changes = _k_sequence(solver, unary_object, unary_background, params)
