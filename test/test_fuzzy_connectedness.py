@@ -4,8 +4,9 @@ import itertools
 import numpy as np
 import pytest
 
-from workpiece_grasp.core.fuzzy_connectedness import (LEVELS, affinity_levels,
+from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
+                                                      connectedness_on_edges,
                                                       fuzzy_connectedness,
                                                       neighbour_sq_differences)
 
@@ -106,3 +107,44 @@ def test_bad_levels():
         connectedness_from_levels(np.zeros((3, 4, 4), np.uint16), np.ones((4, 4), bool))
     with pytest.raises(ValueError, match='levels'):
         connectedness_from_levels(np.zeros((2, 4, 4), np.float32), np.ones((4, 4), bool))
+
+
+@pytest.mark.parametrize('connectivity', [4, 8])
+@pytest.mark.parametrize('case', range(4))
+def test_edge_list_flood_equals_the_confined_grid_flood(connectivity, case):
+    # The band's flood in the refine: its own edges only, the values of the grid flood
+    # confined to the band.
+    rng = np.random.default_rng(70 + case)
+    h, w = 30, 40
+    levels = affinity_levels(neighbour_sq_differences(rng.normal(0, 1, (h, w, 2)),
+                                                      connectivity), 0.8)
+    allowed = rng.random((h, w)) < 0.7
+    seeds = allowed & (rng.random((h, w)) < 0.02)
+    expected = connectedness_from_levels(levels, seeds, allowed)
+    pix = np.flatnonzero(allowed)
+    index = np.full(h * w, -1)
+    index[pix] = np.arange(pix.size)
+    first, second, edge_levels = [], [], []
+    for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:connectivity // 2]):
+        y, x = np.divmod(pix, w)
+        qy, qx = y + dy, x + dx
+        ok = (qy < h) & (qx >= 0) & (qx < w)
+        ok[ok] &= allowed[qy[ok], qx[ok]]
+        first.append(index[pix[ok]])
+        second.append(index[qy[ok] * w + qx[ok]])
+        edge_levels.append(levels[k].ravel()[pix[ok]])
+    got = connectedness_on_edges(pix.size, np.concatenate(first), np.concatenate(second),
+                                 np.concatenate(edge_levels), seeds.ravel()[pix])
+    assert np.array_equal(got, expected.ravel()[pix])
+    assert np.unique(got).size > 10 and np.count_nonzero(got == 1) >= seeds.sum() > 0
+
+
+def test_edge_list_flood_bad_input():
+    one = np.array([0])
+    lv = np.array([5], np.uint16)
+    with pytest.raises(ValueError, match='uint16'):
+        connectedness_on_edges(2, one, one + 1, lv.astype(np.int32), np.ones(2, bool))
+    with pytest.raises(ValueError, match='seeds'):
+        connectedness_on_edges(2, one, one + 1, lv, np.ones(3, bool))
+    with pytest.raises(ValueError, match='lie in'):
+        connectedness_on_edges(2, one, one + 2, lv, np.ones(2, bool))

@@ -21,8 +21,8 @@ outside it get connectedness 0.
 import numba
 import numpy as np
 
-__all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'neighbour_sq_differences',
-           'affinity_levels', 'FORWARD_OFFSETS', 'LEVELS']
+__all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
+           'neighbour_sq_differences', 'affinity_levels', 'FORWARD_OFFSETS', 'LEVELS']
 
 # (dy, dx) of the "forward" neighbours; each undirected edge is stored once, at its first
 # pixel. The first 2 make the 4-neighbourhood, all 4 the 8-neighbourhood.
@@ -171,6 +171,87 @@ def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
         raise ValueError(f'allowed must be a bool array of shape {shape}')
     strength = _flood(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
                       np.ascontiguousarray(allowed))
+    return (strength * (1.0 / LEVELS)).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _flood_edges(count, first, second, levels, seeds):
+    # _flood on an edge list: adjacency in compressed rows, the same bucket queue.
+    start = np.zeros(count + 1, dtype=np.int64)
+    for e in range(first.size):
+        start[first[e] + 1] += 1
+        start[second[e] + 1] += 1
+    for i in range(count):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    other = np.empty(2 * first.size, dtype=np.int64)
+    level = np.empty(2 * first.size, dtype=np.int64)
+    for e in range(first.size):
+        a, b = first[e], second[e]
+        other[fill[a]] = b
+        level[fill[a]] = levels[e]
+        fill[a] += 1
+        other[fill[b]] = a
+        level[fill[b]] = levels[e]
+        fill[b] += 1
+    strength = np.zeros(count, dtype=np.int64)
+    done = np.zeros(count, dtype=np.bool_)
+    head = np.full(LEVELS + 1, -1, dtype=np.int64)
+    cap = count + 2 * first.size
+    nxt = np.empty(cap, dtype=np.int64)
+    pix = np.empty(cap, dtype=np.int64)
+    used = 0
+    for p in range(count):
+        if seeds[p]:
+            strength[p] = LEVELS
+            pix[used] = p
+            nxt[used] = head[LEVELS]
+            head[LEVELS] = used
+            used += 1
+    current = LEVELS
+    while current > 0:
+        e = head[current]
+        if e < 0:
+            current -= 1
+            continue
+        head[current] = nxt[e]
+        p = pix[e]
+        if done[p]:
+            continue
+        done[p] = True
+        for a in range(start[p], start[p + 1]):
+            q = other[a]
+            if done[q]:
+                continue
+            cand = min(current, level[a])
+            if cand > strength[q]:
+                strength[q] = cand
+                pix[used] = q
+                nxt[used] = head[cand]
+                head[cand] = used
+                used += 1
+    return strength
+
+
+def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarray:
+    """Connectedness (eq. 3) on a graph given by its edges: what ``connectedness_from_levels``
+    gives on the pixels of its ``allowed`` region, at the cost of that region alone.
+
+    count: number of nodes; first, second: (E,) int node ids in [0, count) of each undirected
+    edge; levels: (E,) uint16 affinity levels (``affinity_levels``); seeds: (count,) bool.
+    Returns (count,) float32 in [0, 1] (a multiple of 1/LEVELS).
+    """
+    first, second = np.asarray(first, dtype=np.int64), np.asarray(second, dtype=np.int64)
+    levels, seeds = np.asarray(levels), np.asarray(seeds)
+    if first.shape != second.shape or first.ndim != 1 or levels.shape != first.shape \
+            or levels.dtype != np.uint16:
+        raise ValueError('first, second and levels must be (E,) arrays, levels uint16')
+    if seeds.shape != (int(count),) or seeds.dtype != bool:
+        raise ValueError(f'seeds must be a bool array of shape ({count},)')
+    if first.size and (min(first.min(), second.min()) < 0
+                       or max(first.max(), second.max()) >= count):
+        raise ValueError('edge node ids must lie in [0, count)')
+    strength = _flood_edges(int(count), first, second, levels, seeds)
     return (strength * (1.0 / LEVELS)).astype(np.float32)
 
 

@@ -88,6 +88,7 @@ import numpy as np
 
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
+                                                      connectedness_on_edges,
                                                       neighbour_sq_differences)
 from workpiece_grasp.core.grid_flow import GridFlow
 
@@ -297,10 +298,13 @@ def image_features(image, feature: str, lightness_weight: float = 1.0) -> np.nda
     if feature == 'intensity':
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)[:, :, None]
     if feature == 'lab':
-        lab = cv2.cvtColor(image, cv2.COLOR_RGB2Lab).astype(np.float32)
-        lab[:, :, 0] *= np.float32(100.0 / 255.0 * lightness_weight)
-        lab[:, :, 1:] -= np.float32(128.0)
-        return lab
+        # One lookup per 8-bit level and channel: the same float32 products and differences
+        # as scaling and shifting the converted image, without strided passes over it.
+        levels = np.arange(256, dtype=np.float32)
+        table = np.stack([levels * np.float32(100.0 / 255.0 * lightness_weight),
+                          levels - np.float32(128.0), levels - np.float32(128.0)], axis=1)
+        return cv2.LUT(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab),
+                       table.reshape(256, 1, 3))
     raise ValueError(f'feature must be one of {FEATURES}, got {feature!r}')
 
 
@@ -572,7 +576,8 @@ def _noise_unit(feats, valid=None) -> float:
     # ``valid`` (H x W bool), only pairs of valid pixels count: saturated glare and black
     # shadow have no noise, and their zero differences would shrink the unit.
     step = 2 if feats.shape[0] > 64 else 1
-    sub = feats[::step, ::step]
+    # A contiguous copy: the differences of a strided view take three times as long.
+    sub = np.ascontiguousarray(feats[::step, ::step])
     d2 = neighbour_sq_differences(sub, 4)
     ok = np.isfinite(d2)
     if valid is not None:
@@ -921,10 +926,11 @@ def _refine(crop, inside, coarse, params, k):
     mean_sq = _sampled_mean_sq(feats[box])
     sigma_psi = params.sigma_psi * unit
     directions = params.connectivity // 2
-    levels = np.zeros((directions, h, w), dtype=np.uint16)
     pix = np.flatnonzero(allowed)
+    index = np.full(h * w, -1, dtype=np.int64)
+    index[pix] = np.arange(pix.size)
     py, px = np.divmod(pix, w)
-    edges = []
+    edges, levels = [], []
     for k_dir, (dy, dx) in enumerate(FORWARD_OFFSETS[:directions]):
         qy, qx = py + dy, px + dx
         ok = (qy < h) & (qx >= 0) & (qx < w)
@@ -933,18 +939,23 @@ def _refine(crop, inside, coarse, params, k):
         p, q = p[ok], qy[ok] * w + qx[ok]
         diff = flat[p] - flat[q]
         sq = np.einsum('ij,ij->i', diff, diff)[None, None, :]
-        levels[k_dir].flat[p] = affinity_levels(sq, sigma_psi, params.affinity_threshold)[0, 0]
+        levels.append(affinity_levels(sq, sigma_psi, params.affinity_threshold)[0, 0])
         edges.append((p, q, potts_weights(sq, mean_sq)[0, 0] * (
             np.float32(1.0 / np.sqrt(2.0)) if k_dir >= 2 else np.float32(1.0))))
-    mu_object = connectedness_from_levels(levels, ring & coarse, allowed).ravel()
-    mu_background = connectedness_from_levels(levels, ring & ~coarse, allowed).ravel()
+    # The flood on the band's own graph: the values of a flood confined to ``allowed``.
+    first = index[np.concatenate([e[0] for e in edges])]
+    second = index[np.concatenate([e[1] for e in edges])]
+    levels = np.concatenate(levels)
+    mu_object, mu_background = (
+        connectedness_on_edges(pix.size, first, second, levels, (ring & side).ravel()[pix])
+        for side in (coarse, ~coarse))
 
     bpix = np.flatnonzero(band)
     node = np.full(h * w, -1, dtype=np.int64)
     node[bpix] = np.arange(bpix.size)
     lam = params.data_weight
-    cost_object = lam * mu_background[bpix].astype(float)
-    cost_background = lam * mu_object[bpix].astype(float)
+    cost_object = lam * mu_background[index[bpix]].astype(float)
+    cost_background = lam * mu_object[index[bpix]].astype(float)
     graph = maxflow.GraphFloat(bpix.size, sum(e[0].size for e in edges))
     graph.add_nodes(bpix.size)
     labels = coarse.ravel()
