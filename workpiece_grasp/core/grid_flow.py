@@ -7,10 +7,12 @@ they are left out of the graph and each n-link to them becomes sink capacity of 
 (exact: the cut pays that weight exactly when the free end is on the source side).
 
 Why not Boykov-Kolmogorov **(ours)**: on the coarse rfc graph with a large Potts K nearly all
-the object's source capacity must travel to the polygon's edge, so BK finds tens of thousands
-of augmenting paths a hundred pixels long (PyMaxflow: 150 to 350 ms for 80k nodes). Push-
-relabel (FIFO, a global relabelling by breadth-first search from the sink every n relabels)
-moves the excess of many pixels in one push: 15 to 30 ms on the same graphs.
+the object's source capacity may have to travel to the polygon's edge, and BK then finds tens
+of thousands of augmenting paths a hundred pixels long (PyMaxflow, the K = 4 cut of the
+slowest sim scenes, 50k to 80k nodes: 155 to 345 ms). Push-relabel (FIFO, a global
+relabelling by breadth-first search from the sink every n relabels) moves the excess of many
+pixels in one push: 15 to 30 ms on the same graphs. Where the cut follows the unaries the
+paths are short and BK is the faster (segmentation's ``_smoothness_dominates`` chooses).
 
 Exactness: the returned cut is the one whose sink side is the set of nodes that can still
 reach the sink in the residual graph. At the end of push-relabel's first phase (no active
