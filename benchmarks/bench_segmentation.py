@@ -2,7 +2,7 @@
 GrabCut on the same sim-dataset scenes, in one run on this machine.
 
     python benchmarks/bench_segmentation.py [DIR] [--count 50] [--seed 1] [--limit N]
-        [--pictures DIR] [--compare-full N] [--k-study]
+        [--pictures DIR] [--compare-full N] [--k-study] [--solvers]
 
 Without DIR (or with an empty one) it writes the scenes with `workpiece-grasp sim-dataset`.
 Prints the Table I style table, the mean error per method, the worst 5 samples, time per image
@@ -12,6 +12,8 @@ yellow) go to --pictures (default: a temporary folder, named in the output). --c
 also runs the single full-resolution cut (scale 1) on the first N samples and prints both
 cuts' error and their energy under the full-resolution energy (rfc_energy). --k-study
 prints the mean error of the run-time K rule beside that of every fixed K it may pick.
+--solvers times the coarse cut's K sequence per sample by BK and by push-relabel (best of 3,
+interleaved), says which one the run-time rule picks and checks that both give the same mask.
 """
 import argparse
 import subprocess
@@ -25,6 +27,7 @@ import numpy as np
 
 from workpiece_grasp.commands.segment import (DEFAULT_PARAMS, _load, evaluate, find_samples,
                                               load_params, print_table)
+from workpiece_grasp.core import segmentation as seg
 from workpiece_grasp.core.segmentation import METHODS, error_rate, rfc_energy, segment
 
 
@@ -70,6 +73,34 @@ def compare_full(loaded, params, count):
           f'max {100 * r[:, 4].max():.3f} %')
 
 
+def solver_study(loaded, params, repeats=3):
+    """The coarse rfc cut (its whole K sequence) by BK and by push-relabel on each sample."""
+    rows = []
+    for name, image, polygon, _truth in loaded:
+        inside_full = seg.polygon_mask(polygon, image.shape[:2])
+        y0, y1, x0, x1 = seg._roi(inside_full)
+        small, inside = seg._downscale(image[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
+                                       int(params.scale))
+        u1, u0, pairs, _, _ = seg._rfc_terms(small, inside, params)
+        best, masks = {}, {}
+        for _ in range(repeats):
+            for solver in (seg._CutSolver, seg._FlowSolver):
+                t = time.perf_counter()
+                masks[solver], _, _ = seg._k_sequence(solver(pairs, ~inside), u1, u0, params)
+                best[solver] = min(best.get(solver, np.inf), time.perf_counter() - t)
+        flow = seg._smoothness_dominates(u1, u0, pairs, inside, params.data_weight / params.k)
+        rows.append((best[seg._CutSolver], best[seg._FlowSolver], flow))
+        same = np.array_equal(masks[seg._CutSolver], masks[seg._FlowSolver])
+        print(f'{name}: BK {1e3 * rows[-1][0]:.0f} ms, push-relabel {1e3 * rows[-1][1]:.0f} ms, '
+              f'rule: {"push-relabel" if flow else "BK"}, masks {"same" if same else "DIFFER"}')
+    r = np.array(rows)
+    rule = np.where(r[:, 2] > 0, r[:, 1], r[:, 0])
+    print(f'coarse cuts over {len(rows)} samples (mean / max ms): BK {1e3 * r[:, 0].mean():.0f} / '
+          f'{1e3 * r[:, 0].max():.0f}, push-relabel {1e3 * r[:, 1].mean():.0f} / '
+          f'{1e3 * r[:, 1].max():.0f}, rule {1e3 * rule.mean():.0f} / {1e3 * rule.max():.0f}; '
+          f'the rule picks the faster in {int(np.sum(rule <= r[:, :2].min(axis=1)))}')
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('dir', nargs='?', type=Path)
@@ -81,6 +112,8 @@ def main() -> int:
     parser.add_argument('--compare-full', type=int, default=0, metavar='N')
     parser.add_argument('--k-study', action='store_true',
                         help='also the mean error of each fixed K of the rule\'s sequence')
+    parser.add_argument('--solvers', action='store_true',
+                        help='also the coarse cut\'s time by BK and by push-relabel')
     args = parser.parse_args()
     folder = args.dir or Path(tempfile.mkdtemp(prefix='bench_segmentation_'))
     if not find_samples(folder):
@@ -119,6 +152,8 @@ def main() -> int:
         compare_full(loaded, params, args.compare_full)
     if args.k_study:
         k_study(loaded, params, table['rfc'])
+    if args.solvers:
+        solver_study(loaded, params)
     return 0
 
 
