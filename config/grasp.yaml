@@ -16,9 +16,10 @@ grasp_node:
     # The part, as a uniform sheet (2 mm steel: 7850 kg/m^3 x 0.002 m)
     areal_density: 23.55         # kg/m^2: 3 mm steel, the heaviest sheet the cell takes (set the job's),
                                  # used where the thickness cannot be measured
+    table_known: true            # parts lie on the table: thickness measured, table planes refused
+    table_height: 0.0            # m; world z of the table top (sim/assets/cell.yaml)
     material_density: 7850.0     # kg/m^3: steel; the sheet's thickness is measured as its height
                                  # over the table (sim: -0.02 to +0.11 mm of the true one)
-    table_height: 0.0            # m; world z of the table top (sim/assets/cell.yaml)
     friction: 0.5                # cup-to-part friction coefficient
     safety_factor: 1.5           # on the loads: the carry's accelerations, the mass estimate
     # Algorithm 1

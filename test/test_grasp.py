@@ -9,7 +9,7 @@ from stripe_clouds import Face, bent_part, camera_view, dense_cloud, plate, pose
 from workpiece_grasp.core.grasp import (CameraView, GraspParams, _bend_reach, _holds, plan_grasp,
                                         plane_image, score, seal_check, sheet_mass,
                                         sheet_thickness, stripe_shadows, view_mass,
-                                        view_support, wrench_check)
+                                        view_support, without_table, wrench_check)
 from workpiece_grasp.core.planes import segment_planes
 from workpiece_grasp.core.ply import write_ply
 
@@ -204,8 +204,8 @@ def test_sheet_thickness_is_the_level_plane_height_over_the_table():
     points, stripe, _ = stripe_cloud(faces, noise=1e-4)
     seg = segment_planes(points, stripe)
     assert sheet_thickness(points, seg) == pytest.approx(0.003, abs=5e-5)
-    measured = plan_grasp(points, seg, stripe,
-                          GraspParams(areal_density=15.7, material_density=7850.0))
+    measured = plan_grasp(points, seg, stripe, GraspParams(areal_density=15.7, table_known=True,
+                                                           material_density=7850.0))
     given = plan_grasp(points, seg, stripe, GraspParams(areal_density=15.7))
     assert given.thickness is None and measured.thickness == pytest.approx(0.003, abs=5e-5)
     assert measured.mass == pytest.approx(given.mass * 7850.0 * measured.thickness / 15.7)
@@ -216,6 +216,26 @@ def test_sheet_thickness_is_the_level_plane_height_over_the_table():
     assert sheet_thickness(points, segment_planes(points, stripe)) is None
     with pytest.raises(ValueError):
         GraspParams(material_density=-1.0).validate()
+
+
+def test_a_plane_that_is_the_table_is_no_part():
+    # The mask took in a patch of table beside a small plate (a notch, say): its stripes give
+    # a level plane at the table's height with more points than the plate's top, 2 mm up.
+    # On a known table it is dropped: the grasp goes on the plate.
+    part = posed(plate(size=(0.10, 0.10), height=0.002), t=(0.50, 0.0, 0.0))
+    table = posed(plate(size=(0.16, 0.12), height=0.0), t=(0.64, 0.0, 0.0))
+    points, stripe, face = stripe_cloud(part + table, noise=1e-4, outliers=0.0)
+    seg = segment_planes(points, stripe)
+    assert abs(np.median(points[seg.planes[0].indices, 2])) < 2e-4     # the table is largest
+    blind = plan_grasp(points, seg, stripe, GraspParams())
+    assert blind.grasp is not None and abs(blind.grasp.position[2]) < 5e-4
+    known = without_table(points, seg)
+    assert len(known.planes) == len(seg.planes) - 1
+    assert (known.labels[seg.labels == 0] == -1).all()
+    assert known.planes[0] is seg.planes[1] and (known.labels[seg.labels == 1] == 0).all()
+    result = plan_grasp(points, known, stripe, GraspParams(table_known=True))
+    assert result.grasp is not None and result.grasp.position[2] == pytest.approx(0.002, abs=3e-4)
+    assert without_table(points, seg, table_height=-0.05) is seg      # no plane at -50 mm
 
 
 def test_points_are_ranked_only_where_the_wrench_check_passes():

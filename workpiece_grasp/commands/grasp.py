@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
-from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp
+from workpiece_grasp.core.grasp import CameraView, GraspParams, plan_grasp, without_table
 from workpiece_grasp.core.planes import PlaneParams, format_planes_table, segment_planes
 from workpiece_grasp.core.ply import read_ply
 
@@ -142,6 +142,8 @@ def run(args) -> int:
         viewpoint = view.T_world_camera[:3, 3]
     t0 = time.perf_counter()
     seg = segment_planes(points, stripe, plane_params, viewpoint=viewpoint, up=up)
+    if grasp_params.table_known:
+        seg = without_table(points, seg, grasp_params.table_height)
     t1 = time.perf_counter()
     result = plan_grasp(points, seg, stripe, grasp_params, view)
     t2 = time.perf_counter()

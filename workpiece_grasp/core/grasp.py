@@ -66,8 +66,9 @@ within the footprint that S1 kept must be within ``seal_tolerance`` of the plane
 bump or neighbouring part under or into the cup). The sim's cup (sim/suction.py) refuses
 the same: a ray off the sheet, an edge or hole within the outer radius of the centre.
 Wrench check *(ours)*: the part is a uniform sheet of
-``areal_density`` (or, with ``material_density`` > 0, that times the sheet's thickness
-measured as the height of its lowest level plane over ``table_height``: sheet_thickness)
+``areal_density`` (or, on a known table (``table_known``) and with ``material_density`` > 0,
+that times the sheet's thickness measured as the height of its lowest level plane over
+``table_height``: sheet_thickness)
 over the supports of all its planes, or with a camera view over all the
 camera saw of it, each mask pixel's ray meeting its plane (mass and centre of mass); the vacuum
 force ``vacuum_pressure * pi * r_inner^2`` must carry ``safety_factor`` times the pull along
@@ -92,7 +93,7 @@ from workpiece_grasp.core.planes import PlaneSegmentation, stripe_geometry
 
 __all__ = ['GraspParams', 'PlaneImage', 'CameraView', 'WrenchCheck', 'Candidate', 'GraspResult',
            'plane_image', 'view_support', 'stripe_shadows', 'score', 'seal_check', 'wrench_check',
-           'sheet_thickness', 'sheet_mass', 'view_mass',
+           'without_table', 'sheet_thickness', 'sheet_mass', 'view_mass',
            'grasp_frame', 'plan_grasp', 'baseline_grasp', 'BASELINES']
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2 in world (z up)
@@ -121,8 +122,10 @@ class GraspParams:
     hidden_hole_radius: float = 0.0  # m: smallest hole that must not hide under the cup; 0 off
     vacuum_pressure: float = 60000.0  # Pa below ambient
     areal_density: float = 15.7      # kg/m^2 (2 mm steel sheet)
-    material_density: float = 0.0    # kg/m^3: > 0: areal density = it x measured thickness
-    table_height: float = 0.0        # m: world z of the surface the part lies on
+    table_known: bool = False        # the part lies on a table at table_height (world z)
+    table_height: float = 0.0        # m: world z of the table's top
+    material_density: float = 0.0    # kg/m^3: > 0 on a known table: areal density = it x
+    #   the thickness measured (sheet_thickness)
     friction: float = 0.5
     safety_factor: float = 1.5
     lift_acceleration: float = 2.0   # m/s^2: upwards, as the lift takes the part off
@@ -691,6 +694,27 @@ LEVEL_DEG = 3.0                    # a plane this close to level may lie on the 
 THICKNESS_RANGE = (0.0003, 0.01)   # m: heights of a sheet lying flat on the table
 
 
+def without_table(points, segmentation, table_height=0.0):
+    """``segmentation`` (PlaneSegmentation of ``points``, N x 3 world m) less the planes that
+    are the table at ``table_height`` (world z, m) and not the part: within LEVEL_DEG of
+    level, their points' median height within THICKNESS_RANGE[0] of it (the table seen
+    through a hole or past an edge that the mask took in; it can hold more points than the
+    part's own top and be taken for it). Their points become no plane's (label -1), light
+    that missed the part (stripe_shadows reads them so). Returns a new PlaneSegmentation
+    (planes in the same order, labels renumbered), or ``segmentation`` itself when no plane
+    is the table."""
+    table = [abs(p.normal[2]) >= np.cos(np.radians(LEVEL_DEG)) and
+             abs(float(np.median(points[p.indices, 2])) - table_height) < THICKNESS_RANGE[0]
+             for p in segmentation.planes]
+    if not any(table):
+        return segmentation
+    new = np.full(len(table) + 1, -1, np.int64)          # old label + 1 -> new label
+    kept = [k for k, t in enumerate(table) if not t]
+    new[np.array(kept, np.int64) + 1] = np.arange(len(kept))
+    return dataclasses.replace(segmentation, planes=[segmentation.planes[k] for k in kept],
+                               labels=new[segmentation.labels + 1])
+
+
 def sheet_thickness(points, segmentation, table_height=0.0):
     """The sheet's thickness (m) as the height over ``table_height`` (world z, m) of the
     lowest of the part's planes within LEVEL_DEG of level (median z of its points), or None
@@ -865,7 +889,7 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
             None if stripe is None else (points[off], stripe[off]), params.stripe_gap))
     # The sheet's areal density: the job's, or its material's times the thickness measured.
     thickness = sheet_thickness(points, segmentation, params.table_height) \
-        if params.material_density > 0 else None
+        if params.table_known and params.material_density > 0 else None
     density = params.areal_density if thickness is None else \
         params.material_density * thickness
     if view is not None:   # the sheet as the camera saw it, lit by stripes or not

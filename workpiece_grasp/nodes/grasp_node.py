@@ -34,7 +34,7 @@ from workpiece_grasp.commands.grasp import params_from_mapping
 from workpiece_grasp.conversions import (camera_info_to_numpy, cloud_to_numpy, image_to_numpy,
                                          matrix_to_pose, matrix_to_pose_stamped, pose_to_matrix)
 from workpiece_grasp.core.grasp import (BASELINES, CameraView, GraspParams, baseline_grasp,
-                                        plan_grasp)
+                                        plan_grasp, without_table)
 from workpiece_grasp.core.planes import PlaneParams, segment_planes
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
                                           run_node, since_stamp_ms, warm_up)
@@ -60,10 +60,14 @@ _PARAMETERS = {
     'vacuum_pressure': ('vacuum below ambient, Pa', 1000.0, 101325.0),
     'areal_density': ('mass per area of the sheet, kg/m^2 (the job\'s; with material_density '
                       '> 0 only where the thickness cannot be measured)', 0.1, 500.0),
-    'material_density': ('density of the sheet\'s material, kg/m^3: > 0: the areal density is '
-                         'it times the thickness measured as the height of the part\'s lowest '
-                         'level plane over table_height (0: areal_density)', 0.0, 30000.0),
-    'table_height': ('world z of the surface the part lies on, m', -10.0, 10.0),
+    'material_density': ('density of the sheet\'s material, kg/m^3: > 0 on a known table: the '
+                         'areal density is it times the thickness measured as the height of '
+                         'the part\'s lowest level plane over table_height (0: areal_density)',
+                         0.0, 30000.0),
+    'table_known': ('the part lies on a table at table_height: its thickness is measured and '
+                    'planes that are the table (seen through a hole or past an edge the mask '
+                    'took in) are no part\'s', None, None),
+    'table_height': ('world z of the table\'s top, m', -10.0, 10.0),
     'friction': ('cup-to-part friction coefficient', 0.0, 2.0),
     'safety_factor': ('factor on the loads of the wrench check', 1.0, 10.0),
     'lift_acceleration': ('upward acceleration of the lift the wrench check allows for, '
@@ -243,6 +247,8 @@ class GraspNode(Node):
         viewpoint = view.T_world_camera[:3, 3] if view is not None else None
         t0 = time.perf_counter()
         seg = segment_planes(points, stripe, plane_params, viewpoint=viewpoint, up=up)
+        if grasp_params.table_known:
+            seg = without_table(points, seg, grasp_params.table_height)
         t1 = time.perf_counter()
         result = plan_grasp(points, seg, stripe, grasp_params, view)
         if self._method != 'paper':
