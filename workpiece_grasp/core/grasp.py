@@ -703,9 +703,8 @@ def without_table(points, segmentation, table_height=0.0):
     that missed the part (stripe_shadows reads them so). Returns a new PlaneSegmentation
     (planes in the same order, labels renumbered), or ``segmentation`` itself when no plane
     is the table."""
-    table = [abs(p.normal[2]) >= np.cos(np.radians(LEVEL_DEG)) and
-             abs(float(np.median(points[p.indices, 2])) - table_height) < THICKNESS_RANGE[0]
-             for p in segmentation.planes]
+    table = [height is not None and abs(height - table_height) < THICKNESS_RANGE[0]
+             for height in _level_heights(points, segmentation)]
     if not any(table):
         return segmentation
     new = np.full(len(table) + 1, -1, np.int64)          # old label + 1 -> new label
@@ -721,12 +720,19 @@ def sheet_thickness(points, segmentation, table_height=0.0):
     when no plane is level or that height is outside THICKNESS_RANGE (the part does not lie
     flat on the table). A part resting on another reads thicker: heavier, the safe side.
     On the 72 sim scenes of bench_planes_grasp: -0.02 to +0.11 mm of the true thickness."""
-    level = [p for p in segmentation.planes
-             if abs(p.normal[2]) >= np.cos(np.radians(LEVEL_DEG))]
+    level = [height for height in _level_heights(points, segmentation) if height is not None]
     if not level:
         return None
-    height = min(float(np.median(points[p.indices, 2])) for p in level) - table_height
+    height = min(level) - table_height
     return height if THICKNESS_RANGE[0] <= height <= THICKNESS_RANGE[1] else None
+
+
+def _level_heights(points, segmentation):
+    """Per plane of ``segmentation``: the median world z (m) of its ``points`` when it lies
+    within LEVEL_DEG of level, else None."""
+    return [float(np.median(points[p.indices, 2]))
+            if abs(p.normal[2]) >= np.cos(np.radians(LEVEL_DEG)) else None
+            for p in segmentation.planes]
 
 
 def sheet_mass(images, areal_density):
@@ -959,16 +965,14 @@ def plan_grasp(points, segmentation: PlaneSegmentation, stripe=None,
         reason = seal_check(img, uv[i], cloud_uvh, params)
         if not reason and hidden is not None:
             reason = _hidden_hole_reason(hidden[rows[i], cols[i]], params)
-        wrench = None
-        if not reason:
-            wrench = wrench_check(position, img.normal, mass, com, params)
-            reason = wrench.reason
         if reason:
             result.rejected.append((position, reason))
             continue
+        # The wrench check passed (the points were filtered by it): its loads for the record.
         result.candidates.append(Candidate(position, img.normal.copy(), quat,
                                            float(delta1[i]), float(delta2[i]), P_of[i],
-                                           wrench))
+                                           wrench_check(position, img.normal, mass, com,
+                                                        params)))
     if not result.candidates:
         result.reason = (f'all {checked} candidates failed the checks: ' +
                          '; '.join(sorted({why.split(':')[0] for _, why in result.rejected})))
