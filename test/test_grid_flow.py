@@ -1,11 +1,11 @@
 """Push-relabel grid cut: the same mask as Boykov-Kolmogorov (the minimal sink side), for
-fresh and continued solves, and every bad-input path."""
+fresh solves (continued ones: test_segmentation's K-sequence test), and every bad-input
+path."""
 import numpy as np
 import pytest
 
-from workpiece_grasp.core import segmentation as seg
 from workpiece_grasp.core.grid_flow import GridFlow
-from workpiece_grasp.core.segmentation import cut_energy, min_cut
+from workpiece_grasp.core.segmentation import min_cut
 
 
 @pytest.mark.parametrize('directions', [2, 4])
@@ -25,26 +25,6 @@ def test_same_mask_as_boykov_kolmogorov(directions, case):
         expected = min_cut(scale * u1, scale * u0, pw, hard)
         assert np.array_equal(mask, expected)
         assert not mask[hard].any()
-
-
-def test_continued_solves_equal_fresh_ones():
-    rng = np.random.default_rng(7)
-    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
-    pw = rng.random((4, 30, 40))
-    hard = np.zeros((30, 40), bool)
-    hard[:, 0] = True
-    solver = seg._FlowSolver(pw, hard)
-    masks = []
-    for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
-        mask = solver.solve(u1, u0, scale)
-        fresh = min_cut(scale * u1, scale * u0, pw, hard)
-        assert np.array_equal(mask, fresh)
-        assert cut_energy(mask, scale * u1, scale * u0, pw) == pytest.approx(
-            cut_energy(fresh, scale * u1, scale * u0, pw), rel=1e-9)
-        masks.append(mask)
-    assert len({m.tobytes() for m in masks}) >= 3  # the labelling really changed
-    with pytest.raises(ValueError, match='decrease'):
-        solver.solve(u1, u0, 1.0)
 
 
 def test_a_degenerate_cut_sends_everything_to_the_edge():

@@ -235,19 +235,23 @@ def test_band_refinement_changes_only_the_band_and_keeps_the_error_low():
     assert error_rate(fine.mask, truth) <= error_rate(coarse.mask, truth) + 1e-9
 
 
-def test_incremental_k_sequence_equals_fresh_cuts():
+@pytest.mark.parametrize('solver_class', [seg._CutSolver, seg._FlowSolver])
+def test_incremental_k_sequence_equals_fresh_cuts(solver_class):
     # Lowering K = raising the unary scale by adding t-link capacity to the solved graph:
-    # every step must reach the minimum energy of a graph built from scratch.
+    # every step must reach the minimum energy of a graph built from scratch, and the
+    # push-relabel solver the very mask of a fresh BK cut.
     rng = np.random.default_rng(3)
     u1, u0 = rng.random((30, 40)), rng.random((30, 40))
     pw = rng.random((4, 30, 40))
     hard = np.zeros((30, 40), bool)
     hard[:, 0] = True
-    solver = seg._CutSolver(pw, hard)
+    solver = solver_class(pw, hard)
     masks = []
     for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
         mask = solver.solve(u1, u0, scale)
         fresh = min_cut(scale * u1, scale * u0, pw, hard)
+        if solver_class is seg._FlowSolver:
+            assert np.array_equal(mask, fresh)
         assert cut_energy(mask, scale * u1, scale * u0, pw) == pytest.approx(
             cut_energy(fresh, scale * u1, scale * u0, pw), rel=1e-9)
         masks.append(mask)
