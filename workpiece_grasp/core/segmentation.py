@@ -405,13 +405,19 @@ class _CutSolver:
         if delta < 0:
             raise ValueError('unary scale must not decrease')
         # Source side = object: a node on the source side pays its sink capacity.
-        self.graph.add_grid_tedges(self.ids, delta * unary_background, delta * unary_object)
+        self._add_terminals(delta * unary_background, delta * unary_object)
         self.scale = scale
+        return self._min_cut()
+
+    def _add_terminals(self, source, sink):
+        self.graph.add_grid_tedges(self.ids, source, sink)
+
+    def _min_cut(self):
         self.graph.maxflow()
         return ~self.graph.get_grid_segments(self.ids)
 
 
-class _FlowSolver:
+class _FlowSolver(_CutSolver):
     """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: faster where the cut
     sends the object's whole source capacity to the polygon's edge along long paths
     (``_smoothness_dominates``), slower where the paths are short."""
@@ -420,14 +426,10 @@ class _FlowSolver:
         self.flow = GridFlow(pair_weights, hard_background)
         self.scale = 0.0
 
-    def solve(self, unary_object, unary_background, scale):
-        """Mask minimising scale * D + W; scale must not decrease between calls."""
-        delta = scale - self.scale
-        if delta < 0:
-            raise ValueError('unary scale must not decrease')
-        # Source side = object: a node on the source side pays its sink capacity.
-        self.flow.add_terminals(delta * unary_background, delta * unary_object)
-        self.scale = scale
+    def _add_terminals(self, source, sink):
+        self.flow.add_terminals(source, sink)
+
+    def _min_cut(self):
         return self.flow.min_cut()
 
 
