@@ -8,6 +8,12 @@ true planes, centre of mass, mass). Extra, for the benchmarks: ``NAME_stripe_tru
 (which light plane lights each pixel, 255 for none) and ``NAME_instance.png`` (0 nothing,
 1 target, 2.. distractors, 200 table, 201 other cell bodies). ``calibration_truth.yaml`` holds the
 sim's true camera, light planes and hand-eye in the calibration file's format.
+
+Where capture_node would take an exposure bracket (glare saturating the stripe frame,
+``core.stripes.BracketPolicy``'s defaults), the scene also has ``NAME_stripes_short.png`` and
+``NAME_ambient_short.png``: the stripe and ambient frames at the shorter exposure, taken after
+the others (the first frames and the polygon are those a scene without the bracket gets), and
+``exposure_short`` in ``NAME_scene.json`` (null without them).
 """
 import json
 from pathlib import Path
@@ -18,6 +24,7 @@ import cv2
 import numpy as np
 
 from workpiece_grasp.core.calibration import Calibration, save_calibration
+from workpiece_grasp.core.stripes import BracketPolicy
 
 __all__ = ['add_arguments', 'run', 'operator_polygon', 'write_scene', 'truth_calibration',
            'ignore_band']
@@ -93,13 +100,20 @@ def _instance_image(sim, instance: np.ndarray) -> np.ndarray:
     return out
 
 
-def write_scene(sim, folder: Path, name: str, rng) -> dict:
-    """Capture the current scene (ambient, then stripes) and write its files; returns the
-    scene record (the ``NAME_scene.json`` content)."""
+def write_scene(sim, folder: Path, name: str, rng, bracket=BracketPolicy()) -> dict:
+    """Capture the current scene (ambient, then stripes, then the short pair if ``bracket``
+    wants one) and write its files; returns the scene record (the ``NAME_scene.json``
+    content)."""
     ambient = sim.capture(rng, projector_on=False)
     stripes = sim.capture(rng, projector_on=True)
     target = ambient.instance == sim.scene.target.body
     polygon = operator_polygon(target, rng)
+    exposure_short = None
+    if bracket.wanted(stripes.image):
+        exposure_short = bracket.exposure
+        for suffix, on in (('_stripes_short', True), ('_ambient_short', False)):
+            frame = sim.capture(rng, projector_on=on, exposure=exposure_short)
+            cv2.imwrite(str(folder / f'{name}{suffix}.png'), frame.image[..., ::-1])
     cv2.imwrite(str(folder / f'{name}.png'), ambient.image[..., ::-1])
     cv2.imwrite(str(folder / f'{name}_stripes.png'), stripes.image[..., ::-1])
     cv2.imwrite(str(folder / f'{name}_mask.png'), ignore_band(target))
@@ -119,6 +133,7 @@ def write_scene(sim, folder: Path, name: str, rng) -> dict:
                         for d in sim.scene.distractors],
         'lighting': {'lamp': sim.lighting.lamp.tolist(), 'panels': len(sim.lighting.panels)},
         'target_pixels': int(target.sum()),
+        'exposure_short': exposure_short,
     }
     (folder / f'{name}_scene.json').write_text(json.dumps(record, indent=1))
     return record

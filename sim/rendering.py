@@ -317,14 +317,18 @@ def optics(radiance, model: CameraModel, distortion, lighting: Lighting, gain=1.
     return cv2.GaussianBlur(distortion.image(img), (0, 0), blur_sigma)
 
 
-def read_out(img, rng, full_well=2000.0, read_noise=2.5) -> np.ndarray:
+def read_out(img, rng, full_well=2000.0, read_noise=2.5, exposure=1.0) -> np.ndarray:
     """The noisy part of ``sensor``: shot and read noise, gamma, saturation of ``optics``'
-    H x W x 3 float32 image; H x W x 3 uint8 RGB. ``rng`` seeds the noise."""
+    H x W x 3 float32 image; H x W x 3 uint8 RGB. ``rng`` seeds the noise. ``exposure``
+    scales the exposure the optics' image was made with (a bracket's shorter frame: < 1):
+    the light collected, so the shot noise, scales with it."""
+    if not exposure > 0:
+        raise ValueError(f'exposure must be > 0, not {exposure}')
     h, w = img.shape[:2]
     out = np.empty((h, w, 3), np.uint8)
     table = _noise_table(h * w * 3)
-    _read_out(img, np.float32(full_well * 0.5), np.float32(read_noise), _GAMMA_LUT, table,
-              np.int64(rng.integers(0, table.size - h * w * 3)), out)
+    _read_out(img, np.float32(exposure), np.float32(full_well * 0.5), np.float32(read_noise),
+              _GAMMA_LUT, table, np.int64(rng.integers(0, table.size - h * w * 3)), out)
     return out
 
 
@@ -338,8 +342,8 @@ def warm_noise(width, height) -> None:
     tiny = np.zeros((2, 2, 3), np.float32)
     _expose(tiny, np.float32(1), np.float32(0), np.float32(1), np.float32(1), np.float32(0),
             np.float32(0), tiny.copy())
-    _read_out(tiny, np.float32(1), np.float32(1), _GAMMA_LUT, _noise_table(12), np.int64(0),
-              np.empty((2, 2, 3), np.uint8))
+    _read_out(tiny, np.float32(1), np.float32(1), np.float32(1), _GAMMA_LUT, _noise_table(12),
+              np.int64(0), np.empty((2, 2, 3), np.uint8))
 
 
 def _noise_table(n) -> np.ndarray:
@@ -370,14 +374,14 @@ def _expose(radiance, gain, vignetting, fx, fy, cx, cy, out):
 
 
 @numba.njit(cache=True, fastmath=True)
-def _read_out(img, full_scale, read_noise, lut, noise, offset, out):
+def _read_out(img, exposure, full_scale, read_noise, lut, noise, offset, out):
     h, w, _ = img.shape
     top = lut.shape[0] - 1
     k = offset
     for v in range(h):
         for u in range(w):
             for c in range(3):
-                e = min(max(img[v, u, c], 0.0), 4.0) * full_scale
+                e = min(max(img[v, u, c] * exposure, 0.0), 4.0) * full_scale
                 e += np.sqrt(e + read_noise * read_noise) * noise[k]
                 k += 1
                 i = int(e / full_scale * top + 0.5)

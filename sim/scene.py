@@ -55,6 +55,7 @@ class Capture:
     joint_positions: dict
     projector_on: bool
     seconds: float = 0.0
+    exposure: float = 1.0        # relative to the auto exposure (a bracket's short frame < 1)
 
 
 @dataclass
@@ -317,19 +318,20 @@ class SimCell:
                 np.array([[*pos, *orn] for pos, orn in poses], float).reshape(-1, 7),
                 np.array([_radius(part.part) for part in self.parts], float))
 
-    def capture(self, rng=None, projector_on=None) -> Capture:
-        """One sensor frame of the current view, with the projector as set (or as given)."""
+    def capture(self, rng=None, projector_on=None, exposure=1.0) -> Capture:
+        """One sensor frame of the current view, with the projector as set (or as given);
+        ``exposure`` multiplies the auto exposure (``rendering.read_out``)."""
         t0 = time.perf_counter()
         rng = rng or np.random.default_rng()
         on = self.projector_enabled if projector_on is None else projector_on
         ideal = self._ideal_render()
-        image = read_out(self._exposed(ideal, on), rng)
+        image = read_out(self._exposed(ideal, on), rng, exposure=exposure)
         q = self.cell.joints('carry_arm')
         names = self.cell.joint_names('carry_arm')
         return Capture(image, ideal.depth, ideal.instance,
                        ideal.stripe_index if on else np.full_like(ideal.stripe_index, -1),
                        self.cell.camera_pose(), dict(zip(names, map(float, q))), on,
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, float(exposure))
 
     def target_truth(self) -> dict:
         """The target's ground truth in the world: planes (n . x = d), pose, com, mass."""

@@ -2,10 +2,12 @@
 
 ``SCENE`` is a path prefix ``DIR/NAME`` of files in the scene format (DESIGN.md):
 ``NAME_stripes.png`` (projector on), ``NAME.png`` or ``NAME.jpg`` (ambient, projector off)
-and ``NAME_scene.json`` (``T_world_camera``). Runs the same stripe extraction,
-identification and triangulation as cloud_node and writes the target's cloud in `world` as
-PLY with float x, y, z and an int ``stripe`` property. Exit status 1 when an input is
-unusable or no stripe is found (nothing is written then).
+and ``NAME_scene.json`` (``T_world_camera``); optionally an exposure bracket's short pair,
+``NAME_stripes_short.png`` and ``NAME_ambient_short.png`` (both or neither), merged where the
+normal exposure saturates. Runs the same stripe extraction, identification and
+triangulation as cloud_node and writes the target's cloud in `world` as PLY with float x,
+y, z and an int ``stripe`` property. Exit status 1 when an input is unusable or no stripe
+is found (nothing is written then).
 """
 import json
 import sys
@@ -20,7 +22,7 @@ from workpiece_grasp.core.calibration import CalibrationError, load_calibration
 from workpiece_grasp.core.ply import write_ply
 from workpiece_grasp.core.stripes import StripeOptions, stripe_cloud
 
-__all__ = ['add_arguments', 'run', 'read_scene']
+__all__ = ['add_arguments', 'run', 'read_scene', 'read_short_pair']
 
 
 def add_arguments(parser):
@@ -63,6 +65,22 @@ def read_scene(prefix):
     return stripes, _read_rgb(ambient_path), T.reshape(4, 4)
 
 
+def read_short_pair(prefix):
+    """``(stripes_short RGB, ambient_short RGB)`` of a scene prefix DIR/NAME, or None when it
+    has no short pair. Raises ValueError when only one of the two files is there or one
+    cannot be read."""
+    prefix = Path(prefix)
+    paths = [prefix.with_name(prefix.name + f'_{kind}_short.png') for kind in ('stripes',
+                                                                               'ambient')]
+    present = [p.exists() for p in paths]
+    if not any(present):
+        return None
+    if not all(present):
+        raise ValueError(f'{paths[present.index(False)]} is missing: a short exposure needs '
+                         'both its stripe and its ambient frame')
+    return tuple(_read_rgb(p) for p in paths)
+
+
 def _options(args) -> StripeOptions:
     values = {}
     if args.config:
@@ -78,6 +96,7 @@ def run(args) -> int:
     try:
         cal = load_calibration(args.calibration)
         stripes, ambient, T_world_camera = read_scene(args.scene)
+        short = read_short_pair(args.scene)
         mask = cv2.imread(args.mask, cv2.IMREAD_GRAYSCALE)
         if mask is None:
             raise ValueError(f'cannot read mask {args.mask}')
@@ -87,7 +106,7 @@ def run(args) -> int:
         options = _options(args)
         t0 = time.perf_counter()
         result = stripe_cloud(stripes, ambient, mask > 127, cal.K, cal.D, cal.light_planes,
-                              T_world_camera, options)
+                              T_world_camera, options, short)
         seconds = time.perf_counter() - t0
     except (CalibrationError, ValueError, OSError) as exc:
         print(f'cloud: {exc}', file=sys.stderr)
@@ -95,6 +114,9 @@ def run(args) -> int:
     line = (f'cloud: {result.mask_pixels} px -> {result.stripe.size} pts, {result.stripes} '
             f'stripes, {result.segments} segments, reference depth '
             f'{result.reference_depth:.3f} m, {seconds * 1e3:.0f} ms')
+    if short is not None:
+        line += f', {result.short_samples} mask samples from the short exposure'
+
     if result.stripe.size == 0:
         print(line + ': no stripes found, nothing written', file=sys.stderr)
         return 1

@@ -41,6 +41,14 @@ The paper's steps, as done here:
    a stripe broken by a hole or an occluder is labelled right on both sides, and counting
    stripes (which fails at every gap) is never needed. Segments farther than
    ``depth_window`` from the reference are dropped.
+
+**Exposure bracket** **(ours)**: where glare saturates the frame, the camera is blind to the
+stripe at the normal exposure. A capture then adds a shorter-exposed pair (stripe and
+ambient frames, ``BracketPolicy``); each sample of the colour feature that the long
+exposure clipped and the short one did not takes the short pair's feature divided by the
+exposure ratio (measured on the two ambient frames, so a camera that rounds its exposure
+time needs no extra bookkeeping): the standard HDR merge, after which steps 2 to 6 run
+unchanged. Without a short pair, or where nothing saturates, nothing changes.
 """
 import time
 from dataclasses import dataclass
@@ -53,7 +61,8 @@ from workpiece_grasp.core.triangulation import (intersect_rays_with_planes,
                                                 triangulate_stripe_pixels, undistort_pixels)
 
 __all__ = ['StripeOptions', 'StripePeaks', 'colour_feature', 'extract_stripes',
-           'identify_stripes', 'StripeLabels', 'StripeCloud', 'stripe_cloud']
+           'identify_stripes', 'StripeLabels', 'StripeCloud', 'stripe_cloud', 'BracketPolicy',
+           'ExposureError', 'saturated_share', 'exposure_ratio', 'merge_exposures']
 
 
 @dataclass(frozen=True)
@@ -133,7 +142,8 @@ class StripePeaks:
     pixels: N x 2 float64 sub-pixel centres (u, v) in the (distorted) image.
     amplitude: N float32 fitted peak intensity, grey levels. sigma: N float32 fitted 1-sigma
     width along the row, pixels. segment: N int32 segment label 0..S-1.
-    threshold: the contrast threshold used (grey levels).
+    threshold: the contrast threshold used (grey levels). short_samples: feature samples in
+    the mask taken from the short exposure (0 without one).
     """
 
     pixels: np.ndarray
@@ -141,6 +151,7 @@ class StripePeaks:
     sigma: np.ndarray
     segment: np.ndarray
     threshold: float
+    short_samples: int = 0
 
     @property
     def segment_count(self) -> int:
@@ -156,6 +167,89 @@ class StripeLabels:
     stripe: np.ndarray
     segment_stripe: np.ndarray
     reference_depth: float
+
+
+class ExposureError(ValueError):
+    """A short-exposure pair that cannot be merged with the long one; the text says why."""
+
+
+@dataclass(frozen=True)
+class BracketPolicy:
+    """When a capture adds a short-exposure pair, and how short it is.
+
+    share: the bracket is taken when more than this share (0..1) of the stripe frame's
+    pixels is saturated in every channel (``saturated_share``; 1.0: never). exposure: the
+    short pair's exposure relative to the normal one (0..1).
+    """
+
+    share: float = 0.001
+    exposure: float = 0.25
+
+    def __post_init__(self):
+        if not 0.0 <= self.share <= 1.0 or not 0.0 < self.exposure < 1.0:
+            raise ValueError(f'need 0 <= share <= 1 and 0 < exposure < 1, got {self}')
+
+    def wanted(self, stripes) -> bool:
+        """Whether a stripe frame (H x W x C unsigned integers) calls for the short pair."""
+        return self.share < 1.0 and saturated_share(stripes) > self.share
+
+
+def saturated_share(image) -> float:
+    """Share (0..1) of the pixels of an H x W x C or H x W unsigned-integer image whose every
+    channel is at the dtype's full scale (255 for uint8): glare, where the camera is blind to
+    the stripe. A stripe that clips only its colour's main channel does not count (its
+    centre is fitted from the saturation edges). Raises ValueError for other dtypes or an
+    empty image."""
+    image = np.asarray(image)
+    if image.dtype.kind != 'u' or image.ndim not in (2, 3) or image.size == 0:
+        raise ValueError(f'need a non-empty H x W [x C] unsigned-integer image, got '
+                         f'{image.shape} {image.dtype}')
+    full = image == np.iinfo(image.dtype).max
+    return float(np.mean(full.all(axis=2) if image.ndim == 3 else full))
+
+
+def exposure_ratio(ambient, ambient_short, gamma=2.2) -> float:
+    """Exposure of the short frame relative to the long one (0..1), from the two ambient
+    frames of one view (H x W x 3 uint8 RGB, encoding ``gamma``): the median ratio of their
+    linear sums over pixels well exposed in both (every long channel 64..250, every short
+    one >= 8; every 4th row and column). Raises ExposureError when fewer than 100 such
+    pixels exist or the short frame is not shorter."""
+    long_, short = (np.asarray(a) for a in (ambient, ambient_short))
+    if long_.shape != short.shape or long_.dtype != np.uint8 or short.dtype != np.uint8 \
+            or long_.ndim != 3:
+        raise ExposureError(f'ambient frames of {long_.shape} {long_.dtype} and '
+                            f'{short.shape} {short.dtype}: need two H x W x 3 uint8')
+    a, b = long_[::4, ::4], short[::4, ::4]
+    ok = np.all((a >= 64) & (a <= 250), axis=2) & np.all(b >= 8, axis=2)
+    if np.count_nonzero(ok) < 100:
+        raise ExposureError(f'only {np.count_nonzero(ok)} pixels exposed well in both '
+                            'ambient frames: the exposure ratio is unknown')
+    lut = _linear_lut(gamma)
+    ratio = float(np.median(lut[b[ok]].sum(axis=1) / lut[a[ok]].sum(axis=1)))
+    if not 0.0 < ratio < 0.95:
+        raise ExposureError(f'the short frame is exposed {ratio:.3f} x the long one: '
+                            'not shorter')
+    return ratio
+
+
+def merge_exposures(feature, short_feature, ratio):
+    """HDR merge of two ``colour_feature`` results ``(f, weight, headroom)`` of one view and
+    crop (float32, same shapes): every sample the long exposure clipped (weight < 1) that
+    the short one did not (weight 1) takes the short feature divided by ``ratio`` (the
+    short exposure relative to the long one, 0..1), weight 1. Returns ``(f, weight,
+    headroom, taken)``: the merged float32 arrays and the bool map of samples taken from
+    the short exposure. Where the long exposure saturates nothing, the result is ``feature``.
+    Raises ValueError on shapes that differ or a ratio outside (0, 1)."""
+    f, weight, headroom = (np.asarray(a, np.float32) for a in feature)
+    fs, ws, hs = (np.asarray(a, np.float32) for a in short_feature)
+    if not f.shape == weight.shape == headroom.shape == fs.shape == ws.shape == hs.shape:
+        raise ValueError('the two features must have one shape')
+    if not 0.0 < ratio < 1.0:
+        raise ValueError(f'ratio must be in (0, 1), not {ratio}')
+    taken = (weight < 1.0) & (ws == 1.0)
+    scale = np.float32(1.0 / ratio)
+    return (np.where(taken, fs * scale, f), np.where(taken, np.float32(1.0), weight),
+            np.where(taken, hs * scale, headroom), taken)
 
 
 def _check_images(stripes, ambient, mask):
@@ -449,15 +543,24 @@ def colour_feature(stripes, ambient, colour=(1.0, 0.12, 0.10), gamma=2.2, rows=N
                     int(r0), int(r1), int(c0), int(c1))
 
 
-def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptions()
-                    ) -> StripePeaks:
+def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptions(),
+                    short=None) -> StripePeaks:
     """Sub-pixel stripe centres inside the (dilated) mask, linked into segments.
 
     stripes: H x W x 3 uint8 RGB image with the projector on; ambient: the same, projector
-    off. mask: H x W, nonzero on the target (segmentation). Returns StripePeaks (possibly
-    empty). Raises ValueError when the images or the mask do not fit together.
+    off. mask: H x W, nonzero on the target (segmentation). short: optional
+    ``(stripes_short, ambient_short)``, the same view at a shorter exposure (an exposure
+    bracket, merged by ``merge_exposures``). Returns StripePeaks (possibly empty). Raises
+    ValueError when the images or the mask do not fit together (ExposureError when only the
+    short pair is unusable).
     """
     stripes, ambient, roi = _check_images(stripes, ambient, mask)
+    if short is not None:
+        try:
+            stripes_short, ambient_short, _ = _check_images(short[0], short[1], mask)
+        except ValueError as exc:
+            raise ExposureError(f'short exposure: {exc}') from exc
+        ratio = exposure_ratio(ambient, ambient_short, options.gamma)
     if options.mask_dilation:
         size = 2 * options.mask_dilation + 1
         roi = cv2.dilate(roi.view(np.uint8), np.ones((size, size), np.uint8)).view(bool)
@@ -476,6 +579,12 @@ def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptio
     sub = f[::3, ::3]
     noise = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if sub.size else 0.0
     threshold = max(float(options.min_contrast), options.noise_factor * noise)
+    short_samples = 0
+    if short is not None:
+        f, weight, headroom, taken = merge_exposures(
+            (f, weight, headroom), colour_feature(stripes_short, ambient_short, options.colour,
+                                                  options.gamma, (r0, r1), (c0, c1)), ratio)
+        short_samples = int(np.count_nonzero(taken & roi[r0:r1, c0:c1]))
     pu, pv, amp, sig = _row_peaks(f, weight, headroom,
                                   np.ascontiguousarray(roi[r0:r1, c0:c1]),
                                   np.float32(threshold), h, options.min_sigma,
@@ -485,7 +594,8 @@ def extract_stripes(stripes, ambient, mask, options: StripeOptions = StripeOptio
     keep = seg >= 0
     return StripePeaks(pixels=np.column_stack([pu[keep] + c0, pv[keep] + r0]).astype(float),
                        amplitude=amp[keep], sigma=sig[keep],
-                       segment=seg[keep].astype(np.int32), threshold=threshold)
+                       segment=seg[keep].astype(np.int32), threshold=threshold,
+                       short_samples=short_samples)
 
 
 def _weighted_median(values, weights):
@@ -578,6 +688,7 @@ class StripeCloud:
     index. pixels: N x 2 float64 sub-pixel centres (u, v). mask_pixels: pixels in the mask.
     segments: stripe segments kept. stripes: distinct light planes seen. reference_depth:
     identification's reference (metres). seconds: {'extract', 'identify', 'triangulate'}.
+    short_samples: feature samples in the mask taken from the short exposure.
     """
 
     points_world: np.ndarray
@@ -589,19 +700,22 @@ class StripeCloud:
     stripes: int
     reference_depth: float
     seconds: dict
+    short_samples: int = 0
 
 
 def stripe_cloud(stripes, ambient, mask, K, D, light_planes, T_world_camera=None,
-                 options: StripeOptions = StripeOptions()) -> StripeCloud:
+                 options: StripeOptions = StripeOptions(), short=None) -> StripeCloud:
     """Stripe image, ambient image and target mask to the target's points (METHOD.md 2).
 
     stripes, ambient: H x W x 3 uint8 RGB; mask: H x W, nonzero on the target. K: 3 x 3,
     D: plumb_bob (5,), light_planes: P x 4 (camera frame, metres) from the calibration file.
-    T_world_camera: 4 x 4, `world` <- camera optical frame at capture time. Peaks whose
-    segment matched no plane are dropped. Raises ValueError on inputs that do not fit.
+    T_world_camera: 4 x 4, `world` <- camera optical frame at capture time. short: optional
+    ``(stripes_short, ambient_short)`` of an exposure bracket (``extract_stripes``). Peaks
+    whose segment matched no plane are dropped. Raises ValueError on inputs that do not fit
+    (ExposureError when only the short pair is unusable).
     """
     t0 = time.perf_counter()
-    peaks = extract_stripes(stripes, ambient, mask, options)
+    peaks = extract_stripes(stripes, ambient, mask, options, short)
     t1 = time.perf_counter()
     labels = identify_stripes(peaks, light_planes, K, D, options)
     keep = labels.stripe >= 0
@@ -617,4 +731,5 @@ def stripe_cloud(stripes, ambient, mask, K, D, light_planes, T_world_camera=None
                        segments=int(np.count_nonzero(labels.segment_stripe >= 0)),
                        stripes=int(np.unique(tri.stripe).size),
                        reference_depth=labels.reference_depth,
-                       seconds={'extract': t1 - t0, 'identify': t2 - t1, 'triangulate': t3 - t2})
+                       seconds={'extract': t1 - t0, 'identify': t2 - t1, 'triangulate': t3 - t2},
+                       short_samples=peaks.short_samples)
