@@ -26,6 +26,11 @@
 # hole_step 8: 4.01 / 7.85 / 3.72, 10: 4.00 / 7.78 / 3.72, 12: 4.00 / 7.78 / 3.72 %;
 # hole_step_share 0.05: 4.16 % on the 50 (36's hole kept), 0.1: 8.37 % held out (1015's
 # sharp shadow patch dropped).
+# face_level 8 with face_hull 0.9 (a part of the polygon off the mask that the outline, its
+# straight lines carried on over their gaps, encloses, with no rim line between it and the
+# mask, mostly outside the mask's hull, is a face lost in a cast shadow): 3.96 -> 2.14 % on
+# the 50, 7.79 -> 6.19 % held out, 3.66 -> 1.66 % on 10 more; face_level 6.5: 2.06 % on the 50
+# but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -58,6 +63,8 @@ segmentation_node:
     hole_cover: 0.6
     hole_step: 10.0
     hole_step_share: 0.07
+    face_level: 8.0
+    face_hull: 0.9
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

@@ -540,6 +540,70 @@ def test_rim_check_drops_a_hole_ringed_by_a_step_not_a_line():
     assert big[inner].all()                          # 2 % of the mask: too large a hole
 
 
+def _shadowed_corner(right_edge=True):
+    # A plate outlined by a dark rim line on a table of another grey, inside a loose polygon;
+    # a cast shadow's straight edge cuts its top right corner off, and where that edge
+    # crosses the outline and round the corner, in the shadow, the rim line does not show
+    # (with ``right_edge`` False, nowhere down the right edge). The cut's mask is the lit
+    # part. Returns (image, inside, mask, plate, corner).
+    rng = np.random.default_rng(9)
+    h, w = 200, 260
+    img = np.full((h, w, 3), 120.0)
+    plate = np.zeros((h, w), np.uint8)
+    cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
+    img[plate > 0] = 165.0
+    bottom = 90 if right_edge else 161
+    cv2.polylines(img, [np.array([[140, 40], [40, 40], [40, 160], [220, 160], [220, bottom]])],
+                  False, (70, 70, 70), 2)
+    yy, xx = np.mgrid[0:h, 0:w]
+    shadow = (xx - 150) - 0.8 * (yy - 40) > 0          # right of a slanted line
+    img[shadow] *= 0.5
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    inside = np.zeros((h, w), bool)
+    inside[15:186, 15:246] = True
+    corner = (plate > 0) & shadow
+    return img, inside, (plate > 0) & ~shadow, plate > 0, corner
+
+
+def test_a_face_lost_in_a_cast_shadow_is_taken_back_where_the_outline_encloses_it():
+    img, inside, mask, plate, corner = _shadowed_corner()
+    lines = seg._rim_lines(img, 4.0, 7)
+    faces = seg._enclosed_faces(lines, inside, mask, level=8.0, hull_share=0.9)
+    inner = cv2.erode(corner.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert faces[inner].all()                        # the shadowed corner is back
+    near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert not (faces & ~near).any()                 # nothing of the table
+    # Without carrying the outline's lines over its gaps the corner would reach the
+    # polygon's edge: the extensions are what close it.
+    assert seg._outline_extensions(lines, inside)[36:45, 150:215].any(axis=0).all()
+
+
+def test_no_face_where_the_outline_does_not_close_or_a_rim_line_parts_it_from_the_mask():
+    img, inside, mask, plate, corner = _shadowed_corner(right_edge=False)
+    lines = seg._rim_lines(img, 4.0, 7)
+    assert not seg._enclosed_faces(lines, inside, mask, 8.0, 0.9).any()
+    # A rim line along the mask's edge (a hole's or a bay's wall, not a shadow's step).
+    img, inside, mask, plate, corner = _shadowed_corner()
+    img = img.copy()
+    cv2.line(img, (150, 40), (250, 165), (30, 30, 30), 2)
+    lines = seg._rim_lines(img, 4.0, 7)
+    lit = mask & ~(cv2.dilate(corner.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)
+    assert not seg._enclosed_faces(lines, inside, lit, 8.0, 0.9).any()
+
+
+def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
+    # A U-shaped part whose bay's mouth the top edge's line, carried on, closes: the bay lies
+    # in the convex hull of the mask round it.
+    img, polygon, truth, bay = _u_plate(0)
+    inside = seg.polygon_mask(polygon, truth.shape)
+    lines = seg._rim_lines(img, 4.0, 7)
+    # The cut's mask takes in the rim lines along its edge.
+    mask = cv2.dilate((truth == 255).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert not (seg._enclosed_faces(lines, inside, mask, 8.0, 0.9) & bay).any()
+    assert not (seg._enclosed_faces(lines, inside, mask, 1e9, 0.9) & bay).any()
+    assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
+
+
 def test_rim_check_keeps_a_mask_without_dark_lines():
     rng = np.random.default_rng(4)
     img = np.clip(rng.normal(150, 2.0, (80, 100, 3)), 0, 255).astype(np.uint8)

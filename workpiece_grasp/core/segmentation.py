@@ -98,6 +98,23 @@ Choices of ours (METHOD.md marks them **(ours)**):
   one-pixel growth the cell's hole in 1027 stayed in 3 of 6 noise draws of the same view,
   with it in none). A dark or bright patch ringed by sharp steps inside a part (a print, a
   sticker, a sharp shadow) is taken for a hole if it is that small.
+- Faces lost in a cast shadow, last: a hard shadow's edge across the part is a strong step
+  of the shading-flattened features, and the face beyond it, cut off from the object seeds,
+  goes to the background, though the part's outline, a dark line, runs round it. Where the
+  shadow's edge crosses the outline, and in the shadow, the line often fails (gaps of 50 to
+  200 px), so the outline's straight pieces (Hough) are carried on past their ends, to the
+  next rim piece or out of the polygon; with them the rim lines part the polygon, and a
+  part off the mask (holes filled) that touches no edge of the polygon, of at least 1 % of
+  the mask, is added when no rim line parts it from the mask (75th percentile of the line
+  strength along their meeting below ``face_level`` noise units: a shadow's edge is a step,
+  a hole's or a bay's wall a line) and at most ``face_hull`` of it lies in the mask's convex
+  hull (a bay whose mouth the carried-on outline closes lies in it; a face lost at the
+  part's side, outside it). Measured: 3.96 % -> 2.14 % mean error on the 50 tuning scenes,
+  7.79 % -> 6.19 % on 20 held out, 3.66 % -> 1.66 % on 10 more; better 11 (16.5 -> 1.5 %),
+  33 (26.3 -> 1.2), 34 (30.6 -> 4.3), 35 (41.5 -> 32.5), 38 (5.1 -> 0.4), 46, 48 (9.5 ->
+  0.9), held out 1002 (8.4 -> 2.4), 1005 (27.8 -> 1.6), 1026 (22.8 -> 3.0); none worse.
+  Without the hull test, bays came in (41 0.05 -> 12.7 %, 1012 0.2 -> 10.9 %); requiring
+  the whole enclosed part not to touch the polygon (rather than each piece) gave 2.47 %.
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
@@ -176,6 +193,11 @@ class SegmentationParams:
     hole_step: float = 10.0          # rfc: rim check, a region of the mask that lightness
     #   steps stronger than this many noise units ring all round is a hole (0: off)
     hole_step_share: float = 0.07    # rfc: rim check, if smaller than this share of the mask
+    face_level: float = 8.0          # rfc: a region off the mask that the outline (its straight
+    #   lines carried on over gaps) encloses is a face lost in shadow if no rim line stronger
+    #   than this many noise units parts it from the mask (0: off)
+    face_hull: float = 0.9           # rfc: and at most this share of it lies in the mask's
+    #   convex hull (a bay lies in it)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -228,6 +250,10 @@ class SegmentationParams:
             raise ValueError('hole_step must be a number >= 0')
         if not 0.0 < self.hole_step_share <= 1.0:
             raise ValueError('hole_step_share must lie in (0, 1]')
+        if not np.isfinite(self.face_level) or self.face_level < 0:
+            raise ValueError('face_level must be a number >= 0')
+        if not 0.0 <= self.face_hull <= 1.0:
+            raise ValueError('face_hull must lie in [0, 1]')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -761,6 +787,9 @@ def _rfc(crop, inside, params):
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines[5])
+        if params.face_level > 0:
+            mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
+                                          params.face_hull)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -796,7 +825,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
 def _rim_lines(image, level: float = 4.0, width: int = 7):
     """The rim check's thin dark lines: (H x W bool line pixels, int32 labels of the 8-connected
     line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
-    ``_lightness``). image: H x W x 3 uint8 RGB; level and width as in ``rim_check``."""
+    ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units).
+    image: H x W x 3 uint8 RGB; level and width as in ``rim_check``."""
     lightness = _lightness(image)
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
     # and counting its zero differences would halve the unit (and see lines everywhere).
@@ -806,17 +836,18 @@ def _rim_lines(image, level: float = 4.0, width: int = 7):
     diffs = np.abs(np.diff(rows, axis=1))[ok]
     noise = float(np.median(diffs)) if diffs.size else 0.5
     element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
-    rim = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element) > level * max(noise, 0.5)
+    strength = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element) / max(noise, 0.5)
+    rim = strength > level
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
     count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
                                                                connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
-    return np.isin(labels, pieces), labels, stats, pieces, int(width), lightness
+    return np.isin(labels, pieces), labels, stats, pieces, int(width), lightness, strength
 
 
 def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     # rim_check on the lines of ``_rim_lines``.
-    rim, labels, stats, pieces, width, _ = lines
+    rim, labels, stats, pieces, width = lines[:5]
     if not mask.any():
         return mask
     if hole_arc > 0:
@@ -833,6 +864,98 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     kept = np.isin(labels, np.flatnonzero(area >= share * area.max()) + 1)
     near = cv2.dilate(kept.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     return kept | (mask & rim & near)
+
+
+def _outline_extensions(lines, inside, min_length: int = 40):
+    """H x W bool: the rim's straight pieces carried on past both their ends, along their own
+    direction, to the next rim piece or out of the polygon ``inside`` (H x W bool), two pixels
+    thick. A sheet's straight outline loses its dark line where a cast shadow's edge crosses
+    it or where it runs in the shadow; carried on, the pieces on either side of such a gap
+    close it. Straight pieces: OpenCV's probabilistic Hough transform of the rim pixels
+    (segments of at least ``min_length`` pixels, gaps of at most 3)."""
+    rim, labels = lines[0], lines[1]
+    out = np.zeros(rim.shape, np.uint8)
+    segments = cv2.HoughLinesP(rim.astype(np.uint8), 1, np.pi / 360, 30,
+                               minLineLength=min_length, maxLineGap=3)
+    if segments is None:
+        return out > 0
+    h, w = rim.shape
+    steps = np.arange(1, int(np.hypot(h, w)) + 1)
+    for x1, y1, x2, y2 in segments.reshape(-1, 4):
+        length = np.hypot(x2 - x1, y2 - y1)
+        if length == 0:
+            continue
+        ux, uy = (x2 - x1) / length, (y2 - y1) / length
+        for x, y, sign in ((x2, y2, 1.0), (x1, y1, -1.0)):
+            own = labels[y, x] if rim[y, x] else -1
+            xs = np.rint(x + sign * ux * steps).astype(int)
+            ys = np.rint(y + sign * uy * steps).astype(int)
+            on = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
+            stop = np.argmin(on) if not on.all() else on.size
+            xs, ys = xs[:stop], ys[:stop]
+            other = rim[ys, xs] & (labels[ys, xs] != own) & (steps[:stop] > 2)
+            ends = np.flatnonzero(~inside[ys, xs] | other)
+            if ends.size:
+                stop = ends[0] + int(inside[ys[ends[0]], xs[ends[0]]])
+            if stop > 0:
+                cv2.line(out, (int(x), int(y)), (int(xs[stop - 1]), int(ys[stop - 1])), 1, 2)
+    return out > 0
+
+
+def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
+                    min_share: float = 0.01):
+    """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
+    encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
+    (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
+    polygon; a part of it off the mask (its holes filled), of at least ``min_share`` of the
+    mask's area, that touches no edge of the polygon (enclosed by the outline, not the table
+    under a loose polygon), is a lost face when (1) where it meets the mask there is no rim
+    line: the 75th percentile of the line strength (within 2 pixels) along that stretch of
+    the mask's outline is below ``level`` noise units (a shadow's edge is a step, a hole's
+    or a bay's wall a dark line), and (2) at most ``hull_share`` of it lies in the mask's
+    convex hull (a bay that a carried-on outline closes lies in the hull; a face in shadow
+    at the part's side, outside it). Each region is grown by a pixel up to the lines."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    rim, strength = lines[0], lines[6]
+    one = np.ones((3, 3), np.uint8)
+    barrier = cv2.dilate((rim | _outline_extensions(lines, inside)).astype(np.uint8), one) > 0
+    filled = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    free = inside & ~barrier & (filled == 0)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8),
+                                                               connectivity=4)
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
+    if big.size == 0:
+        return out
+    hull = np.zeros(mask.shape, np.uint8)   # the outer contours' hull: the mask's own
+    cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(contours)), 1)
+    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
+    outline = mask & ~(cv2.erode(mask.astype(np.uint8), one) > 0)
+    h, w = mask.shape
+    for i in big:
+        x0, y0, bw, bh = stats[i, :4]
+        r0, c0 = max(y0 - 3, 0), max(x0 - 3, 0)
+        r1, c1 = min(y0 + bh + 3, h), min(x0 + bw + 3, w)
+        face = labels[r0:r1, c0:c1] == i
+        if (face & edge[r0:r1, c0:c1]).any():
+            continue
+        if np.count_nonzero(face & (hull[r0:r1, c0:c1] > 0)) > hull_share * stats[i, 4]:
+            continue
+        near = cv2.dilate(face.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        meet = outline[r0:r1, c0:c1] & near
+        if not meet.any():
+            continue
+        lines_near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
+        if np.percentile(lines_near[meet], 75) >= level:
+            continue
+        grown = cv2.dilate(face.astype(np.uint8), one) > 0
+        out[r0:r1, c0:c1] |= grown & inside[r0:r1, c0:c1] & ~rim[r0:r1, c0:c1]
+    return out
 
 
 def _step_holes(image, mask, level: float, max_share: float, lightness=None,
@@ -995,7 +1118,7 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
     least ``depth`` times the polygon's inner radius from its edge, where a part's outline
     does not run; a hull that covers half of the polygon's core (distance to the edge at
     least ``core`` of the largest) is the part's, not a hole's."""
-    rim, labels, stats, pieces, width, _ = lines
+    rim, labels, stats, pieces, width = lines[:5]
     out = np.zeros(inside.shape, np.uint8)
     dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
     core_mask = dist >= core * dist.max()

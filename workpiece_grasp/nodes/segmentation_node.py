@@ -82,6 +82,11 @@ PARAMETERS = {
                   'many noise units ring all round is a hole (0: off)', 0.0, 100.0),
     'hole_step_share': ('rfc: rim check, such a region is a hole if smaller than this share of '
                         'the mask', 0.001, 1.0),
+    'face_level': ('rfc: a region off the mask that the outline (its straight lines carried '
+                   'on over gaps) encloses is a face lost in shadow if no rim line stronger '
+                   'than this many noise units parts it from the mask (0: off)', 0.0, 100.0),
+    'face_hull': ("rfc: and if at most this share of it lies in the mask's convex hull (a bay "
+                  'lies in it)', 0.0, 1.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
