@@ -22,7 +22,8 @@ import numba
 import numpy as np
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
-           'neighbour_sq_differences', 'affinity_levels', 'FORWARD_OFFSETS', 'LEVELS']
+           'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
+           'LEVELS']
 
 # (dy, dx) of the "forward" neighbours; each undirected edge is stored once, at its first
 # pixel. The first 2 make the 4-neighbourhood, all 4 the 8-neighbourhood.
@@ -175,8 +176,63 @@ def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _flood_edges(count, first, second, levels, seeds):
-    # _flood on an edge list: adjacency in compressed rows, the same bucket queue.
+def _region_edges(allowed, features, directions):
+    # Node ids in row-major order; the edges direction by direction, each in row-major order
+    # of its first pixel; the squared distance summed channel by channel from 0 (the float32
+    # operations of ``neighbour_sq_differences``).
+    h, w = allowed.shape
+    node = np.full(h * w, -1, dtype=np.int64)
+    pixels = np.flatnonzero(allowed.ravel())
+    node[pixels] = np.arange(pixels.size)
+    first = np.empty(pixels.size * directions, dtype=np.int64)
+    second = np.empty(pixels.size * directions, dtype=np.int64)
+    sq = np.empty(pixels.size * directions, dtype=np.float32)
+    starts = np.zeros(directions + 1, dtype=np.int64)
+    m = 0
+    for k in range(directions):
+        dy = FORWARD_OFFSETS[k, 0]
+        dx = FORWARD_OFFSETS[k, 1]
+        for i in range(pixels.size):
+            p = pixels[i]
+            py = p // w
+            px = p - py * w
+            qy = py + dy
+            qx = px + dx
+            if qy >= h or qx < 0 or qx >= w or not allowed[qy, qx]:
+                continue
+            first[m] = i
+            second[m] = node[qy * w + qx]
+            s = np.float32(0.0)
+            for c in range(features.shape[2]):
+                t = features[py, px, c] - features[qy, qx, c]
+                s += t * t
+            sq[m] = s
+            m += 1
+        starts[k + 1] = m
+    return first[:m], second[:m], sq[:m], starts
+
+
+def region_edges(allowed, features, connectivity: int = 4):
+    """The pixel graph of a region, as edge lists (``connectedness_on_edges``' input).
+
+    allowed: H x W bool, the region; its pixels are the nodes, numbered in row-major order.
+    features: H x W (x C) numbers. Returns (first, second, sq_differences, starts): (E,) int64
+    node ids of each undirected edge between two neighbouring region pixels and (E,) float32
+    their squared feature distance (the values of ``neighbour_sq_differences``), the edges
+    ordered by direction (FORWARD_OFFSETS) and then by their first pixel in row-major order;
+    starts: (D + 1,) int64, direction k's edges are [starts[k], starts[k + 1]).
+    """
+    f = _check_features(features)
+    directions = _check_connectivity(connectivity)
+    allowed = np.asarray(allowed)
+    if allowed.shape != f.shape[:2] or allowed.dtype != bool:
+        raise ValueError(f'allowed must be a bool array of shape {f.shape[:2]}')
+    return _region_edges(np.ascontiguousarray(allowed), f, directions)
+
+
+@numba.njit(cache=True)
+def _adjacency(count, first, second, levels):
+    # Compressed rows: node i's neighbours other[start[i]:start[i + 1]], with their levels.
     start = np.zeros(count + 1, dtype=np.int64)
     for e in range(first.size):
         start[first[e] + 1] += 1
@@ -194,10 +250,17 @@ def _flood_edges(count, first, second, levels, seeds):
         other[fill[b]] = a
         level[fill[b]] = levels[e]
         fill[b] += 1
+    return start, other, level
+
+
+@numba.njit(cache=True)
+def _flood_adjacency(start, other, level, seeds):
+    # _flood on compressed rows, the same bucket queue.
+    count = start.size - 1
     strength = np.zeros(count, dtype=np.int64)
     done = np.zeros(count, dtype=np.bool_)
     head = np.full(LEVELS + 1, -1, dtype=np.int64)
-    cap = count + 2 * first.size
+    cap = count + other.size
     nxt = np.empty(cap, dtype=np.int64)
     pix = np.empty(cap, dtype=np.int64)
     used = 0
@@ -238,21 +301,24 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
     gives on the pixels of its ``allowed`` region, at the cost of that region alone.
 
     count: number of nodes; first, second: (E,) int node ids in [0, count) of each undirected
-    edge; levels: (E,) uint16 affinity levels (``affinity_levels``); seeds: (count,) bool.
-    Returns (count,) float32 in [0, 1] (a multiple of 1/LEVELS).
+    edge; levels: (E,) uint16 affinity levels (``affinity_levels``); seeds: (count,) bool, or
+    (S, count) bool for S seed sets flooded on the same graph (built once).
+    Returns (count,) or (S, count) float32 in [0, 1] (a multiple of 1/LEVELS).
     """
     first, second = np.asarray(first, dtype=np.int64), np.asarray(second, dtype=np.int64)
     levels, seeds = np.asarray(levels), np.asarray(seeds)
     if first.shape != second.shape or first.ndim != 1 or levels.shape != first.shape \
             or levels.dtype != np.uint16:
         raise ValueError('first, second and levels must be (E,) arrays, levels uint16')
-    if seeds.shape != (int(count),) or seeds.dtype != bool:
-        raise ValueError(f'seeds must be a bool array of shape ({count},)')
+    if seeds.ndim not in (1, 2) or seeds.shape[-1] != int(count) or seeds.dtype != bool:
+        raise ValueError(f'seeds must be a bool array of shape ({count},) or (S, {count})')
     if first.size and (min(first.min(), second.min()) < 0
                        or max(first.max(), second.max()) >= count):
         raise ValueError('edge node ids must lie in [0, count)')
-    strength = _flood_edges(int(count), first, second, levels, seeds)
-    return (strength * (1.0 / LEVELS)).astype(np.float32)
+    start, other, level = _adjacency(int(count), first, second, levels)
+    strength = np.stack([_flood_adjacency(start, other, level, np.ascontiguousarray(s))
+                         for s in seeds.reshape(-1, int(count))])
+    return (strength * (1.0 / LEVELS)).astype(np.float32).reshape(seeds.shape)
 
 
 def fuzzy_connectedness(features, seeds, sigma_psi: float, threshold: float = 0.0,

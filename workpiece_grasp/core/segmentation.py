@@ -127,12 +127,13 @@ from dataclasses import dataclass, field, fields, replace
 
 import cv2
 import maxflow
+import numba
 import numpy as np
 
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
-                                                      neighbour_sq_differences)
+                                                      neighbour_sq_differences, region_edges)
 from workpiece_grasp.core.grid_flow import GridFlow
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
@@ -644,17 +645,43 @@ def _noise_unit(feats, valid=None) -> float:
     # ``valid`` (H x W bool), only pairs of valid pixels count: saturated glare and black
     # shadow have no noise, and their zero differences would shrink the unit.
     step = 2 if feats.shape[0] > 64 else 1
-    # A contiguous copy: the differences of a strided view take three times as long.
-    sub = np.ascontiguousarray(feats[::step, ::step])
-    d2 = neighbour_sq_differences(sub, 4)
-    ok = np.isfinite(d2)
-    if valid is not None:
-        v = np.asarray(valid)[::step, ::step]
-        ok[0, :, :-1] &= v[:, :-1] & v[:, 1:]
-        ok[1, :-1, :] &= v[:-1, :] & v[1:, :]
-    if not ok.any():
-        ok = np.isfinite(d2)
-    return max(float(np.median(np.sqrt(d2[ok]))), 1e-3)
+    sub = feats[::step, ::step]
+    every = np.ones(sub.shape[:2], dtype=bool)
+    d2 = _pair_sq_differences(sub, every if valid is None else np.asarray(valid)[::step, ::step])
+    if d2.size == 0:
+        d2 = _pair_sq_differences(sub, every)
+    if d2.size:
+        # The middle one or two squared distances (their square roots are the middle
+        # distances: the root keeps the order), then np.median's own arithmetic on them.
+        half = d2.size // 2
+        d2 = np.partition(d2, half)
+        d2 = d2[half:half + 1] if d2.size % 2 else np.array([d2[:half].max(), d2[half]])
+    return max(float(np.median(np.sqrt(d2))), 1e-3)
+
+
+@numba.njit(cache=True)
+def _pair_sq_differences(feats, valid):
+    # Squared feature distance (float32, summed channel by channel from 0, as
+    # ``neighbour_sq_differences``) of each pair of horizontal and vertical neighbours that
+    # are both valid: a 1-D array in no particular order.
+    h, w, channels = feats.shape
+    out = np.empty(2 * h * w, dtype=np.float32)
+    m = 0
+    for y in range(h):
+        for x in range(w):
+            if not valid[y, x]:
+                continue
+            for dy, dx in ((0, 1), (1, 0)):
+                qy, qx = y + dy, x + dx
+                if qy >= h or qx >= w or not valid[qy, qx]:
+                    continue
+                s = np.float32(0.0)
+                for c in range(channels):
+                    t = feats[y, x, c] - feats[qy, qx, c]
+                    s += t * t
+                out[m] = s
+                m += 1
+    return out[:m]
 
 
 def _sampled_mean_sq(feats) -> float:
@@ -1198,7 +1225,6 @@ def _refine(crop, inside, coarse, params, k):
     object's side, background seeds on the other) and its paths stay in the band; the Potts
     terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
     """
-    h, w = inside.shape
     size = 2 * int(params.band_radius) + 1
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     c8 = coarse.astype(np.uint8)
@@ -1207,64 +1233,59 @@ def _refine(crop, inside, coarse, params, k):
         return coarse, 0
     ring = (cv2.dilate(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~band
     allowed = band | ring
-    y, x = np.nonzero(allowed)
-    box = (slice(y.min(), y.max() + 1), slice(x.min(), x.max() + 1))
-    feats = np.zeros(crop.shape[:2] + (3 if params.feature == 'lab' else 1,), np.float32)
-    feats[box], unit = _smoothed_features(crop[box], params)
-    flat = feats.reshape(h * w, -1)
-    mean_sq = _sampled_mean_sq(feats[box])
-    sigma_psi = params.sigma_psi * unit
-    directions = params.connectivity // 2
-    pix = np.flatnonzero(allowed)
-    index = np.full(h * w, -1, dtype=np.int64)
-    index[pix] = np.arange(pix.size)
-    py, px = np.divmod(pix, w)
-    edges, levels = [], []
-    for k_dir, (dy, dx) in enumerate(FORWARD_OFFSETS[:directions]):
-        qy, qx = py + dy, px + dx
-        ok = (qy < h) & (qx >= 0) & (qx < w)
-        p, qy, qx = pix[ok], qy[ok], qx[ok]
-        ok = allowed[qy, qx]
-        p, q = p[ok], qy[ok] * w + qx[ok]
-        diff = flat[p] - flat[q]
-        sq = np.einsum('ij,ij->i', diff, diff)[None, None, :]
-        levels.append(affinity_levels(sq, sigma_psi, params.affinity_threshold)[0, 0])
-        edges.append((p, q, potts_weights(sq, mean_sq)[0, 0] * (
-            np.float32(1.0 / np.sqrt(2.0)) if k_dir >= 2 else np.float32(1.0))))
+    # Everything on the box around the band and its ring: the features (their noise unit and
+    # Potts sigma are the box's), the graph of the allowed pixels in row-major order.
+    x0, y0, bw, bh = cv2.boundingRect(allowed.astype(np.uint8))
+    box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+    feats, unit = _smoothed_features(crop[box], params)
+    mean_sq = _sampled_mean_sq(feats)
+    allowed_box = allowed[box]
+    first, second, sq, starts = region_edges(allowed_box, feats, params.connectivity)
+    levels = affinity_levels(sq, params.sigma_psi * unit, params.affinity_threshold)
+    weight = potts_weights(sq[None, None], mean_sq)[0, 0]
+    weight[starts[2]:] *= np.float32(1.0 / np.sqrt(2.0))
+    in_band, side = band[box][allowed_box], coarse[box][allowed_box]
     # The flood on the band's own graph: the values of a flood confined to ``allowed``.
-    first = index[np.concatenate([e[0] for e in edges])]
-    second = index[np.concatenate([e[1] for e in edges])]
-    levels = np.concatenate(levels)
-    mu_object, mu_background = (
-        connectedness_on_edges(pix.size, first, second, levels, (ring & side).ravel()[pix])
-        for side in (coarse, ~coarse))
-
-    bpix = np.flatnonzero(band)
-    node = np.full(h * w, -1, dtype=np.int64)
-    node[bpix] = np.arange(bpix.size)
+    mu_object, mu_background = connectedness_on_edges(
+        in_band.size, first, second, levels, np.stack([~in_band & side, ~in_band & ~side]))
     lam = params.data_weight
-    cost_object = lam * mu_background[index[bpix]].astype(float)
-    cost_background = lam * mu_object[index[bpix]].astype(float)
-    graph = maxflow.GraphFloat(bpix.size, sum(e[0].size for e in edges))
-    graph.add_nodes(bpix.size)
-    labels = coarse.ravel()
-    for p, q, weight in edges:
-        weight = k * weight.astype(float)
-        in_p, in_q = node[p] >= 0, node[q] >= 0
-        both = in_p & in_q
-        graph.add_edges(node[p[both]], node[q[both]], weight[both], weight[both])
-        # A fixed neighbour's Potts term: paid when the band pixel takes the other label.
-        one = in_p ^ in_q
-        pixel, fixed = np.where(in_p, p, q)[one], np.where(in_p, q, p)[one]
-        weight, fixed_object = weight[one], labels[fixed]
-        np.add.at(cost_background, node[pixel[fixed_object]], weight[fixed_object])
-        np.add.at(cost_object, node[pixel[~fixed_object]], weight[~fixed_object])
-    nodes = np.arange(bpix.size)
+    cost_object = lam * mu_background[in_band].astype(float)
+    cost_background = lam * mu_object[in_band].astype(float)
+    node = np.where(in_band, np.cumsum(in_band) - 1, -1)
+    a, b, pair = _band_links(first, second, node, side, k * weight.astype(float),
+                             cost_object, cost_background)
+    graph = maxflow.GraphFloat(cost_object.size, first.size)
+    graph.add_nodes(cost_object.size)
+    graph.add_edges(a, b, pair, pair)
+    nodes = np.arange(cost_object.size)
     graph.add_grid_tedges(nodes, cost_background, cost_object)
     graph.maxflow()
     mask = coarse.copy()
-    mask.ravel()[bpix] = ~graph.get_grid_segments(nodes)
-    return mask, int(bpix.size)
+    mask[box][band[box]] = ~graph.get_grid_segments(nodes)
+    return mask, int(cost_object.size)
+
+
+@numba.njit(cache=True)
+def _band_links(first, second, node, side, weight, cost_object, cost_background):
+    # The band's n-links (both ends in the band: node ids and weights, in edge order) and,
+    # added in place in edge order, the Potts terms to fixed neighbours as t-link costs: paid
+    # when the band pixel takes the label other than the fixed one (``side``: object).
+    a = np.empty(first.size, dtype=np.int64)
+    b = np.empty(first.size, dtype=np.int64)
+    pair = np.empty(first.size)
+    m = 0
+    for e in range(first.size):
+        u, v = node[first[e]], node[second[e]]
+        if u >= 0 and v >= 0:
+            a[m], b[m], pair[m] = u, v, weight[e]
+            m += 1
+        elif u >= 0 or v >= 0:
+            pixel, fixed = (u, second[e]) if u >= 0 else (v, first[e])
+            if side[fixed]:
+                cost_background[pixel] += weight[e]
+            else:
+                cost_object[pixel] += weight[e]
+    return a[:m], b[:m], pair[:m]
 
 
 def _basic_graph_cut(img, inside_full, roi, params):
