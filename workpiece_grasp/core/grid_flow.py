@@ -68,9 +68,15 @@ def _sink_distances(res, sink, h, w, offsets, label, order):
 def _push_relabel(res, excess, sink, h, w, offsets, label):
     # FIFO push-relabel on the residual arrays (changed in place) until no node with excess
     # can reach the sink; then ``label`` holds the final sink distances (n: cannot reach).
+    # An arc with residual capacity joins two grid neighbours, so its far end is the node
+    # index plus the arc's flat offset (no bounds test); the queue wraps without a division.
     n = h * w
     arcs = res.shape[1]
     half = arcs // 2
+    step = offsets[:, 0] * w + offsets[:, 1]
+    back = np.empty(arcs, dtype=np.int64)
+    back[:half] = np.arange(half, arcs)
+    back[half:] = np.arange(half)
     order = np.empty(n, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
     queued = np.zeros(n, dtype=np.bool_)
@@ -89,7 +95,9 @@ def _push_relabel(res, excess, sink, h, w, offsets, label):
         relabels = 0
         while count > 0 and relabels < n:
             i = queue[head]
-            head = (head + 1) % n
+            head += 1
+            if head == n:
+                head = 0
             count -= 1
             queued[i] = False
             e = excess[i]
@@ -97,24 +105,23 @@ def _push_relabel(res, excess, sink, h, w, offsets, label):
                 d = min(e, sink[i])
                 sink[i] -= d
                 e -= d
-            iy = i // w
-            ix = i - iy * w
             while e > 0 and label[i] < n:
                 here = label[i]
                 low = n
                 for k in range(arcs):
                     if res[i, k] <= 0:
                         continue
-                    j = (iy + offsets[k, 0]) * w + ix + offsets[k, 1]
+                    j = i + step[k]
                     there = label[j]
                     if there == here - 1:
                         d = min(e, res[i, k])
                         res[i, k] -= d
-                        res[j, k + half if k < half else k - half] += d
+                        res[j, back[k]] += d
                         excess[j] += d
                         e -= d
                         if not queued[j]:
-                            queue[(head + count) % n] = j
+                            tail = head + count
+                            queue[tail - n if tail >= n else tail] = j
                             queued[j] = True
                             count += 1
                         if e <= 0:
