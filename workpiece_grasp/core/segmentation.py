@@ -854,22 +854,51 @@ def _rim_lines(image, level: float = 4.0, width: int = 7):
     line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
     ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units).
     image: H x W x 3 uint8 RGB; level and width as in ``rim_check``."""
-    lightness = _lightness(image)
+    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
+    lightness8 = cv2.extractChannel(lab, 0)
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
     # and counting its zero differences would halve the unit (and see lines everywhere).
-    rows = lightness[::2]
-    noisy = _has_noise(rows)
-    ok = noisy[:, 1:] & noisy[:, :-1]
-    diffs = np.abs(np.diff(rows, axis=1))[ok]
-    noise = float(np.median(diffs)) if diffs.size else 0.5
+    noise = _median_level(_row_step_histogram(lightness8, 2), 0.5)
     element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
-    strength = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element) / max(noise, 0.5)
+    # On the 8-bit L*: the closing is never below the image, so the black-hat is the float
+    # one's exactly, at a third of its time.
+    strength = cv2.morphologyEx(lightness8, cv2.MORPH_BLACKHAT, element).astype(np.float32) \
+        / max(noise, 0.5)
     rim = strength > level
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
     count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
                                                                connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
-    return np.isin(labels, pieces), labels, stats, pieces, int(width), lightness, strength
+    kept = np.zeros(count, dtype=bool)
+    kept[pieces] = True
+    return kept[labels], labels, stats, pieces, int(width), lightness8.astype(np.float32), \
+        strength
+
+
+@numba.njit(cache=True)
+def _row_step_histogram(values, row_step):
+    # Counts of |difference| of horizontal neighbours in every ``row_step``-th row of an
+    # H x W uint8 image, pairs with a level saturated or black (``_has_noise``) left out.
+    hist = np.zeros(256, dtype=np.int64)
+    for y in range(0, values.shape[0], row_step):
+        for x in range(values.shape[1] - 1):
+            a, b = np.int64(values[y, x]), np.int64(values[y, x + 1])
+            if 5 < a < 250 and 5 < b < 250:
+                hist[abs(a - b)] += 1
+    return hist
+
+
+def _median_level(hist, empty: float) -> float:
+    # The median of the integer levels counted in ``hist`` (np.median's mean of the middle
+    # two for an even count), ``empty`` without any.
+    total = int(hist.sum())
+    if total == 0:
+        return empty
+    cumulative = np.cumsum(hist)
+    upper = int(np.searchsorted(cumulative, total // 2, side='right'))
+    if total % 2:
+        return float(upper)
+    return (int(np.searchsorted(cumulative, total // 2 - 1, side='right')) + upper) / 2.0
 
 
 def _rim_cut(lines, mask, share, hole_arc, hole_cover):
