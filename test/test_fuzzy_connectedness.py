@@ -8,7 +8,7 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, a
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
                                                       fuzzy_connectedness,
-                                                      neighbour_sq_differences)
+                                                      neighbour_sq_differences, region_edges)
 
 
 def brute_force(features, seeds, sigma, threshold, connectivity, allowed, rounded=True):
@@ -148,3 +148,40 @@ def test_edge_list_flood_bad_input():
         connectedness_on_edges(2, one, one + 1, lv, np.ones(3, bool))
     with pytest.raises(ValueError, match='lie in'):
         connectedness_on_edges(2, one, one + 2, lv, np.ones(2, bool))
+
+
+@pytest.mark.parametrize('connectivity', [4, 8])
+def test_region_edges_are_the_grid_edges_inside_the_region(connectivity):
+    rng = np.random.default_rng(80)
+    h, w = 20, 25
+    features = rng.normal(0, 1, (h, w, 3)).astype(np.float32)
+    allowed = rng.random((h, w)) < 0.6
+    first, second, sq, starts = region_edges(allowed, features, connectivity)
+    d2 = neighbour_sq_differences(features, connectivity)
+    pix = np.flatnonzero(allowed)
+    assert starts[0] == 0 and starts[-1] == first.size and np.all(np.diff(starts) > 0)
+    for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:connectivity // 2]):
+        y, x = np.divmod(pix, w)
+        qy, qx = y + dy, x + dx
+        ok = (qy < h) & (qx >= 0) & (qx < w)
+        ok[ok] &= allowed[qy[ok], qx[ok]]
+        part = slice(starts[k], starts[k + 1])
+        assert np.array_equal(pix[first[part]], pix[ok])
+        assert np.array_equal(pix[second[part]], (qy * w + qx)[ok])
+        assert np.array_equal(sq[part], d2[k].ravel()[pix[ok]])
+    with pytest.raises(ValueError, match='allowed'):
+        region_edges(allowed[1:], features)
+
+
+def test_edge_list_flood_of_several_seed_sets_is_each_ones():
+    rng = np.random.default_rng(81)
+    first = rng.integers(0, 50, 200)
+    second = rng.integers(0, 50, 200)
+    levels = rng.integers(0, LEVELS, 200).astype(np.uint16)
+    seeds = rng.random((3, 50)) < 0.05
+    both = connectedness_on_edges(50, first, second, levels, seeds)
+    assert both.shape == (3, 50)
+    for s in range(3):
+        assert np.array_equal(both[s], connectedness_on_edges(50, first, second, levels,
+                                                              seeds[s]))
+    assert not np.array_equal(both[0], both[1])

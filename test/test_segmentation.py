@@ -634,3 +634,44 @@ def test_tune_lowers_the_mean_error_and_writes_a_yaml_the_node_reads(tmp_path, m
     assert command.load_params(path) == tuned
     with pytest.raises(ValueError, match='NAME_mask'):
         command.tune([(n, i, p, None) for n, i, p, _ in samples], start)
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_noise_unit_is_the_median_pair_distance(seed):
+    # The unit from one partial sort: the median of the valid pairs' distances, even and odd
+    # counts, valid pixels or none.
+    rng = np.random.default_rng(seed)
+    feats = rng.normal(0, 3, (70 + seed, 41, 3)).astype(np.float32)
+    valid = rng.random(feats.shape[:2]) < 0.8
+    sub, v = feats[::2, ::2], valid[::2, ::2]
+    pairs = [np.sum((sub[:, 1:] - sub[:, :-1]) ** 2, axis=2)[v[:, 1:] & v[:, :-1]],
+             np.sum((sub[1:] - sub[:-1]) ** 2, axis=2)[v[1:] & v[:-1]]]
+    expected = float(np.median(np.sqrt(np.concatenate(pairs))))
+    assert seg._noise_unit(feats, valid) == pytest.approx(expected, rel=1e-6)
+    assert seg._noise_unit(feats, np.zeros_like(valid)) == seg._noise_unit(feats)
+    assert seg._noise_unit(np.zeros((80, 80, 1), np.float32)) == 1e-3
+
+
+def test_median_level_is_numpys_median():
+    rng = np.random.default_rng(5)
+    for size in (1, 2, 7, 100, 101):
+        values = rng.integers(0, 256, size)
+        hist = np.bincount(values, minlength=256)
+        assert seg._median_level(hist, 0.5) == float(np.median(values))
+    assert seg._median_level(np.zeros(256, np.int64), 0.5) == 0.5
+
+
+def test_rim_line_strength_is_the_float_black_hat():
+    rng = np.random.default_rng(6)
+    img = np.clip(rng.normal(150, 4.0, (60, 70, 3)), 0, 255).astype(np.uint8)
+    img[20:23, 5:60] = 90   # a dark line
+    lines = seg._rim_lines(img, 4.0, 7)
+    lightness = seg._lightness(img)
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    black_hat = cv2.morphologyEx(lightness, cv2.MORPH_BLACKHAT, element)
+    rows = lightness[::2]
+    ok = seg._has_noise(rows)[:, 1:] & seg._has_noise(rows)[:, :-1]
+    noise = float(np.median(np.abs(np.diff(rows, axis=1))[ok]))
+    assert np.array_equal(lines[6], black_hat / max(noise, 0.5))
+    assert np.array_equal(lines[5], lightness)
+    assert lines[0][21, 10:55].all() and not lines[0][40:, :].any()
