@@ -7,6 +7,7 @@ cloud_node:
     intrinsics: 'calibration'    # K and D from 'calibration' (matches the light planes) or 'camera_info'
     match_timeout: 2.0           # s; inputs of one stamp not all here by then: warn and drop
     cache_size: 8                # stamps held at once while waiting for the rest
+    bracket_timeout: 1.0         # s; a capture whose short stripe frame came waits this long for its short ambient
     # Raw stripe and its centre
     gamma: 2.2                   # camera encoding gamma (1.0 for a linear sensor)
     min_contrast: 12.0           # linear grey levels

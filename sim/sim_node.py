@@ -2,10 +2,12 @@
 
 Publishes ``joint_states`` (both arms, prefixed names), ``camera/image_raw`` (rgb8) and
 ``camera/camera_info`` (same stamp, frame ``camera_optical_frame``) on each ``camera/trigger``,
-and ``suction/state``; executes ``carry_arm/joint_trajectory`` and
-``welding_arm/joint_trajectory`` (the arms follow them exactly); services ``projector/enable``,
-``suction/enable`` (SetBool), ``sim/reset`` (Trigger: the scene of parameter ``scene_seed``,
-which then counts up) and ``sim/get_truth`` (Trigger: the target's pose now, JSON).
+and ``suction/state``; parameter ``exposure_scale`` multiplies the camera's auto exposure
+(what capture_node's exposure bracket sets through the parameter service); executes
+``carry_arm/joint_trajectory`` and ``welding_arm/joint_trajectory`` (the arms follow them
+exactly); services ``projector/enable``, ``suction/enable`` (SetBool), ``sim/reset``
+(Trigger: the scene of parameter ``scene_seed``, which then counts up) and
+``sim/get_truth`` (Trigger: the target's pose now, JSON).
 ``sim/ground_truth`` (std_msgs/String, JSON) carries, per trigger, the frame's stamp, the
 target's truth and the operator's polygon, for the orchestrator and tests. The polygon goes
 out on ``sim/operator_roi`` (PolygonStamped, pixels) at each ``sim/reset`` (the scene's view)
@@ -114,6 +116,9 @@ class SimNode(Node):
         self.time_scale = declare(self, 'time_scale', 1.0,
                                   'simulated seconds per wall-clock second (faster than real '
                                   'time for benchmarks)', 0.1, 10.0, read_only=True)
+        declare(self, 'exposure_scale', 1.0,
+                "multiplier on the camera's auto exposure for the next frames (an exposure "
+                "bracket's short frame: < 1)", 0.01, 4.0)
         self.distractors = declare(self, 'distractors', -1,
                                    'distractor parts per scene (-1: random 0 to 4)', -1, 8)
         self.sim = SimCell(seed=seed, width=width, height=height, planes=planes)
@@ -211,14 +216,15 @@ class SimNode(Node):
     # --- services ----------------------------------------------------------------------
     def _on_trigger(self, _request, response):
         t0 = time.perf_counter()
-        cap = self.sim.capture(self.rng)
+        exposure = float(self.get_parameter('exposure_scale').value)
+        cap = self.sim.capture(self.rng, exposure=exposure)
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id=self.frame_id)
         self.pub_image.publish(numpy_to_image(cap.image, 'rgb8', header))
         m = self.sim.camera_model
         self.pub_info.publish(numpy_to_camera_info(m.K, m.D, m.width, m.height, header))
         truth = {'stamp': {'sec': header.stamp.sec, 'nanosec': header.stamp.nanosec},
                  'scene_seed': int(self.sim.scene.seed), 'target': self.sim.target_truth(),
-                 'projector_on': cap.projector_on,
+                 'projector_on': cap.projector_on, 'exposure_scale': exposure,
                  'T_world_camera': [float(v) for v in cap.T_world_camera.ravel()]}
         poly = self._operator_polygon(cap.instance, cap.T_world_camera)
         if poly is not None:
@@ -227,7 +233,7 @@ class SimNode(Node):
         self.pub_truth.publish(String(data=json.dumps(truth)))
         response.success = True
         response.message = (f'stamp {header.stamp.sec}.{header.stamp.nanosec:09d}, projector '
-                            f'{"on" if cap.projector_on else "off"}, '
+                            f'{"on" if cap.projector_on else "off"}, exposure {exposure:g}, '
                             f'{(time.perf_counter() - t0) * 1e3:.0f} ms')
         return response
 

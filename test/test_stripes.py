@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from workpiece_grasp.core.calibration import nominal_light_planes
-from workpiece_grasp.core.stripes import (StripeOptions, colour_feature, extract_stripes,
-                                          identify_stripes)
+from workpiece_grasp.core.stripes import (BracketPolicy, ExposureError, StripeOptions,
+                                          colour_feature, exposure_ratio, extract_stripes,
+                                          identify_stripes, merge_exposures, saturated_share,
+                                          stripe_cloud)
 from workpiece_grasp.core.triangulation import triangulate_stripe_pixels
 
 W, H = 640, 512
@@ -45,7 +47,8 @@ _RAYS = {}
 
 
 def render_scene(part=None, half_size=(0.15, 0.09), hole=(0.0, 0.0, 0.0), table_depth=0.47,
-                 seed=0, amplitude=170.0, noise=2.0, K_=K, D_=D, size=(W, H)):
+                 seed=0, amplitude=170.0, noise=2.0, K_=K, D_=D, size=(W, H), glare=0.0,
+                 glare_rows=0, exposure=1.0):
     """Render a part in front of a table; returns a namespace of ``stripes``, ``ambient``
     (uint8 RGB), ``mask`` (the part, uint8 0/255), ``points`` (every pixel's true 3-D point,
     H x W x 3), ``angle`` (its angle to each light plane, H x W x 9, radians) and ``index``
@@ -53,7 +56,8 @@ def render_scene(part=None, half_size=(0.15, 0.09), hole=(0.0, 0.0, 0.0), table_
 
     part: [a, b, c, d] of the part's plane (camera frame); its outline is a rectangle of
     ``half_size`` (x, y metres, measured in the camera's x and y) centred on the optical axis
-    with a round hole ``(x, y, radius)``.
+    with a round hole ``(x, y, radius)``. ``glare`` (linear grey levels, white) is added to
+    the first ``glare_rows`` image rows; ``exposure`` scales all light (a bracket's frame).
     """
     part = part_plane(0.40) if part is None else np.asarray(part, float)
     key = (K_.tobytes(), D_.tobytes(), size)
@@ -77,8 +81,9 @@ def render_scene(part=None, half_size=(0.15, 0.09), hole=(0.0, 0.0, 0.0), table_
     yy, xx = np.mgrid[0:size[1], 0:size[0]]
     texture = 70 + 25 * np.sin(xx / 17.0) * np.cos(yy / 23.0) + 30 * on_part
     base = np.repeat(texture[..., None], 3, axis=2) * [1.0, 0.9, 0.8]
-    ambient = base + rng.normal(0, noise, base.shape)
-    lit = base + COLOUR * intensity[..., None] + rng.normal(0, noise, base.shape)
+    base[:glare_rows] += glare
+    ambient = exposure * base + rng.normal(0, noise, base.shape)
+    lit = exposure * (base + COLOUR * intensity[..., None]) + rng.normal(0, noise, base.shape)
 
     def to_u8(linear):   # the sensor's gamma 2.2 encoding, as the sim's
         return np.round(255 * (np.clip(linear, 0, 255) / 255) ** (1 / 2.2)).astype(np.uint8)
@@ -216,3 +221,112 @@ def test_bad_inputs_raise():
         StripeOptions(min_sigma=3.0, max_sigma=2.0)
     with pytest.raises(ValueError, match='P x 4'):
         identify_stripes(extract_stripes(stripes, ambient, mask), PLANES[:, :3], K, D)
+
+
+# An exposure bracket: glare (white, far over full scale) on the upper 200 rows, the part's
+# top half; the short pair at a quarter of the exposure, with its own noise. Elsewhere no
+# stripe clips.
+GLARE = dict(glare=400.0, glare_rows=200, amplitude=100.0)
+
+
+@pytest.fixture(scope='module')
+def bracket():
+    return (render_scene(seed=11, **GLARE),
+            render_scene(seed=12, exposure=0.25, **GLARE))
+
+
+def test_the_short_exposure_fills_in_the_glare(bracket):
+    long_, short = bracket
+    assert saturated_share(long_.stripes) > 0.3 and saturated_share(short.stripes) == 0.0
+    assert BracketPolicy().wanted(long_.stripes) and not BracketPolicy().wanted(short.stripes)
+    assert exposure_ratio(long_.ambient, short.ambient) == pytest.approx(0.25, rel=0.02)
+    alone = extract_stripes(long_.stripes, long_.ambient, long_.mask)
+    merged = extract_stripes(long_.stripes, long_.ambient, long_.mask,
+                             short=(short.stripes, short.ambient))
+    assert alone.short_samples == 0 and merged.short_samples > 10000
+    glare = lambda peaks: peaks.pixels[:, 1] < GLARE['glare_rows']  # noqa: E731
+    assert not glare(alone).any()   # blind there
+    # As many centres per row of the part in the glare as below it.
+    rows = np.unique(np.nonzero(long_.mask)[0])
+    per_row = [np.count_nonzero(g) / np.count_nonzero(r)
+               for g, r in ((glare(merged), rows < GLARE['glare_rows']),
+                            (~glare(merged), rows >= GLARE['glare_rows']))]
+    assert per_row[0] > 0.95 * per_row[1], per_row
+    labels = identify_stripes(merged, PLANES, K, D)
+    true_points, true_index = _truth_at(merged, long_)
+    assert np.all(labels.stripe == true_index)
+    cloud = triangulate_stripe_pixels(merged.pixels, labels.stripe, PLANES, K, D)
+    assert np.linalg.norm(cloud.points_camera - true_points, axis=1).max() < 1.5e-3
+    in_glare = glare(merged)
+    # A quarter of the stripe's signal on a bright background (coarse 8-bit steps there) and
+    # the same noise: 0.41 mm RMS in the glare against 0.09 mm below it.
+    rms = [np.sqrt(np.mean((cloud.points_camera[sel, 2] - 0.40) ** 2))
+           for sel in (in_glare, ~in_glare)]
+    assert rms[0] < 0.5e-3 and rms[1] < 0.15e-3, rms
+    # Rows without a saturated sample keep their centres exactly.
+    rows = GLARE['glare_rows'] + 8
+    below = lambda peaks: peaks.pixels[peaks.pixels[:, 1] >= rows]  # noqa: E731
+    assert np.array_equal(np.sort(below(alone), axis=0), np.sort(below(merged), axis=0))
+    # The whole pipeline takes the pair too.
+    whole = stripe_cloud(long_.stripes, long_.ambient, long_.mask, K, D, PLANES,
+                         short=(short.stripes, short.ambient))
+    assert whole.short_samples == merged.short_samples
+    # The part's 314 rows against the 212 below the glare.
+    assert whole.stripe.size > 1.4 * stripe_cloud(long_.stripes, long_.ambient, long_.mask,
+                                                  K, D, PLANES).stripe.size
+
+
+def test_a_short_pair_changes_nothing_where_nothing_saturates():
+    long_ = render_scene(seed=13, amplitude=100.0)
+    short = render_scene(seed=14, amplitude=100.0, exposure=0.25)
+    assert saturated_share(long_.stripes) == 0.0 and not BracketPolicy().wanted(long_.stripes)
+    feature = colour_feature(long_.stripes, long_.ambient)
+    assert np.all(feature[1] == 1.0)
+    f, weight, headroom, taken = merge_exposures(
+        feature, colour_feature(short.stripes, short.ambient), 0.25)
+    assert not taken.any()
+    for a, b in zip((f, weight, headroom), feature):
+        assert np.array_equal(a, b)
+    alone = extract_stripes(long_.stripes, long_.ambient, long_.mask)
+    merged = extract_stripes(long_.stripes, long_.ambient, long_.mask,
+                             short=(short.stripes, short.ambient))
+    assert alone.pixels.shape[0] > 1000 and merged.short_samples == 0
+    assert np.array_equal(alone.pixels, merged.pixels)
+    assert np.array_equal(alone.segment, merged.segment)
+
+
+def test_merge_takes_the_short_sample_only_where_the_long_one_clipped():
+    f = np.array([[10.0, 300.0, 300.0]], np.float32)
+    weight = np.array([[1.0, 0.0, 0.05]], np.float32)
+    headroom = np.full((1, 3), 200.0, np.float32)
+    fs = np.array([[2.0, 100.0, 70.0]], np.float32)
+    ws = np.array([[1.0, 1.0, 0.5]], np.float32)
+    out, w, h, taken = merge_exposures((f, weight, headroom), (fs, ws, headroom / 4), 0.25)
+    assert taken.tolist() == [[False, True, False]]
+    assert out.tolist() == [[10.0, 400.0, 300.0]] and np.array_equal(w, [[1.0, 1.0, weight[0, 2]]])
+    assert h.tolist() == [[200.0, 200.0, 200.0]]
+    with pytest.raises(ValueError, match='ratio'):
+        merge_exposures((f, weight, headroom), (fs, ws, headroom), 1.0)
+    with pytest.raises(ValueError, match='shape'):
+        merge_exposures((f, weight, headroom), (fs[:, :2], ws[:, :2], headroom[:, :2]), 0.5)
+
+
+def test_saturation_share_and_bad_short_pairs():
+    image = np.zeros((4, 5, 3), np.uint8)
+    image[0] = 255
+    image[1, 0, :2] = 255   # two channels of three: not glare
+    assert saturated_share(image) == pytest.approx(5 / 20)
+    assert saturated_share(np.full((2, 2), 65535, np.uint16)) == 1.0
+    with pytest.raises(ValueError):
+        saturated_share(image.astype(float))
+    with pytest.raises(ValueError):
+        BracketPolicy(exposure=1.0)
+    assert not BracketPolicy(share=1.0).wanted(np.full((2, 2, 3), 255, np.uint8))
+    scene = render_scene(seed=15)
+    with pytest.raises(ExposureError, match='not shorter'):
+        exposure_ratio(scene.ambient, scene.ambient)
+    with pytest.raises(ExposureError, match='pixels'):
+        exposure_ratio(scene.ambient, np.zeros_like(scene.ambient))
+    with pytest.raises(ExposureError, match='short exposure'):
+        extract_stripes(scene.stripes, scene.ambient, scene.mask,
+                        short=(scene.stripes[:-1], scene.ambient[:-1]))

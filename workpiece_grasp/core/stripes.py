@@ -204,8 +204,20 @@ def saturated_share(image) -> float:
     if image.dtype.kind != 'u' or image.ndim not in (2, 3) or image.size == 0:
         raise ValueError(f'need a non-empty H x W [x C] unsigned-integer image, got '
                          f'{image.shape} {image.dtype}')
-    full = image == np.iinfo(image.dtype).max
-    return float(np.mean(full.all(axis=2) if image.ndim == 3 else full))
+    pixels = image.reshape(image.shape[0] * image.shape[1], -1)
+    return _full_pixels(pixels, np.iinfo(image.dtype).max) / pixels.shape[0]
+
+
+@njit(cache=True)
+def _full_pixels(pixels, full):
+    # One pass, no temporaries: the capture runs it on every stripe frame.
+    count = 0
+    for i in range(pixels.shape[0]):
+        k = 0
+        while k < pixels.shape[1] and pixels[i, k] == full:
+            k += 1
+        count += k == pixels.shape[1]
+    return count
 
 
 def exposure_ratio(ambient, ambient_short, gamma=2.2) -> float:

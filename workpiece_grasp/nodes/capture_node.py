@@ -9,6 +9,18 @@ transform of the calibration file), all with the ambient frame's stamp, and swit
 projector off. When the stripe frame fails, the call fails and the consumers that match by
 stamp drop the lone ambient image (cloud_node warns). The service waits on other callbacks,
 so the node spins a multi-threaded executor and the waits run in a reentrant group.
+
+Exposure bracket: when more than ``bracket_share`` of the stripe frame's pixels are saturated
+in every channel (glare, where the camera is blind to the stripe), the camera driver's
+exposure parameter (``exposure_parameter`` of node ``camera_node``, a multiplier on its
+auto exposure: the sim's ``exposure_scale``) is set to ``short_exposure`` through the
+standard parameter service, a stripe frame and an ambient frame are taken at it and
+published as ``capture/stripes_short`` and ``capture/ambient_short`` (the capture's stamp),
+and the exposure is set back to 1.0; only then are ``capture/stripes`` and the rest
+published. The short stripe frame so goes out at least a frame's time before
+``capture/stripes``: cloud_node, seeing it, knows to wait for its ambient twin. Without
+glare nothing changes (no extra frame, no extra call). A bracket that fails (no parameter
+service, a frame missing) is a warning: the capture goes on with the normal exposure alone.
 """
 import sys
 import threading
@@ -16,15 +28,19 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import SetBool, Trigger
 
-from workpiece_grasp.conversions import matrix_to_pose_stamped
+from workpiece_grasp.conversions import image_to_numpy, matrix_to_pose_stamped
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
 from workpiece_grasp.core.geometry import make_transform
 from workpiece_grasp.core.kinematics import ArmKinematics
+from workpiece_grasp.core.stripes import BracketPolicy
 from workpiece_grasp.nodes.common import RELIABLE_QOS, declare, run_node, since_stamp_ms
 
 __all__ = ['CaptureNode', 'main']
@@ -52,6 +68,20 @@ class CaptureNode(Node):
                                'seconds to wait for each frame and service reply', 0.1, 120.0)
         self.world_frame = declare(self, 'world_frame', 'world', 'frame of capture/camera_pose',
                                    read_only=True)
+        defaults = BracketPolicy()
+        self.bracket = BracketPolicy(
+            declare(self, 'bracket_share', defaults.share,
+                    'share of the stripe frame saturated in every channel above which a '
+                    'short-exposure pair is added (1.0: never)', 0.0, 1.0, read_only=True),
+            declare(self, 'short_exposure', defaults.exposure,
+                    "the short pair's exposure, times the camera's own", 0.01, 0.95,
+                    read_only=True))
+        camera_node = declare(self, 'camera_node', 'sim_node',
+                              'node whose parameter service sets the exposure',
+                              read_only=True)
+        self.exposure_parameter = declare(self, 'exposure_parameter', 'exposure_scale',
+                                          "the camera node's exposure multiplier parameter "
+                                          '(1.0: its normal exposure)', read_only=True)
         c, s = np.cos(yaw), np.sin(yaw)
         T_world_base = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), xyz)
         self.kin = ArmKinematics(T_world_base, prefix=prefix)
@@ -81,11 +111,15 @@ class CaptureNode(Node):
                                  callback_group=data)
         self.pub_ambient = self.create_publisher(Image, 'capture/ambient', q)
         self.pub_stripes = self.create_publisher(Image, 'capture/stripes', q)
+        self.pub_stripes_short = self.create_publisher(Image, 'capture/stripes_short', q)
+        self.pub_ambient_short = self.create_publisher(Image, 'capture/ambient_short', q)
         self.pub_info = self.create_publisher(CameraInfo, 'capture/camera_info', q)
         self.pub_pose = self.create_publisher(PoseStamped, 'capture/camera_pose', q)
         self.cli_trigger = self.create_client(Trigger, 'camera/trigger', callback_group=waits)
         self.cli_projector = self.create_client(SetBool, 'projector/enable',
                                                 callback_group=waits)
+        self.cli_exposure = self.create_client(SetParameters, f'{camera_node}/set_parameters',
+                                               callback_group=waits)
         self.create_service(Trigger, 'capture', self._on_capture, callback_group=waits)
         self._busy = threading.Lock()
 
@@ -109,7 +143,7 @@ class CaptureNode(Node):
             self._joints = q
 
     # --- the sequence ------------------------------------------------------------------
-    def _call(self, client, request, what):
+    def _call(self, client, request, what, check=True):
         if not client.wait_for_service(timeout_sec=self.timeout):
             raise CaptureError(f'{what}: service {client.srv_name} not available')
         future = client.call_async(request)
@@ -118,9 +152,45 @@ class CaptureNode(Node):
         if not done.wait(self.timeout):
             raise CaptureError(f'{what}: no reply within {self.timeout:.1f} s')
         result = future.result()
-        if result is None or not result.success:
+        if check and (result is None or not result.success):
             raise CaptureError(f'{what} failed: {getattr(result, "message", "no result")}')
         return result
+
+    def _set_exposure(self, scale: float):
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(scale))
+        request = SetParameters.Request(
+            parameters=[ParameterMsg(name=self.exposure_parameter, value=value)])
+        what = f'exposure {self.exposure_parameter} := {scale:g}'
+        result = self._call(self.cli_exposure, request, what, check=False)
+        if result is None or not result.results or not result.results[0].successful:
+            reason = result.results[0].reason if result and result.results else 'no result'
+            raise CaptureError(f'{what} refused: {reason}')
+
+    def _bracket(self, header) -> str:
+        """The short-exposure pair, published with ``header``; a note for the reply."""
+        try:
+            self._set_exposure(self.bracket.exposure)
+            try:
+                stripes = self._grab(True)
+                stripes.header = header
+                self.pub_stripes_short.publish(stripes)
+                ambient = self._grab(False)
+                ambient.header = header
+                self.pub_ambient_short.publish(ambient)
+            finally:
+                self._set_exposure(1.0)
+        except CaptureError as exc:
+            self.get_logger().warning(f'capture: exposure bracket failed, the normal exposure '
+                                      f'alone goes on: {exc}')
+            return 'bracket failed'
+        return f'bracket at {self.bracket.exposure:g} exposure'
+
+    def _saturated(self, frame: Image) -> bool:
+        try:
+            return self.bracket.wanted(image_to_numpy(frame))
+        except ValueError as exc:   # an encoding the share is not defined for
+            self.get_logger().warning(f'capture: no exposure bracket: {exc}')
+            return False
 
     def _grab(self, projector_on: bool) -> Image:
         self._call(self.cli_projector, SetBool.Request(data=projector_on),
@@ -155,6 +225,7 @@ class CaptureNode(Node):
             self.pub_ambient.publish(ambient)
             ambient_out = since_stamp_ms(self, header.stamp)
             stripes = self._grab(True)
+            bracket_note = self._bracket(header) if self._saturated(stripes) else 'no bracket'
             stripes.header = header
             info.header = header
             self.pub_stripes.publish(stripes)
@@ -173,8 +244,8 @@ class CaptureNode(Node):
             ms = (time.perf_counter() - t0) * 1e3
             response.success = True
             response.message = f'capture {stamp}: {ambient.width} x {ambient.height}, ' \
-                               f'{pose_note}, {ms:.0f} ms (ambient out {ambient_out:.0f} ms ' \
-                               'after its stamp)'
+                               f'{pose_note}, {bracket_note}, {ms:.0f} ms (ambient out ' \
+                               f'{ambient_out:.0f} ms after its stamp)'
             self.get_logger().info(response.message)
         except CaptureError as exc:
             response.success = False

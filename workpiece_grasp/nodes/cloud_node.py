@@ -7,6 +7,14 @@ by stamp in a small stamp-keyed cache (no message_filters on PyPI); once all fiv
 are in, the stripes are extracted, identified and triangulated and ``workpiece/points``
 (PointCloud2: float32 x, y, z, int32 stripe; frame `world`, the capture's stamp) is published.
 
+An exposure bracket (capture_node, glare) adds ``capture/stripes_short`` and
+``capture/ambient_short`` of the same stamp, published before ``capture/stripes``; they are
+merged where the normal exposure saturates (``core.stripes.merge_exposures``). They are
+optional: a capture whose five inputs are in is processed at once, unless its short stripe
+frame has come and its short ambient frame not yet: then it waits for that up to
+``bracket_timeout`` and goes on with the normal exposure alone (a warning) if it never comes.
+A short pair that cannot be merged (``ExposureError``) is a warning too, never a lost cloud.
+
 Expected failures are one throttled warning each and nothing is published: inputs of a stamp
 that never all arrive (``match_timeout``), a mask or camera_info of another size, an encoding
 that does not fit, no stripes found. The node keeps running.
@@ -24,13 +32,15 @@ from std_msgs.msg import Header
 from workpiece_grasp.conversions import (camera_info_to_numpy, image_to_numpy, numpy_to_cloud,
                                          pose_to_matrix)
 from workpiece_grasp.core.calibration import CalibrationError, load_calibration
-from workpiece_grasp.core.stripes import StripeOptions, extract_stripes, stripe_cloud
+from workpiece_grasp.core.stripes import (ExposureError, StripeOptions, extract_stripes,
+                                          stripe_cloud)
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, StampCache, ThrottledLog, declare,
                                           run_node, since_stamp_ms, warm_up)
 
 __all__ = ['CloudNode', 'main']
 
 INPUTS = ('stripes', 'ambient', 'mask', 'camera_info', 'camera_pose')
+SHORT_INPUTS = ('stripes_short', 'ambient_short')
 
 # name: (description, low, high) of the StripeOptions fields that are node parameters.
 _TUNING = {
@@ -73,6 +83,9 @@ class CloudNode(Node):
         timeout = declare(self, 'match_timeout', 2.0,
                           'seconds to wait for all inputs of one stamp', 0.1, 600.0)
         size = declare(self, 'cache_size', 8, 'stamps held while waiting for the rest', 1, 100)
+        self._bracket_timeout = declare(self, 'bracket_timeout', 1.0,
+                                        'seconds a capture whose short stripe frame came waits '
+                                        'for its short ambient frame', 0.0, 60.0)
         defaults = asdict(StripeOptions())
         for name, (text, low, high) in _TUNING.items():
             declare(self, name, defaults[name], text, low, high)
@@ -85,7 +98,13 @@ class CloudNode(Node):
             self._calibration_error = str(exc)
             self.get_logger().error(f'cloud: no usable calibration: {exc}')
         self._cache = StampCache(INPUTS, timeout, size)
+        self._match_timeout = timeout
+        self._short = {}   # stamp key -> (first arrival, {short input name: msg})
+        self._held = {}    # stamp key -> (deadline, the five inputs): waiting for ambient_short
         self._pub = self.create_publisher(PointCloud2, 'workpiece/points', RELIABLE_QOS)
+        for name in SHORT_INPUTS:
+            self.create_subscription(Image, f'capture/{name}', self._short_receiver(name),
+                                     RELIABLE_QOS)
         for name, topic, kind in (('stripes', 'capture/stripes', Image),
                                   ('ambient', 'capture/ambient', Image),
                                   ('mask', 'segmentation/mask', Image),
@@ -96,15 +115,38 @@ class CloudNode(Node):
 
     def _receiver(self, name):
         def receive(msg):
-            complete = self._cache.add(_stamp_key(msg.header.stamp), name, msg)
-            if complete is not None:
+            key = _stamp_key(msg.header.stamp)
+            complete = self._cache.add(key, name, msg)
+            if complete is None:
+                return
+            short = self._short.get(key, (0.0, {}))[1]
+            if 'stripes_short' in short and 'ambient_short' not in short:
+                self._held[key] = (time.monotonic() + self._bracket_timeout, complete)
+            else:
                 self._process(complete)
+        return receive
+
+    def _short_receiver(self, name):
+        def receive(msg):
+            key = _stamp_key(msg.header.stamp)
+            self._short.setdefault(key, (time.monotonic(), {}))[1][name] = msg
+            if key in self._held and len(self._short[key][1]) == len(SHORT_INPUTS):
+                self._process(self._held.pop(key)[1])
         return receive
 
     def _expire(self):
         for (sec, nsec), missing in self._cache.expire():
             self._log.warn('unmatched', f'cloud: inputs of stamp {sec}.{nsec:09d} never all '
                                         f'arrived (missing {", ".join(missing)}): dropped')
+        now = time.monotonic()
+        for key in [k for k, (deadline, _) in self._held.items() if now >= deadline]:
+            self._log.warn('bracket', f'cloud: capture {key[0]}.{key[1]:09d}: no '
+                                      f'capture/ambient_short within {self._bracket_timeout:g} s '
+                                      'of the rest: the normal exposure alone')
+            self._process(self._held.pop(key)[1])
+        for key in [k for k, (first, _) in self._short.items()
+                    if now - first > self._match_timeout and k not in self._held]:
+            del self._short[key]
 
     def _warm_up(self):
         # A 96 x 96 frame with one red stripe, 2 px wide, down its middle.
@@ -122,8 +164,17 @@ class CloudNode(Node):
         t0 = time.perf_counter()
         stamp = msgs['stripes'].header.stamp
         begun = since_stamp_ms(self, stamp)
+        short = self._short.pop(_stamp_key(stamp), (0.0, {}))[1]
+        if len(short) < len(SHORT_INPUTS):
+            short = None
         try:
-            result = self._cloud(msgs)
+            try:
+                result = self._cloud(msgs, short)
+            except ExposureError as exc:
+                self._log.warn('short', f'cloud: capture {stamp.sec}.{stamp.nanosec:09d}: '
+                                        f'{exc}: the normal exposure alone')
+                short = None
+                result = self._cloud(msgs, None)
         except ValueError as exc:   # conversions, sizes, options, calibration
             self._log.warn('input', f'cloud: capture {stamp.sec}.{stamp.nanosec:09d} '
                                     f'skipped: {exc}')
@@ -138,10 +189,13 @@ class CloudNode(Node):
         self.get_logger().info(
             f'cloud: {result.mask_pixels} px -> {result.stripe.size} pts, {result.stripes} '
             f'stripes, {result.segments} segments, {ms:.0f} ms (extract '
-            f'{result.seconds["extract"] * 1e3:.0f} ms); inputs complete {begun:.0f} ms, cloud '
-            f'out {since_stamp_ms(self, stamp):.0f} ms after the stamp')
+            f'{result.seconds["extract"] * 1e3:.0f} ms'
+            + (f', {result.short_samples} mask samples from the short exposure'
+               if short else '')
+            + f'); inputs complete {begun:.0f} ms, cloud out '
+            f'{since_stamp_ms(self, stamp):.0f} ms after the stamp')
 
-    def _cloud(self, msgs):
+    def _cloud(self, msgs, short):
         if self._calibration is None:
             raise ValueError(f'no usable calibration ({self._calibration_error})')
         cal = self._calibration
@@ -162,8 +216,14 @@ class CloudNode(Node):
             raise ValueError(f"intrinsics must be 'calibration' or 'camera_info', "
                              f'not {self._intrinsics!r}')
         T_world_camera = pose_to_matrix(msgs['camera_pose'].pose)
+        pair = None
+        if short is not None:
+            try:
+                pair = (_rgb(short['stripes_short']), _rgb(short['ambient_short']))
+            except ValueError as exc:
+                raise ExposureError(f'short exposure: {exc}') from exc
         return stripe_cloud(stripes, ambient, mask, K, D, cal.light_planes, T_world_camera,
-                            self._options())
+                            self._options(), pair)
 
 
 def _rgb(msg) -> np.ndarray:
