@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from test_stripes import D, K, PLANES, render_scene  # noqa: E402
+from test_stripes import D, GLARE, K, PLANES, render_scene  # noqa: E402
 
 from workpiece_grasp.core.calibration import Calibration, save_calibration  # noqa: E402
 from workpiece_grasp.core.geometry import make_transform, transform_points  # noqa: E402
@@ -99,6 +99,49 @@ def _capture(h, scene, sec, mask=None, stripes=None, skip=(), mask_sec=None):
         h.publisher(topic, kind)
         if topic not in skip:
             h.pubs[topic].publish(msg)
+
+
+def _short_pair(h, scene, sec, skip=()):
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Header
+    from workpiece_grasp.conversions import numpy_to_image
+    for name in ('stripes', 'ambient'):
+        topic = f'capture/{name}_short'
+        h.publisher(topic, Image)
+        if topic not in skip:
+            header = Header(frame_id='camera_optical_frame')
+            header.stamp.sec = sec
+            h.pubs[topic].publish(numpy_to_image(getattr(scene, name), 'rgb8', header))
+
+
+@pytest.fixture(scope='module')
+def bracket():
+    return render_scene(seed=11, **GLARE), render_scene(seed=12, exposure=0.25, **GLARE)
+
+
+def test_a_bracket_fills_the_cloud_in_and_a_lone_short_stripe_frame_waits_bounded(
+        harness, bracket):
+    from workpiece_grasp.conversions import cloud_to_numpy
+    long_, short = bracket
+    _short_pair(harness, short, 1, skip=('capture/stripes_short', 'capture/ambient_short'))
+    _wait_connected(harness, long_)
+    _capture(harness, long_, 41)   # no short pair: the normal exposure alone, at once
+    assert harness.spin_until(lambda: len(harness.clouds) == 1)
+    alone = cloud_to_numpy(harness.clouds[0])[0].shape[0]
+    _short_pair(harness, short, 42)   # as capture_node sends it: before capture/stripes
+    harness.spin_until(lambda: False, seconds=0.3)
+    _capture(harness, long_, 42)
+    assert harness.spin_until(lambda: len(harness.clouds) == 2)
+    assert harness.clouds[1].header.stamp.sec == 42
+    assert cloud_to_numpy(harness.clouds[1])[0].shape[0] > 1.4 * alone
+    assert not harness.warnings
+    # The short ambient frame never comes: bracket_timeout (1 s) later, the normal exposure.
+    _short_pair(harness, short, 43, skip=('capture/ambient_short',))
+    harness.spin_until(lambda: False, seconds=0.3)
+    _capture(harness, long_, 43)
+    assert harness.spin_until(lambda: len(harness.clouds) == 3, seconds=10)
+    assert cloud_to_numpy(harness.clouds[2])[0].shape[0] == alone
+    assert any('no capture/ambient_short' in w for w in harness.warnings)
 
 
 def _wait_connected(h, scene):

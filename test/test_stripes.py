@@ -295,12 +295,13 @@ def test_a_short_pair_changes_nothing_where_nothing_saturates():
     assert np.array_equal(alone.segment, merged.segment)
 
 
-def test_merge_takes_the_short_sample_only_where_the_long_one_clipped():
+def test_merge_takes_the_short_sample_only_where_the_long_one_is_blind():
     f = np.array([[10.0, 300.0, 300.0]], np.float32)
+    # Intact; blind (glare); a clipped stripe top, which keeps its clipped-centre fit.
     weight = np.array([[1.0, 0.0, 0.05]], np.float32)
     headroom = np.full((1, 3), 200.0, np.float32)
     fs = np.array([[2.0, 100.0, 70.0]], np.float32)
-    ws = np.array([[1.0, 1.0, 0.5]], np.float32)
+    ws = np.array([[1.0, 1.0, 1.0]], np.float32)
     out, w, h, taken = merge_exposures((f, weight, headroom), (fs, ws, headroom / 4), 0.25)
     assert taken.tolist() == [[False, True, False]]
     assert out.tolist() == [[10.0, 400.0, 300.0]] and np.array_equal(w, [[1.0, 1.0, weight[0, 2]]])

@@ -44,11 +44,14 @@ The paper's steps, as done here:
 
 **Exposure bracket** **(ours)**: where glare saturates the frame, the camera is blind to the
 stripe at the normal exposure. A capture then adds a shorter-exposed pair (stripe and
-ambient frames, ``BracketPolicy``); each sample of the colour feature that the long
-exposure clipped and the short one did not takes the short pair's feature divided by the
-exposure ratio (measured on the two ambient frames, so a camera that rounds its exposure
-time needs no extra bookkeeping): the standard HDR merge, after which steps 2 to 6 run
-unchanged. Without a short pair, or where nothing saturates, nothing changes.
+ambient frames, ``BracketPolicy``); each sample of the colour feature where the long
+exposure is blind (its ambient frame saturates the colour's main channel: weight 0) and the
+short one is intact takes the short pair's feature divided by the exposure ratio (measured
+on the two ambient frames, so a camera that rounds its exposure time needs no extra
+bookkeeping); steps 2 to 6 then run unchanged. A stripe that only clips its own top keeps
+the clipped-centre fit of the long exposure: taking the short samples there too put 4 more
+false points on 731's flange (precision 0.9920 -> 0.9893) and did not help elsewhere.
+Without a short pair, or where the long exposure is not blind, nothing changes.
 """
 import time
 from dataclasses import dataclass
@@ -246,11 +249,12 @@ def exposure_ratio(ambient, ambient_short, gamma=2.2) -> float:
 
 def merge_exposures(feature, short_feature, ratio):
     """HDR merge of two ``colour_feature`` results ``(f, weight, headroom)`` of one view and
-    crop (float32, same shapes): every sample the long exposure clipped (weight < 1) that
-    the short one did not (weight 1) takes the short feature divided by ``ratio`` (the
-    short exposure relative to the long one, 0..1), weight 1. Returns ``(f, weight,
-    headroom, taken)``: the merged float32 arrays and the bool map of samples taken from
-    the short exposure. Where the long exposure saturates nothing, the result is ``feature``.
+    crop (float32, same shapes): every sample where the long exposure is blind (weight 0:
+    its ambient frame saturates the main channel) and the short one intact (weight 1) takes
+    the short feature divided by ``ratio`` (the short exposure relative to the long one,
+    0..1), weight 1. Returns ``(f, weight, headroom, taken)``: the merged float32 arrays and
+    the bool map of samples taken from the short exposure. Where the long exposure is not
+    blind, the result is ``feature``.
     Raises ValueError on shapes that differ or a ratio outside (0, 1)."""
     f, weight, headroom = (np.asarray(a, np.float32) for a in feature)
     fs, ws, hs = (np.asarray(a, np.float32) for a in short_feature)
@@ -258,7 +262,7 @@ def merge_exposures(feature, short_feature, ratio):
         raise ValueError('the two features must have one shape')
     if not 0.0 < ratio < 1.0:
         raise ValueError(f'ratio must be in (0, 1), not {ratio}')
-    taken = (weight < 1.0) & (ws == 1.0)
+    taken = (weight == 0.0) & (ws == 1.0)
     scale = np.float32(1.0 / ratio)
     return (np.where(taken, fs * scale, f), np.where(taken, np.float32(1.0), weight),
             np.where(taken, hs * scale, headroom), taken)

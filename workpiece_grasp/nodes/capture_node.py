@@ -53,8 +53,8 @@ class CaptureError(RuntimeError):
 class CaptureNode(Node):
     """Sequences projector and camera; publishes the stamped image pair and camera pose."""
 
-    def __init__(self):
-        super().__init__('capture_node')
+    def __init__(self, **kwargs):
+        super().__init__('capture_node', **kwargs)
         prefix = declare(self, 'joint_prefix', 'carry_',
                          'prefix of the carry arm joints in joint_states', read_only=True)
         xyz = declare(self, 'arm_base_xyz', [0.0, 0.32, 0.0],
