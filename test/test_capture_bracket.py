@@ -123,3 +123,16 @@ def test_a_camera_without_the_parameter_service_still_captures(cell):
     assert reply.success and 'bracket failed' in reply.message, reply.message
     assert frames == [(False, 1.0), (True, 1.0)]
     assert order == ['/capture/ambient', '/capture/stripes']
+
+
+def test_capture_yaml_holds_the_node_defaults(rclpy_context):
+    from pathlib import Path
+    import yaml
+    from workpiece_grasp.nodes.capture_node import CaptureNode
+    path = Path(__file__).resolve().parents[1] / 'config' / 'capture.yaml'
+    values = yaml.safe_load(path.read_text())['capture_node']['ros__parameters']
+    node = CaptureNode(context=rclpy_context)
+    try:
+        assert values and all(node.get_parameter(k).value == v for k, v in values.items())
+    finally:
+        node.destroy_node()
