@@ -31,6 +31,8 @@
 # mask, mostly outside the mask's hull, is a face lost in a cast shadow): 3.96 -> 2.14 % on
 # the 50, 7.79 -> 6.19 % held out, 3.66 -> 1.66 % on 10 more; face_level 6.5: 2.06 % on the 50
 # but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
+# face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
+# carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -65,6 +67,7 @@ segmentation_node:
     hole_step_share: 0.07
     face_level: 8.0
     face_hull: 0.9
+    face_contrast: 2.0
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

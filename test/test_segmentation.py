@@ -591,6 +591,36 @@ def test_no_face_where_the_outline_does_not_close_or_a_rim_line_parts_it_from_th
     assert not seg._enclosed_faces(lines, inside, lit, 8.0, 0.9).any()
 
 
+def test_a_patch_in_shadow_inside_the_hull_is_taken_back_by_its_contrast_across_the_outline():
+    # A cast shadow falls across the plate's left edge (a square, on the plate and the table
+    # beside it); in the shadow the left rim line does not show. The lost patch lies in the
+    # mask's convex hull like a bay, but across the carried-on edge it meets the table, which
+    # is darker than the plate in the same shadow.
+    rng = np.random.default_rng(10)
+    h, w = 200, 260
+    img = np.full((h, w, 3), 120.0)
+    plate = np.zeros((h, w), np.uint8)
+    cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
+    img[plate > 0] = 165.0
+    cv2.polylines(img, [np.array([[40, 85], [40, 40], [220, 40], [220, 160], [40, 160],
+                                  [40, 145]])], False, (70, 70, 70), 2)
+    shadow = np.zeros((h, w), bool)
+    shadow[90:141, 20:101] = True
+    img[shadow] *= 0.5
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    inside = np.zeros((h, w), bool)
+    inside[15:186, 15:246] = True
+    patch = (plate > 0) & shadow
+    mask = (plate > 0) & ~shadow
+    lines = seg._rim_lines(img, 4.0, 7)
+    inner = cv2.erode(patch.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert not seg._enclosed_faces(lines, inside, mask, 8.0, 0.9).any()   # in the hull
+    faces = seg._enclosed_faces(lines, inside, mask, 8.0, 0.9, contrast=2.0)
+    assert faces[inner].all()
+    near = cv2.dilate(plate, np.ones((5, 5), np.uint8)) > 0
+    assert not (faces & ~near).any()
+
+
 def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     # A U-shaped part whose bay's mouth the top edge's line, carried on, closes: the bay lies
     # in the convex hull of the mask round it.
@@ -601,6 +631,7 @@ def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     mask = cv2.dilate((truth == 255).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     assert not (seg._enclosed_faces(lines, inside, mask, 8.0, 0.9) & bay).any()
     assert not (seg._enclosed_faces(lines, inside, mask, 1e9, 0.9) & bay).any()
+    assert not (seg._enclosed_faces(lines, inside, mask, 1e9, 0.9, 2.0) & bay).any()
     assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
 
 

@@ -115,6 +115,13 @@ Choices of ours (METHOD.md marks them **(ours)**):
   0.9), held out 1002 (8.4 -> 2.4), 1005 (27.8 -> 1.6), 1026 (22.8 -> 3.0); none worse.
   Without the hull test, bays came in (41 0.05 -> 12.7 %, 1012 0.2 -> 10.9 %); requiring
   the whole enclosed part not to touch the polygon (rather than each piece) gave 2.47 %.
+  A patch lost in shadow can lie in the hull (the mask round it on three sides) like a bay;
+  it is taken too when its lightness, next to its carried-on lines, differs by at least
+  ``face_contrast`` noise units from what lies across them (a bay's mouth has the table on
+  both sides; the plate in a shadow is not the table in the same shadow): 2.14 -> 1.95 % on
+  the 50 (16: 10.6 -> 1.0 %), held out the same (6.19, 1.66 %); 1.5 the same, 3 and 4 take
+  only 16's larger patch (1.99 %), and below 2 the margin to the bays is thin (their
+  contrast, measured the same way: 0.3 to 1.7 units).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
@@ -198,6 +205,8 @@ class SegmentationParams:
     #   than this many noise units parts it from the mask (0: off)
     face_hull: float = 0.9           # rfc: and at most this share of it lies in the mask's
     #   convex hull (a bay lies in it)
+    face_contrast: float = 2.0       # rfc: or its lightness differs by this many noise units
+    #   from what lies across its carried-on outline (a bay's mouth: the table either side)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -254,6 +263,8 @@ class SegmentationParams:
             raise ValueError('face_level must be a number >= 0')
         if not 0.0 <= self.face_hull <= 1.0:
             raise ValueError('face_hull must lie in [0, 1]')
+        if not np.isfinite(self.face_contrast) or self.face_contrast < 0:
+            raise ValueError('face_contrast must be a number >= 0')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -789,7 +800,7 @@ def _rfc(crop, inside, params):
                                        lines[5])
         if params.face_level > 0:
             mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
-                                          params.face_hull)
+                                          params.face_hull, params.face_contrast)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -825,8 +836,9 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
 def _rim_lines(image, level: float = 4.0, width: int = 7):
     """The rim check's thin dark lines: (H x W bool line pixels, int32 labels of the 8-connected
     line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
-    ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units).
-    image: H x W x 3 uint8 RGB; level and width as in ``rim_check``."""
+    ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units, the
+    noise unit in L* levels). image: H x W x 3 uint8 RGB; level and width as in
+    ``rim_check``."""
     lightness = _lightness(image)
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
     # and counting its zero differences would halve the unit (and see lines everywhere).
@@ -842,7 +854,8 @@ def _rim_lines(image, level: float = 4.0, width: int = 7):
     count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
                                                                connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
-    return np.isin(labels, pieces), labels, stats, pieces, int(width), lightness, strength
+    return (np.isin(labels, pieces), labels, stats, pieces, int(width), lightness, strength,
+            max(noise, 0.5))
 
 
 def _rim_cut(lines, mask, share, hole_arc, hole_cover):
@@ -903,7 +916,7 @@ def _outline_extensions(lines, inside, min_length: int = 40):
 
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
-                    min_share: float = 0.01):
+                    contrast: float = 0.0, min_share: float = 0.01):
     """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
     encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
     (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
@@ -914,14 +927,19 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     the mask's outline is below ``level`` noise units (a shadow's edge is a step, a hole's
     or a bay's wall a dark line), and (2) at most ``hull_share`` of it lies in the mask's
     convex hull (a bay that a carried-on outline closes lies in the hull; a face in shadow
-    at the part's side, outside it). Each region is grown by a pixel up to the lines."""
+    at the part's side, outside it), or, with ``contrast`` > 0, its lightness (median
+    within 6 pixels of its carried-on lines where they show no rim) differs by at least
+    ``contrast`` noise units from that across them (a bay's mouth is the table on both
+    sides; a patch of the part in shadow, inside the hull, is not the table beyond the
+    outline). Each region is grown by a pixel up to the lines."""
     out = np.zeros(mask.shape, bool)
     area = np.count_nonzero(mask)
     if area == 0:
         return out
-    rim, strength = lines[0], lines[6]
+    rim, lightness, strength, noise = lines[0], lines[5], lines[6], lines[7]
     one = np.ones((3, 3), np.uint8)
-    barrier = cv2.dilate((rim | _outline_extensions(lines, inside)).astype(np.uint8), one) > 0
+    carried = _outline_extensions(lines, inside)
+    barrier = cv2.dilate((rim | carried).astype(np.uint8), one) > 0
     filled = np.zeros(mask.shape, np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
@@ -939,23 +957,42 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     h, w = mask.shape
     for i in big:
         x0, y0, bw, bh = stats[i, :4]
-        r0, c0 = max(y0 - 3, 0), max(x0 - 3, 0)
-        r1, c1 = min(y0 + bh + 3, h), min(x0 + bw + 3, w)
-        face = labels[r0:r1, c0:c1] == i
-        if (face & edge[r0:r1, c0:c1]).any():
+        r0, c0 = max(y0 - 12, 0), max(x0 - 12, 0)
+        r1, c1 = min(y0 + bh + 12, h), min(x0 + bw + 12, w)
+        window = (slice(r0, r1), slice(c0, c1))
+        face = labels[window] == i
+        if (face & edge[window]).any():
             continue
-        if np.count_nonzero(face & (hull[r0:r1, c0:c1] > 0)) > hull_share * stats[i, 4]:
+        if np.count_nonzero(face & (hull[window] > 0)) > hull_share * stats[i, 4] and not (
+                contrast > 0 and _mouth_contrast(face, carried[window] & ~rim[window],
+                                                 inside[window] & ~barrier[window]
+                                                 & ~mask[window], lightness[window])
+                >= contrast * noise):
             continue
         near = cv2.dilate(face.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        meet = outline[r0:r1, c0:c1] & near
+        meet = outline[window] & near
         if not meet.any():
             continue
-        lines_near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
+        lines_near = cv2.dilate(strength[window], np.ones((5, 5), np.uint8))
         if np.percentile(lines_near[meet], 75) >= level:
             continue
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
-        out[r0:r1, c0:c1] |= grown & inside[r0:r1, c0:c1] & ~rim[r0:r1, c0:c1]
+        out[window] |= grown & inside[window] & ~rim[window]
     return out
+
+
+def _mouth_contrast(face, virtual, beyond, lightness) -> float:
+    """|median L* of ``face`` - median L* of ``beyond``| within 6 pixels of the ``virtual``
+    line pixels (carried-on outline, no rim) along the face (all H x W bool but lightness,
+    float32); 0 where either side is empty."""
+    along = virtual & (cv2.dilate(face.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)
+    if not along.any():
+        return 0.0
+    band = cv2.dilate(along.astype(np.uint8), np.ones((13, 13), np.uint8)) > 0
+    inner, outer = lightness[band & face], lightness[band & beyond & ~face]
+    if inner.size == 0 or outer.size == 0:
+        return 0.0
+    return abs(float(np.median(inner)) - float(np.median(outer)))
 
 
 def _step_holes(image, mask, level: float, max_share: float, lightness=None,

@@ -87,6 +87,9 @@ PARAMETERS = {
                    'than this many noise units parts it from the mask (0: off)', 0.0, 100.0),
     'face_hull': ("rfc: and if at most this share of it lies in the mask's convex hull (a bay "
                   'lies in it)', 0.0, 1.0),
+    'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
+                      'from what lies across its carried-on outline (a bay: the table either '
+                      'side)', 0.0, 100.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
