@@ -6,7 +6,9 @@ GrabCut on the same sim-dataset scenes, in one run on this machine.
 
 Without DIR (or with an empty one) it writes the scenes with `workpiece-grasp sim-dataset`.
 Prints the Table I style table, the mean error per method, the worst 5 samples, time per image
-(mean and max), the per-stage times of rfc and the time ratio to GrabCut (5 iterations).
+(mean and max), the per-stage times of rfc and the time ratio to GrabCut (5 iterations), each
+image's rfc and GrabCut timed back to back; then issue 3's check (rfc at most 150 ms and at most
+0.1 x GrabCut per image) with the machine's load average, since the load moves the times.
 Pictures of the rfc method's worst 5 samples (false object red, missed object blue, polygon
 yellow) go to --pictures (default: a temporary folder, named in the output). --compare-full N
 also runs the single full-resolution cut (scale 1) on the first N samples and prints both
@@ -16,6 +18,7 @@ prints the mean error of the run-time K rule beside that of every fixed K it may
 interleaved), says which one the run-time rule picks and checks that both give the same mask.
 """
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -123,6 +126,7 @@ def main() -> int:
     params = load_params(args.params)
     loaded = [_load(s) for s in samples]
     evaluate(loaded[:1], params, 'rfc')  # numba's cache load and OpenCV start-up, not timed
+    load_before = os.getloadavg()
     table = {m: [] for m in METHODS}
     for i, sample in enumerate(loaded):
         for m in METHODS:
@@ -131,6 +135,14 @@ def main() -> int:
     print(f'{len(loaded)} samples of {folder}, {loaded[0][1].shape[1]} x '
           f'{loaded[0][1].shape[0]}; parameters {args.params}')
     print_table([s[0] for s in loaded], table)
+    rfc = np.array([t for _, t, _ in table['rfc']])
+    ratio = rfc / np.array([t for _, t, _ in table['grabcut']])
+    print(f'issue 3, speed: rfc per image median {1e3 * np.median(rfc):.0f} ms, mean '
+          f'{1e3 * rfc.mean():.0f} ms, max {1e3 * rfc.max():.0f} ms (limit 150: '
+          f'{int(np.sum(rfc > 0.150))} over); rfc / GrabCut per image mean {ratio.mean():.3f}, '
+          f'max {ratio.max():.3f} (limit 0.1: {int(np.sum(ratio > 0.1))} over); load average '
+          f'(1 min) {load_before[0]:.2f} before, {os.getloadavg()[0]:.2f} after, '
+          f'{os.cpu_count()} cores')
     stages = {}
     for _, _, result in table['rfc']:
         for k, v in result.timings.items():
