@@ -55,3 +55,39 @@ def test_bad_inputs():
         flow.add_terminals(-np.ones((4, 4)), np.ones((4, 4)))
     with pytest.raises(ValueError, match='non-negative'):
         flow.add_terminals(np.full((4, 4), np.nan), np.ones((4, 4)))
+
+
+def test_a_cut_from_scratch_equals_the_continued_one():
+    # The sink side does not depend on the flow that reaches it: solving at the final
+    # capacities from scratch gives the mask of the solve continued through smaller ones.
+    rng = np.random.default_rng(9)
+    h, w = 30, 36
+    u1, u0 = rng.random((h, w)), rng.random((h, w))
+    pw = rng.random((4, h, w))
+    hard = np.zeros((h, w), bool)
+    hard[[0, -1], :] = True
+    continued = GridFlow(pw, hard)
+    scales = (2.0, 4.0, 8.0, 30.0)
+    masks = []
+    for low, high in zip((0.0,) + scales, scales):
+        continued.add_terminals((high - low) * u0, (high - low) * u1)
+        masks.append(continued.min_cut())
+        fresh = GridFlow(pw, hard)
+        fresh.add_terminals(high * u0, high * u1)
+        assert np.array_equal(fresh.min_cut(), masks[-1])
+    assert len({m.tobytes() for m in masks}) == 4
+
+
+def test_a_cancelled_solve_returns_none_and_leaves_a_preflow():
+    h = w = 40
+    pw = np.ones((4, h, w))
+    hard = np.zeros((h, w), bool)
+    hard[[0, -1], :] = hard[:, [0, -1]] = True
+    flow = GridFlow(pw, hard)
+    flow.add_terminals(np.full((h, w), 0.01), np.zeros((h, w)))
+    excess = flow.excess.sum() + flow.sink.sum()
+    flow.cancel()
+    assert flow.min_cut() is None
+    # Nothing was pushed: the source capacity is all still there, none sent to the sink.
+    assert flow.excess.sum() + flow.sink.sum() == pytest.approx(excess)
+    assert (flow.res >= 0).all() and (flow.excess >= 0).all()

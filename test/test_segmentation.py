@@ -260,6 +260,44 @@ def test_incremental_k_sequence_equals_fresh_cuts(solver_class):
         solver.solve(u1, u0, 1.0)
 
 
+def test_flow_solver_look_ahead_gives_the_sequences_masks():
+    # The later scale cut from scratch on the look-ahead thread: the same masks as the cut
+    # continued through the earlier scales, and the sequence goes on from its flow.
+    rng = np.random.default_rng(4)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    plain, ahead = seg._FlowSolver(pw, hard), seg._FlowSolver(pw, hard)
+    ahead.ahead(u1, u0, 0.7)
+    for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
+        np.testing.assert_array_equal(ahead.solve(u1, u0, scale), plain.solve(u1, u0, scale))
+    assert ahead.later is None
+    stopped = seg._FlowSolver(pw, hard)
+    stopped.ahead(u1, u0, 6.0)
+    expected = min_cut(0.05 * u1, 0.05 * u0, pw, hard)
+    np.testing.assert_array_equal(stopped.solve(u1, u0, 0.05), expected)
+    stopped.close()
+    assert stopped.later is None
+
+
+# Stopped before the look-ahead's K (cancelled), at it, after it (continued from its flow).
+@pytest.mark.parametrize('steps, tolerance, cuts', [(2, 0.0, 2), (3, 0.0, 3), (5, 0.9, 2),
+                                                    (5, 0.5, 3), (5, 0.1, 4), (5, 0.0, 5)])
+def test_k_sequence_the_same_by_either_solver(steps, tolerance, cuts):
+    rng = np.random.default_rng(5)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    params = SegmentationParams(k=0.5, k_ratio=0.25, k_steps=steps, k_tolerance=tolerance)
+    flow = seg._k_sequence(seg._FlowSolver(pw, hard), u1, u0, params)
+    bk = seg._k_sequence(seg._CutSolver(pw, hard), u1, u0, params)
+    np.testing.assert_array_equal(flow[0], bk[0])
+    assert flow[1:] == bk[1:]
+    assert len(flow[1]) == cuts
+
+
 def test_k_sequence_in_segment_equals_a_single_cut():
     img, polygon, _ = plate_scene(5, grey=False)
     stepped = segment(img, polygon, SegmentationParams(k=64.0, k_steps=8, k_tolerance=0.0))

@@ -20,6 +20,10 @@ node can reach the sink) that set is the sink side of every minimum cut's inters
 same for every maximum flow, and it is what BK's sink tree holds when BK stops: both solvers
 give the same mask (bit-identical on the 80 sim scenes). Capacities may be added to the
 terminal links between solves; the preflow stays valid and the next solve continues from it.
+The same holds for a solve from scratch at the final capacities: the sink side does not
+depend on the flow that reaches it (from scratch and continued: the same masks on the 29
+push-relabel scenes of the 80). The kernels run without the GIL, so a second graph can be
+solved on another thread, and ``cancel`` (from any thread) ends a solve early.
 """
 import numba
 import numpy as np
@@ -29,7 +33,7 @@ from workpiece_grasp.core.fuzzy_connectedness import FORWARD_OFFSETS
 __all__ = ['GridFlow']
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sink_distances(res, sink, h, w, offsets, label, order):
     # Breadth-first search backwards from the sink over arcs with residual capacity: label[i]
     # is the length of i's shortest residual path to the sink, n where there is none.
@@ -64,10 +68,12 @@ def _sink_distances(res, sink, h, w, offsets, label, order):
     return m
 
 
-@numba.njit(cache=True)
-def _push_relabel(res, excess, sink, h, w, offsets, label):
+@numba.njit(cache=True, nogil=True)
+def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
     # FIFO push-relabel on the residual arrays (changed in place) until no node with excess
     # can reach the sink; then ``label`` holds the final sink distances (n: cannot reach).
+    # Returns True; or False, the preflow still valid but the labels not final, once
+    # ``cancelled[0]`` is set (checked before each breadth-first search and discharge).
     # An arc with residual capacity joins two grid neighbours, so its far end is the node
     # index plus the arc's flat offset (no bounds test); the queue wraps without a division.
     n = h * w
@@ -81,6 +87,8 @@ def _push_relabel(res, excess, sink, h, w, offsets, label):
     queue = np.empty(n, dtype=np.int64)
     queued = np.zeros(n, dtype=np.bool_)
     while True:
+        if cancelled[0]:
+            return False
         reached = _sink_distances(res, sink, h, w, offsets, label, order)
         head = 0
         count = 0
@@ -91,9 +99,11 @@ def _push_relabel(res, excess, sink, h, w, offsets, label):
                 queued[i] = True
                 count += 1
         if count == 0:
-            return
+            return True
         relabels = 0
         while count > 0 and relabels < n:
+            if cancelled[0]:
+                return False
             i = queue[head]
             head += 1
             if head == n:
@@ -134,6 +144,32 @@ def _push_relabel(res, excess, sink, h, w, offsets, label):
             excess[i] = e
 
 
+@numba.njit(cache=True)
+def _grid_arcs(pair_weights, free, offsets):
+    # The residual capacities (H, W, 2 D: the forward arcs, then their reverses) of the
+    # n-links between free pixels, and each free pixel's sink capacity: the sum of its
+    # n-links to pixels that are not free, added direction by direction, for each direction
+    # the links forward from the pixel first, then those back to it.
+    d, h, w = pair_weights.shape
+    res = np.zeros((h, w, 2 * d))
+    sink = np.zeros((h, w))
+    for k in range(d):
+        dy, dx = offsets[k, 0], offsets[k, 1]
+        x_start, x_stop = max(0, -dx), w - max(0, dx)
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                if free[y, x] and free[y + dy, x + dx]:
+                    res[y, x, k] = pair_weights[k, y, x]
+                    res[y + dy, x + dx, k + d] = pair_weights[k, y, x]
+                elif free[y, x]:
+                    sink[y, x] += pair_weights[k, y, x]
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                if free[y + dy, x + dx] and not free[y, x]:
+                    sink[y + dy, x + dx] += pair_weights[k, y, x]
+    return res, sink
+
+
 class GridFlow:
     """Residual graph of a grid cut; terminal capacities may grow between ``min_cut`` calls.
 
@@ -153,21 +189,12 @@ class GridFlow:
             else ~np.asarray(hard_background, dtype=bool)
         if free.shape != (h, w):
             raise ValueError(f'hard background must be {h} x {w}, got {free.shape}')
-        res = np.zeros((h, w, 2 * d))
-        sink = np.zeros((h, w))
-        for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:d]):
-            ys, yq = slice(0, h - dy), slice(dy, h)
-            xs, xq = slice(max(0, -dx), w - max(0, dx)), slice(max(0, dx), w + min(0, dx))
-            weight = pw[k, ys, xs]
-            fp, fq = free[ys, xs], free[yq, xq]
-            res[ys, xs, k] = np.where(fp & fq, weight, 0.0)
-            res[yq, xq, k + d] = res[ys, xs, k]
-            sink[ys, xs] += np.where(fp & ~fq, weight, 0.0)
-            sink[yq, xq] += np.where(fq & ~fp, weight, 0.0)
+        res, sink = _grid_arcs(pw, free, FORWARD_OFFSETS[:d])
         self.shape, self.free = (h, w), free
         self.res = res.reshape(h * w, 2 * d)
-        self.sink = np.where(free, sink, 0.0).ravel()
+        self.sink = sink.ravel()
         self.excess = np.zeros(h * w)
+        self.cancelled = np.zeros(1, dtype=bool)
         self.offsets = np.ascontiguousarray(
             np.concatenate([FORWARD_OFFSETS[:d], -FORWARD_OFFSETS[:d]]))
 
@@ -181,10 +208,17 @@ class GridFlow:
         self.excess += np.where(self.free, src, 0.0).ravel()
         self.sink += np.where(self.free, snk, 0.0).ravel()
 
-    def min_cut(self) -> np.ndarray:
+    def min_cut(self):
         """Solve (continuing the flow); H x W bool, True on the source side (the free pixels
-        that cannot reach the sink in the residual graph)."""
+        that cannot reach the sink in the residual graph), or None once ``cancel`` was
+        called (before or during the solve)."""
         label = np.empty(self.res.shape[0], dtype=np.int64)
-        _push_relabel(self.res, self.excess, self.sink, self.shape[0], self.shape[1],
-                      self.offsets, label)
+        if not _push_relabel(self.res, self.excess, self.sink, self.shape[0], self.shape[1],
+                             self.offsets, label, self.cancelled):
+            return None
         return (label == self.res.shape[0]).reshape(self.shape) & self.free
+
+    def cancel(self):
+        """End the solve under way on another thread, and any later one, early (``min_cut``
+        then returns None); the flow is left a valid preflow."""
+        self.cancelled[0] = True
