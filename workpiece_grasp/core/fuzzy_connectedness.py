@@ -16,8 +16,12 @@ strength can only fall along it. That is O(n + levels), about 4x faster than a b
 No relaxation sweeps, no approximation beyond the stated rounding.
 
 The flood may be confined to an ``allowed`` region: paths then never leave it, and pixels
-outside it get connectedness 0.
+outside it get connectedness 0. Several seed sets on one graph (``connectedness_on_edges``)
+are flooded two at a time, on the calling thread and a second one (the kernel runs without
+the GIL; each flood is the one it would be alone).
 """
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
 import numpy as np
 
@@ -253,7 +257,7 @@ def _adjacency(count, first, second, levels):
     return start, other, level
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _flood_adjacency(start, other, level, seeds):
     # _flood on compressed rows, the same bucket queue.
     count = start.size - 1
@@ -316,9 +320,19 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
                        or max(first.max(), second.max()) >= count):
         raise ValueError('edge node ids must lie in [0, count)')
     start, other, level = _adjacency(int(count), first, second, levels)
-    strength = np.stack([_flood_adjacency(start, other, level, np.ascontiguousarray(s))
-                         for s in seeds.reshape(-1, int(count))])
+    sets = [np.ascontiguousarray(s) for s in seeds.reshape(-1, int(count))]
+    # Every other set on the second thread, the rest here meanwhile.
+    later = [_SECOND.submit(_flood_adjacency, start, other, level, s) for s in sets[1::2]]
+    here = [_flood_adjacency(start, other, level, s) for s in sets[0::2]]
+    strength = np.empty((len(sets), int(count)), dtype=np.int64)
+    for i, values in enumerate(here):
+        strength[2 * i] = values
+    for i, future in enumerate(later):
+        strength[2 * i + 1] = future.result()
     return (strength * (1.0 / LEVELS)).astype(np.float32).reshape(seeds.shape)
+
+
+_SECOND = ThreadPoolExecutor(max_workers=1, thread_name_prefix='flood')
 
 
 def fuzzy_connectedness(features, seeds, sigma_psi: float, threshold: float = 0.0,

@@ -843,6 +843,10 @@ def _rfc(crop, inside, params):
             exclude = _curl_hulls(lines, small_inside, factor, params.seed_core,
                                   params.seed_rim_depth)
     timings['rim_lines'] = time.perf_counter() - t
+    # The outline's carried-on pieces depend on the lines alone: drawn on the second thread
+    # while the terms and the cut are computed here.
+    carried = _LOOK_AHEAD.submit(_outline_extensions, lines, inside) \
+        if lines is not None and params.face_level > 0 else None
     unary_object, unary_background, pairs, seeds, times = _rfc_terms(small, small_inside,
                                                                      params, exclude)
     timings.update(times)
@@ -870,7 +874,8 @@ def _rfc(crop, inside, params):
                                        lines[5])
         if params.face_level > 0:
             mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
-                                          params.face_hull, params.face_contrast)
+                                          params.face_hull, params.face_contrast,
+                                          carried=carried.result())
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -1014,7 +1019,7 @@ def _outline_extensions(lines, inside, min_length: int = 40):
 
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
-                    contrast: float = 0.0, min_share: float = 0.01):
+                    contrast: float = 0.0, min_share: float = 0.01, carried=None):
     """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
     encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
     (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
@@ -1029,14 +1034,15 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     within 6 pixels of its carried-on lines where they show no rim) differs by at least
     ``contrast`` noise units from that across them (a bay's mouth is the table on both
     sides; a patch of the part in shadow, inside the hull, is not the table beyond the
-    outline). Each region is grown by a pixel up to the lines."""
+    outline). Each region is grown by a pixel up to the lines. carried: optional
+    ``_outline_extensions(lines, inside)``, when computed already."""
     out = np.zeros(mask.shape, bool)
     area = np.count_nonzero(mask)
     if area == 0:
         return out
     rim, lightness, strength, noise = lines[0], lines[5], lines[6], lines[7]
     one = np.ones((3, 3), np.uint8)
-    carried = _outline_extensions(lines, inside)
+    carried = _outline_extensions(lines, inside) if carried is None else carried
     barrier = cv2.dilate((rim | carried).astype(np.uint8), one) > 0
     filled = np.zeros(mask.shape, np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
