@@ -128,6 +128,38 @@ def test_result_does_not_depend_on_the_frame_around_the_polygon():
     assert large.mask.sum() == small.mask.sum() and small.band_pixels > 0
 
 
+def test_downscale_block_means_and_blocks_with_any_polygon_pixel():
+    rng = np.random.default_rng(12)
+    for factor in (2, 3, 5, 30):
+        h, w = rng.integers(20, 90, 2)
+        crop = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        inside = rng.random((h, w)) < 0.01
+        small, blocks = seg._downscale(crop, inside, factor)
+        hc, wc = -(-h // factor), -(-w // factor)
+        pad = ((0, hc * factor - h), (0, wc * factor - w))
+        expected = np.pad(inside, pad).reshape(hc, factor, wc, factor).any(axis=(1, 3))
+        np.testing.assert_array_equal(blocks, expected)
+        padded = np.pad(crop, pad + ((0, 0),), mode='edge').astype(float)
+        means = padded.reshape(hc, factor, wc, factor, 3).mean(axis=(1, 3))
+        assert np.abs(small - means).max() <= 0.5 + 1e-9
+
+
+def test_features_from_a_given_lab_conversion_are_the_same():
+    img, polygon, _ = plate_scene(8, grey=False)
+    params = SegmentationParams()
+    lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab)
+    box = (slice(10, 90), slice(20, 130))
+    feats, unit = seg._smoothed_features(img[box], params)
+    given, given_unit = seg._smoothed_features(img[box], params, lab=lab[box])
+    assert given.tobytes() == feats.tobytes() and given_unit == unit
+    inside = polygon_mask(polygon, img.shape[:2])
+    coarse = cv2.erode(inside.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    plain = seg._refine(img, inside, coarse, params, 4.0)
+    np.testing.assert_array_equal(seg._refine(img, inside, coarse, params, 4.0, lab)[0],
+                                  plain[0])
+    assert plain[1] > 0
+
+
 def test_region_of_interest_equals_whole_frame_computation():
     # The same energy built on the whole image (public pieces) has the same minimiser.
     img, polygon, _ = plate_scene(4)
@@ -744,3 +776,20 @@ def test_rim_line_strength_is_the_float_black_hat():
     assert np.array_equal(lines[6], black_hat / max(noise, 0.5))
     assert np.array_equal(lines[5], lightness)
     assert lines[0][21, 10:55].all() and not lines[0][40:, :].any()
+
+
+def test_carried_ends_stop_at_another_rim_piece_or_before_the_polygons_edge():
+    rim = np.zeros((50, 150), bool)
+    rim[20, 10:61] = True          # the segment's own piece
+    rim[5:41, 100] = True          # another piece across its way on the right
+    labels = np.where(rim, 1, 0).astype(np.int32)
+    labels[:, 100][rim[:, 100]] = 2
+    inside = np.zeros((50, 150), bool)
+    inside[:, 4:] = True
+    ends = seg._carried_ends(np.array([[10, 20, 60, 20]]), rim, labels, inside)
+    # (x2, y2) first: on to the other piece (drawn); then (x1, y1): to the last pixel inside.
+    np.testing.assert_array_equal(ends, [[60, 20, 100, 20], [10, 20, 4, 20]])
+    # Nothing to carry on where the very next pixel leaves the polygon.
+    inside[:, :10] = False
+    ends = seg._carried_ends(np.array([[10, 20, 60, 20]]), rim, labels, inside)
+    np.testing.assert_array_equal(ends, [[60, 20, 100, 20]])

@@ -377,14 +377,19 @@ def image_features(image, feature: str, lightness_weight: float = 1.0) -> np.nda
     if feature == 'intensity':
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)[:, :, None]
     if feature == 'lab':
-        # One lookup per 8-bit level and channel: the same float32 products and differences
-        # as scaling and shifting the converted image, without strided passes over it.
-        levels = np.arange(256, dtype=np.float32)
-        table = np.stack([levels * np.float32(100.0 / 255.0 * lightness_weight),
-                          levels - np.float32(128.0), levels - np.float32(128.0)], axis=1)
-        return cv2.LUT(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab),
-                       table.reshape(256, 1, 3))
+        return _lab_features(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab),
+                             lightness_weight)
     raise ValueError(f'feature must be one of {FEATURES}, got {feature!r}')
+
+
+def _lab_features(lab, lightness_weight):
+    # ``image_features``' CIELAB from OpenCV's 8-bit conversion (H x W x 3 uint8): one lookup
+    # per level and channel, the same float32 products and differences as scaling and
+    # shifting the converted image, without strided passes over it.
+    levels = np.arange(256, dtype=np.float32)
+    table = np.stack([levels * np.float32(100.0 / 255.0 * lightness_weight),
+                      levels - np.float32(128.0), levels - np.float32(128.0)], axis=1)
+    return cv2.LUT(lab, table.reshape(256, 1, 3))
 
 
 def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
@@ -665,15 +670,18 @@ def _k_sequence(solver, unary_object, unary_background, params):
     return mask, ks[:i + 1], changes
 
 
-def _smoothed_features(image, params, pixel_size=1):
+def _smoothed_features(image, params, pixel_size=1, lab=None):
     """Features of ``image`` (H x W x C float32) and their noise unit (``_noise_unit``, in
     feature units, measured on the returned features). With ``shading_scale`` > 0 the
     lightness (channel 0) less its Gaussian local mean of that width (full-resolution pixels;
     ``pixel_size`` is the image's pixel in them). With ``smoothing`` > 0 the features are
     then bilateral-filtered (range width ``smoothing`` noise units of the unfiltered
     features, spatial width 1 pixel), so that noise no longer drowns the edge steps. The
-    unit counts only pixels that are neither saturated nor black."""
-    feats = image_features(image, params.feature, params.lightness_weight)
+    unit counts only pixels that are neither saturated nor black. lab: optional, the image's
+    8-bit CIELAB (cv2) when converted already (used with the 'lab' feature)."""
+    feats = image_features(image, params.feature, params.lightness_weight) \
+        if lab is None or params.feature != 'lab' \
+        else _lab_features(np.ascontiguousarray(lab), params.lightness_weight)
     grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
     valid = _has_noise(grey)
     if params.shading_scale > 0:
@@ -753,16 +761,18 @@ def _flat(levels) -> np.ndarray:
 
 
 def _downscale(crop, inside, factor):
-    # Block means of the image (INTER_AREA on a copy padded to whole blocks) and the blocks
-    # that hold any pixel inside the polygon.
+    # Block means of the image (INTER_AREA on a copy padded to whole blocks, its edge
+    # pixels repeated) and the blocks that hold any pixel inside the polygon.
     if factor == 1:
         return crop, inside
     h, w = inside.shape
     hc, wc = -(-h // factor), -(-w // factor)
-    pad = ((0, hc * factor - h), (0, wc * factor - w))
-    img = np.pad(crop, pad + ((0, 0),), mode='edge')
+    pad = (0, hc * factor - h, 0, wc * factor - w)
+    img = cv2.copyMakeBorder(np.ascontiguousarray(crop), *pad, cv2.BORDER_REPLICATE)
     small = cv2.resize(img, (wc, hc), interpolation=cv2.INTER_AREA)
-    blocks = np.pad(inside, pad).reshape(hc, factor, wc, factor).any(axis=(1, 3))
+    # A block's mean of the 0 / 1 mask (float32) is positive exactly when it holds a pixel.
+    marks = cv2.copyMakeBorder(inside.astype(np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
+    blocks = cv2.resize(marks, (wc, hc), interpolation=cv2.INTER_AREA) > 0
     return small, blocks
 
 
@@ -844,7 +854,8 @@ def _rfc(crop, inside, params):
                                   params.seed_rim_depth)
     timings['rim_lines'] = time.perf_counter() - t
     # The outline's carried-on pieces depend on the lines alone: drawn on the second thread
-    # while the terms and the cut are computed here.
+    # while the terms are computed here, done before push-relabel's look-ahead needs it
+    # (drawn during the cut instead, it delayed the look-ahead: the same mean, slower cuts).
     carried = _LOOK_AHEAD.submit(_outline_extensions, lines, inside) \
         if lines is not None and params.face_level > 0 else None
     unary_object, unary_background, pairs, seeds, times = _rfc_terms(small, small_inside,
@@ -864,7 +875,8 @@ def _rfc(crop, inside, params):
     mask = np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
     if factor > 1 and params.band_radius > 0:
         t = time.perf_counter()
-        mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1])
+        mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1],
+                                           None if lines is None else lines[8])
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
@@ -912,8 +924,8 @@ def _rim_lines(image, level: float = 4.0, width: int = 7):
     """The rim check's thin dark lines: (H x W bool line pixels, int32 labels of the 8-connected
     line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
     ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units, the
-    noise unit in L* levels). image: H x W x 3 uint8 RGB; level and width as in
-    ``rim_check``."""
+    noise unit in L* levels, the image's 8-bit CIELAB (cv2)). image: H x W x 3 uint8 RGB;
+    level and width as in ``rim_check``."""
     lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
     lightness8 = cv2.extractChannel(lab, 0)
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
@@ -932,7 +944,7 @@ def _rim_lines(image, level: float = 4.0, width: int = 7):
     kept = np.zeros(count, dtype=bool)
     kept[pieces] = True
     return (kept[labels], labels, stats, pieces, int(width), lightness8.astype(np.float32),
-            strength, max(noise, 0.5))
+            strength, max(noise, 0.5), lab)
 
 
 @numba.njit(cache=True)
@@ -995,27 +1007,47 @@ def _outline_extensions(lines, inside, min_length: int = 40):
                                minLineLength=min_length, maxLineGap=3)
     if segments is None:
         return out > 0
+    for x, y, x_end, y_end in _carried_ends(segments.reshape(-1, 4).astype(np.int64), rim,
+                                            labels, inside):
+        cv2.line(out, (int(x), int(y)), (int(x_end), int(y_end)), 1, 2)
+    return out > 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _carried_ends(segments, rim, labels, inside):
+    # For each end of each (x1, y1, x2, y2) segment, in order (x2, y2 then x1, y1), the
+    # pixel where its carried-on line stops: (start x, y, stop x, y) rows, none where the
+    # line stops at once. Along the segment's direction (unit vector; the k-th pixel
+    # rounded half to even), it stops before it leaves the image, and at the first pixel
+    # out of the polygon (not drawn) or on another rim piece more than 2 pixels on (drawn).
     h, w = rim.shape
-    steps = np.arange(1, int(np.hypot(h, w)) + 1)
-    for x1, y1, x2, y2 in segments.reshape(-1, 4):
+    steps = int(np.hypot(h, w))
+    out = np.empty((2 * segments.shape[0], 4), dtype=np.int64)
+    m = 0
+    for s in range(segments.shape[0]):
+        x1, y1, x2, y2 = segments[s, 0], segments[s, 1], segments[s, 2], segments[s, 3]
         length = np.hypot(x2 - x1, y2 - y1)
         if length == 0:
             continue
         ux, uy = (x2 - x1) / length, (y2 - y1) / length
-        for x, y, sign in ((x2, y2, 1.0), (x1, y1, -1.0)):
+        for end in range(2):
+            x, y, sign = (x2, y2, 1.0) if end == 0 else (x1, y1, -1.0)
             own = labels[y, x] if rim[y, x] else -1
-            xs = np.rint(x + sign * ux * steps).astype(int)
-            ys = np.rint(y + sign * uy * steps).astype(int)
-            on = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
-            stop = np.argmin(on) if not on.all() else on.size
-            xs, ys = xs[:stop], ys[:stop]
-            other = rim[ys, xs] & (labels[ys, xs] != own) & (steps[:stop] > 2)
-            ends = np.flatnonzero(~inside[ys, xs] | other)
-            if ends.size:
-                stop = ends[0] + int(inside[ys[ends[0]], xs[ends[0]]])
-            if stop > 0:
-                cv2.line(out, (int(x), int(y)), (int(xs[stop - 1]), int(ys[stop - 1])), 1, 2)
-    return out > 0
+            last_x, last_y, drawn = x, y, 0
+            for k in range(1, steps + 1):
+                px = int(np.rint(x + sign * ux * k))
+                py = int(np.rint(y + sign * uy * k))
+                if px < 0 or px >= w or py < 0 or py >= h:
+                    break
+                if not inside[py, px]:
+                    break
+                last_x, last_y, drawn = px, py, k
+                if rim[py, px] and labels[py, px] != own and k > 2:
+                    break
+            if drawn > 0:
+                out[m, 0], out[m, 1], out[m, 2], out[m, 3] = x, y, last_x, last_y
+                m += 1
+    return out[:m]
 
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
@@ -1331,13 +1363,14 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
     return out
 
 
-def _refine(crop, inside, coarse, params, k):
+def _refine(crop, inside, coarse, params, k, lab=None):
     """Full-resolution rfc cut of the pixels within ``band_radius`` of the coarse mask's
     boundary, the rest fixed to the coarse labels: exact (BK) for that restricted energy.
 
     The band's connectedness starts from its fixed neighbours (object seeds on the coarse
     object's side, background seeds on the other) and its paths stay in the band; the Potts
     terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
+    lab: optional, the crop's 8-bit CIELAB (cv2) when converted already.
     """
     size = 2 * int(params.band_radius) + 1
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
@@ -1351,7 +1384,7 @@ def _refine(crop, inside, coarse, params, k):
     # Potts sigma are the box's), the graph of the allowed pixels in row-major order.
     x0, y0, bw, bh = cv2.boundingRect(allowed.astype(np.uint8))
     box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    feats, unit = _smoothed_features(crop[box], params)
+    feats, unit = _smoothed_features(crop[box], params, lab=None if lab is None else lab[box])
     mean_sq = _sampled_mean_sq(feats)
     allowed_box = allowed[box]
     first, second, sq, starts = region_edges(allowed_box, feats, params.connectivity)
