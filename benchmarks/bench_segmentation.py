@@ -8,7 +8,9 @@ Without DIR (or with an empty one) it writes the scenes with `workpiece-grasp si
 Prints the Table I style table, the mean error per method, the worst 5 samples, time per image
 (mean and max), the per-stage times of rfc and the time ratio to GrabCut (5 iterations), each
 image's rfc and GrabCut timed back to back; then issue 3's check (rfc at most 150 ms and at most
-0.1 x GrabCut per image) with the machine's load average, since the load moves the times.
+0.1 x GrabCut per image) with the machine's load average, since the load moves the times, and
+rfc's processor time per image (rfc runs part of its work on a second thread, so on a loaded
+machine its time moves more than its processor time).
 Pictures of the rfc method's worst 5 samples (false object red, missed object blue, polygon
 yellow) go to --pictures (default: a temporary folder, named in the output). --compare-full N
 also runs the single full-resolution cut (scale 1) on the first N samples and prints both
@@ -128,9 +130,13 @@ def main() -> int:
     evaluate(loaded[:1], params, 'rfc')  # numba's cache load and OpenCV start-up, not timed
     load_before = os.getloadavg()
     table = {m: [] for m in METHODS}
+    cpu = []   # rfc's processor time per image, all the process's threads together
     for i, sample in enumerate(loaded):
         for m in METHODS:
+            c = time.process_time()
             table[m].append(evaluate([sample], params, m)[0])
+            if m == 'rfc':
+                cpu.append(time.process_time() - c)
         print(f'[{i + 1}/{len(loaded)}] {sample[0]}', file=sys.stderr, flush=True)
     print(f'{len(loaded)} samples of {folder}, {loaded[0][1].shape[1]} x '
           f'{loaded[0][1].shape[0]}; parameters {args.params}')
@@ -143,6 +149,10 @@ def main() -> int:
           f'max {ratio.max():.3f} (limit 0.1: {int(np.sum(ratio > 0.1))} over); load average '
           f'(1 min) {load_before[0]:.2f} before, {os.getloadavg()[0]:.2f} after, '
           f'{os.cpu_count()} cores')
+    cpu = np.array(cpu)
+    print(f'rfc processor time per image (all its threads: the second one\'s look-ahead cut, '
+          f'outline and floods, OpenCV\'s): median {1e3 * np.median(cpu):.0f} ms, mean '
+          f'{1e3 * cpu.mean():.0f} ms, max {1e3 * cpu.max():.0f} ms')
     stages = {}
     for _, _, result in table['rfc']:
         for k, v in result.timings.items():

@@ -424,9 +424,15 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
             (seeds & flat).astype(np.uint8), connectivity=4)
         if count > 1:
             area = stats[1:, cv2.CC_STAT_AREA]
-            keep = np.flatnonzero(area >= share * area.max()) + 1
-            seeds = np.isin(labels, keep)
+            seeds = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
     return seeds if seeds.sum() >= 10 else core_mask
+
+
+def _chosen(labels, count, ids) -> np.ndarray:
+    # np.isin(labels, ids) for connected-component labels in [0, count), by a lookup table.
+    table = np.zeros(count, dtype=bool)
+    table[ids] = True
+    return table[labels]
 
 
 def hole_seeds(mu_object, inside, level: float = 0.2, share: float = 0.1,
@@ -447,7 +453,7 @@ def hole_seeds(mu_object, inside, level: float = 0.2, share: float = 0.1,
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < share * np.count_nonzero(inside))
     edge_distance = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2,
                                           5)[1:-1, 1:-1]
-    return np.isin(labels, small + 1) | (weak & (edge_distance <= margin))
+    return _chosen(labels, count, small + 1) | (weak & (edge_distance <= margin))
 
 
 def potts_weights(sq_differences, mean_sq: float) -> np.ndarray:
@@ -989,7 +995,7 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     if count <= 2:
         return mask
     area = stats[1:, cv2.CC_STAT_AREA]
-    kept = np.isin(labels, np.flatnonzero(area >= share * area.max()) + 1)
+    kept = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
     near = cv2.dilate(kept.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     return kept | (mask & rim & near)
 
