@@ -540,29 +540,37 @@ def test_rim_check_drops_a_hole_ringed_by_a_step_not_a_line():
     assert big[inner].all()                          # 2 % of the mask: too large a hole
 
 
-def _shadowed_corner(right_edge=True):
-    # A plate outlined by a dark rim line on a table of another grey, inside a loose polygon;
-    # a cast shadow's straight edge cuts its top right corner off, and where that edge
-    # crosses the outline and round the corner, in the shadow, the rim line does not show
-    # (with ``right_edge`` False, nowhere down the right edge). The cut's mask is the lit
-    # part. Returns (image, inside, mask, plate, corner).
-    rng = np.random.default_rng(9)
+def _outlined_plate(seed, rim, shadow):
+    # A 180 x 120 plate on a table of another grey, its outline a dark rim line only along
+    # the polyline ``rim`` (N x 2, x y), inside a loose polygon; the pixels of ``shadow``
+    # (a function of the pixel grids yy, xx -> H x W bool), plate and table alike, at half the
+    # light. Returns (image, inside, plate, shadow), the last three H x W bool.
+    rng = np.random.default_rng(seed)
     h, w = 200, 260
     img = np.full((h, w, 3), 120.0)
     plate = np.zeros((h, w), np.uint8)
     cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
     img[plate > 0] = 165.0
-    bottom = 90 if right_edge else 161
-    cv2.polylines(img, [np.array([[140, 40], [40, 40], [40, 160], [220, 160], [220, bottom]])],
-                  False, (70, 70, 70), 2)
+    cv2.polylines(img, [np.array(rim)], False, (70, 70, 70), 2)
     yy, xx = np.mgrid[0:h, 0:w]
-    shadow = (xx - 150) - 0.8 * (yy - 40) > 0          # right of a slanted line
-    img[shadow] *= 0.5
+    dark = shadow(yy, xx)
+    img[dark] *= 0.5
     img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
     inside = np.zeros((h, w), bool)
     inside[15:186, 15:246] = True
-    corner = (plate > 0) & shadow
-    return img, inside, (plate > 0) & ~shadow, plate > 0, corner
+    return img, inside, plate > 0, dark
+
+
+def _shadowed_corner(right_edge=True):
+    # A cast shadow's straight edge cuts the plate's top right corner off, and where that
+    # edge crosses the outline and round the corner, in the shadow, the rim line does not
+    # show (with ``right_edge`` False, nowhere down the right edge). The cut's mask is the
+    # lit part. Returns (image, inside, mask, plate, corner).
+    bottom = 90 if right_edge else 161
+    img, inside, plate, shadow = _outlined_plate(
+        9, [[140, 40], [40, 40], [40, 160], [220, 160], [220, bottom]],
+        lambda yy, xx: (xx - 150) - 0.8 * (yy - 40) > 0)   # right of a slanted line
+    return img, inside, plate & ~shadow, plate, plate & shadow
 
 
 def test_a_face_lost_in_a_cast_shadow_is_taken_back_where_the_outline_encloses_it():
@@ -596,28 +604,16 @@ def test_a_patch_in_shadow_inside_the_hull_is_taken_back_by_its_contrast_across_
     # beside it); in the shadow the left rim line does not show. The lost patch lies in the
     # mask's convex hull like a bay, but across the carried-on edge it meets the table, which
     # is darker than the plate in the same shadow.
-    rng = np.random.default_rng(10)
-    h, w = 200, 260
-    img = np.full((h, w, 3), 120.0)
-    plate = np.zeros((h, w), np.uint8)
-    cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
-    img[plate > 0] = 165.0
-    cv2.polylines(img, [np.array([[40, 85], [40, 40], [220, 40], [220, 160], [40, 160],
-                                  [40, 145]])], False, (70, 70, 70), 2)
-    shadow = np.zeros((h, w), bool)
-    shadow[90:141, 20:101] = True
-    img[shadow] *= 0.5
-    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
-    inside = np.zeros((h, w), bool)
-    inside[15:186, 15:246] = True
-    patch = (plate > 0) & shadow
-    mask = (plate > 0) & ~shadow
+    img, inside, plate, shadow = _outlined_plate(
+        10, [[40, 85], [40, 40], [220, 40], [220, 160], [40, 160], [40, 145]],
+        lambda yy, xx: (yy >= 90) & (yy <= 140) & (xx >= 20) & (xx <= 100))
+    patch, mask = plate & shadow, plate & ~shadow
     lines = seg._rim_lines(img, 4.0, 7)
     inner = cv2.erode(patch.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     assert not seg._enclosed_faces(lines, inside, mask, 8.0, 0.9).any()   # in the hull
     faces = seg._enclosed_faces(lines, inside, mask, 8.0, 0.9, contrast=2.0)
     assert faces[inner].all()
-    near = cv2.dilate(plate, np.ones((5, 5), np.uint8)) > 0
+    near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     assert not (faces & ~near).any()
 
 
