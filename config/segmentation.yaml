@@ -33,6 +33,10 @@
 # but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
 # face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
 # carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
+# fallback_fill 0.95 and surround_overlap 0.1 are for ordinary photographs (a strongly
+# textured table of another colour: test/test_segmentation.py's photo_scene); on the sim's
+# 80 scenes neither acts (masks fill at most 0.87 of the polygon; the grey parts' and tables'
+# colours overlap 0.10 to 0.89), 33: 0.45 -> 0.36 %.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -68,6 +72,8 @@ segmentation_node:
     face_level: 8.0
     face_hull: 0.9
     face_contrast: 2.0
+    fallback_fill: 0.95
+    surround_overlap: 0.1
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

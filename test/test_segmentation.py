@@ -367,6 +367,8 @@ def test_image_far_too_large(monkeypatch):
     dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
     dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0), dict(hole_cover=1.5),
     dict(hole_share=0.0), dict(hole_share=1.5), dict(hole_margin=-1.0),
+    dict(face_level=-1.0), dict(face_hull=1.5), dict(face_contrast=np.nan),
+    dict(fallback_fill=0.0), dict(surround_overlap=1.5),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):
@@ -638,6 +640,54 @@ def test_rim_check_keeps_a_mask_without_dark_lines():
     mask[10:70, 10:90] = True
     assert np.array_equal(seg.rim_check(img, mask), mask)
     assert not seg.rim_check(img, np.zeros_like(mask)).any()
+
+
+def photo_scene(seed, h=480, w=640):
+    # An ordinary colour photograph's case: a textured object (an ellipse of one colour with
+    # its own coarse texture) on a strongly textured table of another colour, soft edges,
+    # noise, in a loose rectangle. Returns (RGB image, polygon, truth 255/0).
+    rng = np.random.default_rng(seed)
+    table = rng.uniform(40, 200, 3)
+    img = table + 25.0 * cv2.resize(rng.normal(0, 1, (h // 8, w // 8, 3)).astype(np.float32),
+                                    (w, h))
+    truth = np.zeros((h, w), np.uint8)
+    centre = (w // 2 + int(rng.integers(-40, 40)), h // 2 + int(rng.integers(-40, 40)))
+    cv2.ellipse(truth, centre, (int(rng.integers(90, 150)), int(rng.integers(70, 120))),
+                float(rng.uniform(0, 180)), 0, 360, 255, -1)
+    colour = rng.uniform(40, 220, 3)
+    while np.abs(colour - table).max() < 40:
+        colour = rng.uniform(40, 220, 3)
+    texture = cv2.resize(rng.normal(0, 1, (h // 16, w // 16, 3)).astype(np.float32), (w, h))
+    img[truth > 0] = (colour + 20.0 * texture)[truth > 0]
+    img = np.clip(cv2.GaussianBlur(img + rng.normal(0, 3, img.shape), (0, 0), 1.2), 0, 255)
+    ys, xs = np.nonzero(truth)
+    polygon = np.array([[xs.min() - 30, ys.min() - 30], [xs.max() + 30, ys.min() - 30],
+                        [xs.max() + 30, ys.max() + 30], [xs.min() - 30, ys.max() + 30]], float)
+    return img.astype(np.uint8), polygon, truth
+
+
+def test_on_a_textured_photo_the_surroundings_seed_the_background():
+    # The table's texture stops the background's connectedness short inside the polygon,
+    # and the coarse cut took table for object; the table's colours, seen all round the
+    # polygon and not among the object seeds, make its pixels background seeds.
+    img, polygon, truth = photo_scene(3)
+    params = SegmentationParams(fallback_fill=1.0)
+    assert error_rate(segment(img, polygon, params).mask, truth) < 0.02
+    assert error_rate(segment(img, polygon, params.with_(surround_overlap=0.0)).mask,
+                      truth) > 0.5
+    # Grey parts on a grey table (the cell): the colours overlap, nothing changes.
+    img, polygon, truth = plate_scene(1)
+    assert np.array_equal(segment(img, polygon).mask,
+                          segment(img, polygon, SegmentationParams(surround_overlap=0.0)).mask)
+
+
+def test_a_mask_that_fills_the_polygon_is_cut_again_at_full_resolution():
+    img, polygon, truth = photo_scene(2)
+    result = segment(img, polygon)
+    assert result.fallback and error_rate(result.mask, truth) < 0.02
+    assert 'first_cuts' in result.timings and 'cuts' in result.timings
+    once = segment(img, polygon, SegmentationParams(fallback_fill=1.0))
+    assert not once.fallback and error_rate(once.mask, truth) > 0.5
 
 
 def test_tune_lowers_the_mean_error_and_writes_a_yaml_the_node_reads(tmp_path, monkeypatch):

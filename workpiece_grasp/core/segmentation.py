@@ -122,6 +122,20 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the 50 (16: 10.6 -> 1.0 %), held out the same (6.19, 1.66 %); 1.5 the same, 3 and 4 take
   only 16's larger patch (1.99 %), and below 2 the margin to the bays is thin (their
   contrast, measured the same way: 0.3 to 1.7 units).
+- Ordinary photographs: a strongly textured table stops the background's connectedness
+  short inside the polygon (every path crosses texture), so relative FC cannot tell table
+  from object there. Two rules for that, neither of which acts on the sim's 80 scenes:
+  (1) when the colours (8-bit CIELAB, 8 levels a channel) of the object seeds and of the band
+  round the polygon (``_background_band``) overlap less than ``surround_overlap``
+  (Bhattacharyya coefficient; the sim's grey parts on grey tables: 0.10 to 0.89), inside
+  pixels whose colour is at least 0.2 % of the band's and 10 times likelier the band's than
+  the seeds' are background seeds; (2) a multi-scale mask that fills at least
+  ``fallback_fill`` of the polygon found no boundary (the coarse blocks blur such a texture
+  into the object's look; the sim's masks fill at most 0.87): the cut runs once more at full
+  resolution. On 12 photo-like scenes (``photo_scene``, 640 x 480, texture 25 grey levels):
+  41.2 % -> 5.0 % mean error (GrabCut 0.7 %); with dark straight lines across a milder
+  texture (10 levels) 45.7 % -> 19.2 % (GrabCut 1.4 %): the method is still weak on tables
+  whose texture and lines the object's colours share.
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
@@ -208,6 +222,11 @@ class SegmentationParams:
     #   convex hull (a bay lies in it)
     face_contrast: float = 2.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
+    #   of the polygon found no boundary: cut once more at full resolution (1: never)
+    surround_overlap: float = 0.1    # rfc: when the colours of the object seeds and of the
+    #   band round the polygon overlap less than this (Bhattacharyya coefficient), inside
+    #   pixels far likelier the band's are background seeds (0: off)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -266,6 +285,10 @@ class SegmentationParams:
             raise ValueError('face_hull must lie in [0, 1]')
         if not np.isfinite(self.face_contrast) or self.face_contrast < 0:
             raise ValueError('face_contrast must be a number >= 0')
+        if not 0.0 < self.fallback_fill <= 1.0:
+            raise ValueError('fallback_fill must lie in (0, 1]')
+        if not 0.0 <= self.surround_overlap <= 1.0:
+            raise ValueError('surround_overlap must lie in [0, 1]')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
@@ -297,7 +320,9 @@ class SegmentationResult:
     mask: H x W bool, True on the target. k: the Potts K of the returned cut (None for
     GrabCut); ks: every K tried, in order; changes: the mask change (area fraction) after each
     cut but the first. roi: (y0, y1, x0, x1) of the region worked on. timings: seconds per
-    stage ('features', 'connectedness', 'graph', 'cuts', 'total').
+    stage ('features', 'connectedness', 'graph', 'cuts', 'total'; after a full-resolution
+    fallback, the first attempt's as 'first_...'). fallback: whether the rfc method cut
+    again at full resolution (``fallback_fill``).
     """
     mask: np.ndarray
     method: str
@@ -308,6 +333,7 @@ class SegmentationResult:
     object_seed_count: int = 0
     band_pixels: int = 0
     timings: dict = field(default_factory=dict)
+    fallback: bool = False
 
 
 def _check_image(image) -> np.ndarray:
@@ -591,7 +617,21 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
     roi = _roi(inside_full)
     y0, y1, x0, x1 = roi
     if params.method == 'rfc':
-        roi_mask, result = _rfc(img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1], params)
+        surround = None
+        if params.surround_overlap > 0:
+            b0, b1, c0, c1 = _background_band(inside_full, roi)
+            surround = _colour_histogram(img[b0:b1, c0:c1], ~inside_full[b0:b1, c0:c1])
+        crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
+        roi_mask, result = _rfc(crop, inside, params, surround)
+        if params.scale > 1 and params.fallback_fill < 1.0 and \
+                np.count_nonzero(roi_mask) >= params.fallback_fill * np.count_nonzero(inside):
+            # The polygon is drawn round the target: a mask that fills it found no edge (a
+            # texture the coarse blocks blur into the target's look). Once at full size.
+            t_first = result.timings
+            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround)
+            result.timings = {**{f'first_{k}': v for k, v in t_first.items()},
+                              **result.timings}
+            result.fallback = True
     else:
         roi_mask, result = _basic_graph_cut(img, inside_full, roi, params)
     result.mask = np.zeros(img.shape[:2], dtype=bool)
@@ -723,10 +763,11 @@ def _downscale(crop, inside, factor):
     return small, blocks
 
 
-def _rfc_terms(image, inside, params, exclude=None):
+def _rfc_terms(image, inside, params, exclude=None, surround=None):
     """Terms of eq. 1 for the rfc method on an image (region of interest, any resolution):
     (unary object, unary background, Potts pair weights without K, object seeds, timings).
-    exclude: optional H x W bool, no object seeds there (``object_seeds``)."""
+    exclude: optional H x W bool, no object seeds there (``object_seeds``). surround:
+    optional colour histogram of the band round the polygon (``_surround_seeds``)."""
     timings = {}
     t = time.perf_counter()
     feats, unit = _smoothed_features(image, params, params.scale)
@@ -743,6 +784,8 @@ def _rfc_terms(image, inside, params, exclude=None):
     # side of that edge, so its pixels become background seeds.
     holes = hole_seeds(mu_object, inside, params.hole_level, params.hole_share,
                        params.hole_margin / params.scale)
+    if surround is not None:
+        holes |= _surround_seeds(image, inside, seeds, surround, params.surround_overlap)
     mu_background = connectedness_from_levels(levels, ~inside | holes)
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
@@ -785,9 +828,10 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
                                           pairs)
 
 
-def _rfc(crop, inside, params):
+def _rfc(crop, inside, params, surround=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
-    exact cut in a band around its boundary at full resolution."""
+    exact cut in a band around its boundary at full resolution. surround: the colour
+    histogram of the band round the polygon (``_colour_histogram``) or None."""
     timings = {}
     factor = int(params.scale)
     small, small_inside = _downscale(crop, inside, factor)
@@ -801,7 +845,8 @@ def _rfc(crop, inside, params):
                                   params.seed_rim_depth)
     timings['rim_lines'] = time.perf_counter() - t
     unary_object, unary_background, pairs, seeds, times = _rfc_terms(small, small_inside,
-                                                                     params, exclude)
+                                                                     params, exclude,
+                                                                     surround)
     timings.update(times)
     t = time.perf_counter()
     long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
@@ -1379,6 +1424,44 @@ def _basic_graph_cut(img, inside_full, roi, params):
     return mask, SegmentationResult(mask=None, method='graphcut', k=ks[-1], ks=ks,
                                     changes=changes, object_seed_count=int(seeds.sum()),
                                     timings=timings)
+
+
+SURROUND_BINS = 8         # colour histograms: 8 levels a CIELAB channel, 512 bins
+SURROUND_RATIO = 10.0     # a surround seed is this many times likelier the band's colour
+SURROUND_LEAST = 0.002    # and a colour of at least this share of the band
+
+
+def _colour_histogram(image, where) -> np.ndarray:
+    """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
+    ``where`` is empty) of the 8-bit CIELAB colours of the H x W x 3 uint8 RGB ``image`` at
+    the H x W bool ``where``."""
+    bins = _colour_bins(image)[where]
+    return np.bincount(bins, minlength=SURROUND_BINS ** 3) / max(bins.size, 1)
+
+
+def _colour_bins(image) -> np.ndarray:
+    # H x W int: the joint CIELAB bin of each pixel.
+    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
+    q = (lab // (256 // SURROUND_BINS)).astype(np.int32)
+    return (q[..., 0] * SURROUND_BINS + q[..., 1]) * SURROUND_BINS + q[..., 2]
+
+
+def _surround_seeds(image, inside, seeds, surround, overlap: float) -> np.ndarray:
+    """H x W bool background seeds inside the polygon where its surroundings show through:
+    when the colour histograms of the object seeds and of the band round the polygon
+    (``surround``) overlap less than ``overlap`` (Bhattacharyya coefficient), the inside
+    pixels, not object seeds, whose colour is at least SURROUND_LEAST of the band and
+    SURROUND_RATIO times likelier the band's than the seeds'. image: the region at the
+    cut's resolution (H x W x 3 uint8 RGB); inside, seeds: H x W bool."""
+    out = np.zeros(inside.shape, bool)
+    if not seeds.any() or not surround.any():
+        return out
+    bins = _colour_bins(image)
+    own = np.bincount(bins[seeds], minlength=SURROUND_BINS ** 3) / np.count_nonzero(seeds)
+    if float(np.sum(np.sqrt(own * surround))) >= overlap:
+        return out
+    there, here = surround[bins], own[bins]
+    return inside & ~seeds & (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * here)
 
 
 def _background_band(inside_full, roi):

@@ -90,6 +90,13 @@ PARAMETERS = {
     'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
                       'from what lies across its carried-on outline (a bay: the table either '
                       'side)', 0.0, 100.0),
+    'fallback_fill': ('rfc: a multi-scale mask that fills at least this share of the polygon '
+                      'found no boundary: cut once more at full resolution (1: never)',
+                      0.01, 1.0),
+    'surround_overlap': ('rfc: when the colours of the object seeds and of the band round the '
+                         'polygon overlap less than this (Bhattacharyya coefficient), inside '
+                         "pixels far likelier the band's colours are background seeds (0: off)",
+                         0.0, 1.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
