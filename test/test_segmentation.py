@@ -437,6 +437,8 @@ def test_image_far_too_large(monkeypatch):
     dict(lightness_weight=np.nan), dict(rim_level=-1.0), dict(rim_width=6),
     dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0), dict(hole_cover=1.5),
     dict(hole_share=0.0), dict(hole_share=1.5), dict(hole_margin=-1.0),
+    dict(face_level=-1.0), dict(face_hull=1.5), dict(face_contrast=np.nan),
+    dict(fallback_fill=0.0), dict(surround_overlap=1.5),
 ])
 def test_bad_parameters(changes):
     with pytest.raises(ValueError):
@@ -610,29 +612,37 @@ def test_rim_check_drops_a_hole_ringed_by_a_step_not_a_line():
     assert big[inner].all()                          # 2 % of the mask: too large a hole
 
 
-def _shadowed_corner(right_edge=True):
-    # A plate outlined by a dark rim line on a table of another grey, inside a loose polygon;
-    # a cast shadow's straight edge cuts its top right corner off, and where that edge
-    # crosses the outline and round the corner, in the shadow, the rim line does not show
-    # (with ``right_edge`` False, nowhere down the right edge). The cut's mask is the lit
-    # part. Returns (image, inside, mask, plate, corner).
-    rng = np.random.default_rng(9)
+def _outlined_plate(seed, rim, shadow):
+    # A 180 x 120 plate on a table of another grey, its outline a dark rim line only along
+    # the polyline ``rim`` (N x 2, x y), inside a loose polygon; the pixels of ``shadow``
+    # (a function of the pixel grids yy, xx -> H x W bool), plate and table alike, at half the
+    # light. Returns (image, inside, plate, shadow), the last three H x W bool.
+    rng = np.random.default_rng(seed)
     h, w = 200, 260
     img = np.full((h, w, 3), 120.0)
     plate = np.zeros((h, w), np.uint8)
     cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
     img[plate > 0] = 165.0
-    bottom = 90 if right_edge else 161
-    cv2.polylines(img, [np.array([[140, 40], [40, 40], [40, 160], [220, 160], [220, bottom]])],
-                  False, (70, 70, 70), 2)
+    cv2.polylines(img, [np.array(rim)], False, (70, 70, 70), 2)
     yy, xx = np.mgrid[0:h, 0:w]
-    shadow = (xx - 150) - 0.8 * (yy - 40) > 0          # right of a slanted line
-    img[shadow] *= 0.5
+    dark = shadow(yy, xx)
+    img[dark] *= 0.5
     img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
     inside = np.zeros((h, w), bool)
     inside[15:186, 15:246] = True
-    corner = (plate > 0) & shadow
-    return img, inside, (plate > 0) & ~shadow, plate > 0, corner
+    return img, inside, plate > 0, dark
+
+
+def _shadowed_corner(right_edge=True):
+    # A cast shadow's straight edge cuts the plate's top right corner off, and where that
+    # edge crosses the outline and round the corner, in the shadow, the rim line does not
+    # show (with ``right_edge`` False, nowhere down the right edge). The cut's mask is the
+    # lit part. Returns (image, inside, mask, plate, corner).
+    bottom = 90 if right_edge else 161
+    img, inside, plate, shadow = _outlined_plate(
+        9, [[140, 40], [40, 40], [40, 160], [220, 160], [220, bottom]],
+        lambda yy, xx: (xx - 150) - 0.8 * (yy - 40) > 0)   # right of a slanted line
+    return img, inside, plate & ~shadow, plate, plate & shadow
 
 
 def test_a_face_lost_in_a_cast_shadow_is_taken_back_where_the_outline_encloses_it():
@@ -666,28 +676,16 @@ def test_a_patch_in_shadow_inside_the_hull_is_taken_back_by_its_contrast_across_
     # beside it); in the shadow the left rim line does not show. The lost patch lies in the
     # mask's convex hull like a bay, but across the carried-on edge it meets the table, which
     # is darker than the plate in the same shadow.
-    rng = np.random.default_rng(10)
-    h, w = 200, 260
-    img = np.full((h, w, 3), 120.0)
-    plate = np.zeros((h, w), np.uint8)
-    cv2.rectangle(plate, (40, 40), (220, 160), 1, -1)
-    img[plate > 0] = 165.0
-    cv2.polylines(img, [np.array([[40, 85], [40, 40], [220, 40], [220, 160], [40, 160],
-                                  [40, 145]])], False, (70, 70, 70), 2)
-    shadow = np.zeros((h, w), bool)
-    shadow[90:141, 20:101] = True
-    img[shadow] *= 0.5
-    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
-    inside = np.zeros((h, w), bool)
-    inside[15:186, 15:246] = True
-    patch = (plate > 0) & shadow
-    mask = (plate > 0) & ~shadow
+    img, inside, plate, shadow = _outlined_plate(
+        10, [[40, 85], [40, 40], [220, 40], [220, 160], [40, 160], [40, 145]],
+        lambda yy, xx: (yy >= 90) & (yy <= 140) & (xx >= 20) & (xx <= 100))
+    patch, mask = plate & shadow, plate & ~shadow
     lines = seg._rim_lines(img, 4.0, 7)
     inner = cv2.erode(patch.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     assert not seg._enclosed_faces(lines, inside, mask, 8.0, 0.9).any()   # in the hull
     faces = seg._enclosed_faces(lines, inside, mask, 8.0, 0.9, contrast=2.0)
     assert faces[inner].all()
-    near = cv2.dilate(plate, np.ones((5, 5), np.uint8)) > 0
+    near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     assert not (faces & ~near).any()
 
 
@@ -712,6 +710,54 @@ def test_rim_check_keeps_a_mask_without_dark_lines():
     mask[10:70, 10:90] = True
     assert np.array_equal(seg.rim_check(img, mask), mask)
     assert not seg.rim_check(img, np.zeros_like(mask)).any()
+
+
+def photo_scene(seed, h=480, w=640):
+    # An ordinary colour photograph's case: a textured object (an ellipse of one colour with
+    # its own coarse texture) on a strongly textured table of another colour, soft edges,
+    # noise, in a loose rectangle. Returns (RGB image, polygon, truth 255/0).
+    rng = np.random.default_rng(seed)
+    table = rng.uniform(40, 200, 3)
+    img = table + 25.0 * cv2.resize(rng.normal(0, 1, (h // 8, w // 8, 3)).astype(np.float32),
+                                    (w, h))
+    truth = np.zeros((h, w), np.uint8)
+    centre = (w // 2 + int(rng.integers(-40, 40)), h // 2 + int(rng.integers(-40, 40)))
+    cv2.ellipse(truth, centre, (int(rng.integers(90, 150)), int(rng.integers(70, 120))),
+                float(rng.uniform(0, 180)), 0, 360, 255, -1)
+    colour = rng.uniform(40, 220, 3)
+    while np.abs(colour - table).max() < 40:
+        colour = rng.uniform(40, 220, 3)
+    texture = cv2.resize(rng.normal(0, 1, (h // 16, w // 16, 3)).astype(np.float32), (w, h))
+    img[truth > 0] = (colour + 20.0 * texture)[truth > 0]
+    img = np.clip(cv2.GaussianBlur(img + rng.normal(0, 3, img.shape), (0, 0), 1.2), 0, 255)
+    ys, xs = np.nonzero(truth)
+    polygon = np.array([[xs.min() - 30, ys.min() - 30], [xs.max() + 30, ys.min() - 30],
+                        [xs.max() + 30, ys.max() + 30], [xs.min() - 30, ys.max() + 30]], float)
+    return img.astype(np.uint8), polygon, truth
+
+
+def test_on_a_textured_photo_the_surroundings_seed_the_background():
+    # The table's texture stops the background's connectedness short inside the polygon,
+    # and the coarse cut took table for object; the table's colours, seen all round the
+    # polygon and not among the object seeds, make its pixels background seeds.
+    img, polygon, truth = photo_scene(3)
+    params = SegmentationParams(fallback_fill=1.0)
+    assert error_rate(segment(img, polygon, params).mask, truth) < 0.02
+    assert error_rate(segment(img, polygon, params.with_(surround_overlap=0.0)).mask,
+                      truth) > 0.5
+    # Grey parts on a grey table (the cell): the colours overlap, nothing changes.
+    img, polygon, truth = plate_scene(1)
+    assert np.array_equal(segment(img, polygon).mask,
+                          segment(img, polygon, SegmentationParams(surround_overlap=0.0)).mask)
+
+
+def test_a_mask_that_fills_the_polygon_is_cut_again_at_full_resolution():
+    img, polygon, truth = photo_scene(2)
+    result = segment(img, polygon)
+    assert result.fallback and error_rate(result.mask, truth) < 0.02
+    assert 'first_cuts' in result.timings and 'cuts' in result.timings
+    once = segment(img, polygon, SegmentationParams(fallback_fill=1.0))
+    assert not once.fallback and error_rate(once.mask, truth) > 0.5
 
 
 def test_tune_lowers_the_mean_error_and_writes_a_yaml_the_node_reads(tmp_path, monkeypatch):
