@@ -839,3 +839,17 @@ def test_carried_ends_stop_at_another_rim_piece_or_before_the_polygons_edge():
     inside[:, :10] = False
     ends = seg._carried_ends(np.array([[10, 20, 60, 20]]), rim, labels, inside)
     np.testing.assert_array_equal(ends, [[60, 20, 100, 20]])
+
+
+def test_colour_histogram_counts_the_joint_bins_of_the_pixels_chosen():
+    rng = np.random.default_rng(14)
+    img = rng.integers(0, 256, (70, 90, 3)).astype(np.uint8)
+    where = rng.random((70, 90)) < 0.3
+    bins = seg._colour_bins(img)[where]
+    expected = np.bincount(bins, minlength=seg.SURROUND_BINS ** 3) / bins.size
+    assert seg._colour_histogram(img, where).tobytes() == expected.tobytes()
+    assert not seg._colour_histogram(img, np.zeros((70, 90), bool)).any()
+    lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab)
+    given, own = seg._rim_lines(img, 4.0, 7, lab), seg._rim_lines(img, 4.0, 7)
+    for a, b in zip(given, own):
+        np.testing.assert_array_equal(a, b)

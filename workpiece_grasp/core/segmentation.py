@@ -663,18 +663,21 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
     roi = _roi(inside_full)
     y0, y1, x0, x1 = roi
     if params.method == 'rfc':
-        surround = None
+        surround, lab = None, None
         if params.surround_overlap > 0:
             b0, b1, c0, c1 = _background_band(inside_full, roi)
-            surround = _colour_histogram(img[b0:b1, c0:c1], ~inside_full[b0:b1, c0:c1])
+            band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
+            surround = _lab_histogram(band_lab, ~inside_full[b0:b1, c0:c1])
+            # The region of interest lies in the band's box: its CIELAB is converted already.
+            lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
-        roi_mask, result = _rfc(crop, inside, params, surround)
+        roi_mask, result = _rfc(crop, inside, params, surround, lab)
         if params.scale > 1 and params.fallback_fill < 1.0 and \
                 np.count_nonzero(roi_mask) >= params.fallback_fill * np.count_nonzero(inside):
             # The polygon is drawn round the target: a mask that fills it found no edge (a
             # texture the coarse blocks blur into the target's look). Once at full size.
             t_first = result.timings
-            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround)
+            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround, lab)
             result.timings = {**{f'first_{k}': v for k, v in t_first.items()},
                               **result.timings}
             result.fallback = True
@@ -887,10 +890,11 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
                                           pairs)
 
 
-def _rfc(crop, inside, params, surround=None):
+def _rfc(crop, inside, params, surround=None, lab=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
     exact cut in a band around its boundary at full resolution. surround: the colour
-    histogram of the band round the polygon (``_colour_histogram``) or None."""
+    histogram of the band round the polygon (``_colour_histogram``) or None. lab: optional,
+    the crop's 8-bit CIELAB (cv2) when converted already."""
     timings = {}
     factor = int(params.scale)
     small, small_inside = _downscale(crop, inside, factor)
@@ -898,7 +902,7 @@ def _rfc(crop, inside, params, surround=None):
     t = time.perf_counter()
     lines, exclude = None, None
     if params.rim_level > 0:
-        lines = _rim_lines(crop, params.rim_level, params.rim_width)
+        lines = _rim_lines(crop, params.rim_level, params.rim_width, lab)
         if params.seed_rim_depth > 0:
             exclude = _curl_hulls(lines, small_inside, factor, params.seed_core,
                                   params.seed_rim_depth)
@@ -971,13 +975,14 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     return mask
 
 
-def _rim_lines(image, level: float = 4.0, width: int = 7):
+def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None):
     """The rim check's thin dark lines: (H x W bool line pixels, int32 labels of the 8-connected
     line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
     ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units, the
     noise unit in L* levels, the image's 8-bit CIELAB (cv2)). image: H x W x 3 uint8 RGB;
-    level and width as in ``rim_check``."""
-    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
+    level and width as in ``rim_check``; lab: optional, the image's CIELAB if converted."""
+    if lab is None:
+        lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
     lightness8 = cv2.extractChannel(lab, 0)
     # Noise from pairs off the sensor's ends: a saturated glare or a black shadow has none,
     # and counting its zero differences would halve the unit (and see lines everywhere).
@@ -1523,8 +1528,27 @@ def _colour_histogram(image, where) -> np.ndarray:
     """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
     ``where`` is empty) of the 8-bit CIELAB colours of the H x W x 3 uint8 RGB ``image`` at
     the H x W bool ``where``."""
-    bins = _colour_bins(image)[where]
-    return np.bincount(bins, minlength=SURROUND_BINS ** 3) / max(bins.size, 1)
+    return _lab_histogram(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab), where)
+
+
+def _lab_histogram(lab, where) -> np.ndarray:
+    # _colour_histogram of the image's 8-bit CIELAB (H x W x 3 uint8): the counts of the
+    # pixels' joint bins (``_colour_bins``) by a kernel, over their number.
+    counts = _lab_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
+    return counts / max(int(counts.sum()), 1)
+
+
+@numba.njit(cache=True)
+def _lab_bin_counts(lab, where):
+    # How many of the ``where`` pixels fall in each joint bin (``_colour_bins``), int64.
+    step = 256 // SURROUND_BINS
+    counts = np.zeros(SURROUND_BINS ** 3, dtype=np.int64)
+    for y in range(lab.shape[0]):
+        for x in range(lab.shape[1]):
+            if where[y, x]:
+                q0, q1, q2 = lab[y, x, 0] // step, lab[y, x, 1] // step, lab[y, x, 2] // step
+                counts[(q0 * SURROUND_BINS + q1) * SURROUND_BINS + q2] += 1
+    return counts
 
 
 def _colour_bins(image) -> np.ndarray:
