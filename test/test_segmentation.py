@@ -853,3 +853,30 @@ def test_colour_histogram_counts_the_joint_bins_of_the_pixels_chosen():
     given, own = seg._rim_lines(img, 4.0, 7, lab), seg._rim_lines(img, 4.0, 7)
     for a, b in zip(given, own):
         np.testing.assert_array_equal(a, b)
+
+
+def _segment_in_child(img, polygon, queue):
+    queue.put(segment(img, polygon).mask)
+
+
+def test_segment_in_a_forked_child_after_the_parent_used_the_second_thread():
+    # The second thread's pools do not survive a fork: the child must make its own, not wait
+    # for a worker that is not there.
+    import multiprocessing
+    img, polygon, _ = plate_scene(9, grey=False)
+    solver = seg._FlowSolver(np.ones((4, 20, 20)), np.zeros((20, 20), bool))
+    solver.ahead(np.ones((20, 20)), np.zeros((20, 20)), 1.0)
+    solver.close()
+    expected = segment(img, polygon).mask   # the refine's floods: the other pool
+    context = multiprocessing.get_context('fork')
+    queue = context.Queue()
+    child = context.Process(target=_segment_in_child, args=(img, polygon, queue))
+    child.start()
+    try:
+        mask = queue.get(timeout=60)
+    finally:
+        child.join(timeout=10)
+        if child.is_alive():
+            child.kill()
+    np.testing.assert_array_equal(mask, expected)
+    assert expected.any()

@@ -146,6 +146,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
@@ -579,8 +580,15 @@ class _FlowSolver(_CutSolver):
         return self.flow.min_cut()
 
 
-# One worker: the coarse cut's look-ahead (the rest of the stage runs on the calling thread).
-_LOOK_AHEAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rfc-look-ahead')
+def _look_ahead_pool():
+    # One worker: the coarse cut's look-ahead and the outline's extensions (the rest of the
+    # stage runs on the calling thread). A forked child has no worker: it makes its own.
+    global _LOOK_AHEAD
+    _LOOK_AHEAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rfc-look-ahead')
+
+
+_look_ahead_pool()
+os.register_at_fork(after_in_child=_look_ahead_pool)
 
 
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
