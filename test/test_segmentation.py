@@ -880,3 +880,18 @@ def test_segment_in_a_forked_child_after_the_parent_used_the_second_thread():
             child.kill()
     np.testing.assert_array_equal(mask, expected)
     assert expected.any()
+
+
+def test_rfc_terms_take_the_seeds_exclusion_late_as_a_function():
+    img, polygon, _ = plate_scene(10, grey=False)
+    inside = polygon_mask(polygon, img.shape[:2])
+    exclude = np.zeros_like(inside)
+    exclude[50:70, 70:90] = True
+    params = SegmentationParams()
+    now = seg._rfc_terms(img, inside, params, exclude)
+    calls = []
+    late = seg._rfc_terms(img, inside, params, lambda: calls.append(1) or exclude)
+    assert calls == [1]
+    for a, b in zip(now[:4], late[:4]):
+        np.testing.assert_array_equal(a, b)
+    assert not now[3][exclude].any() and now[3].any()

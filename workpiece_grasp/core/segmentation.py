@@ -142,6 +142,13 @@ Choices of ours (METHOD.md marks them **(ours)**):
   With push-relabel the third K's cut runs meanwhile from scratch on a second thread (the
   same mask: the minimal sink side does not depend on the flow), and is cancelled when the
   rule stops at the second.
+- Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
+  carried-on pieces while the coarse features are computed, and floods one of the refine's
+  two seed sets (its kernels run without the GIL). None of it changes a result: the masks
+  are bit-identical on the 80 sim scenes with and without it. On the 50 tuning scenes,
+  interleaved with main at 18b8d3d on this 2-core machine, best of 3 at a load of about 1:
+  per image median 113 -> 93 ms, mean 127 -> 101, max 230 -> 182; the machine's other load
+  takes from that second core first.
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -836,7 +843,8 @@ def _downscale(crop, inside, factor):
 def _rfc_terms(image, inside, params, exclude=None, surround=None):
     """Terms of eq. 1 for the rfc method on an image (region of interest, any resolution):
     (unary object, unary background, Potts pair weights without K, object seeds, timings).
-    exclude: optional H x W bool, no object seeds there (``object_seeds``). surround:
+    exclude: optional H x W bool, no object seeds there (``object_seeds``), or a function of
+    no arguments that returns it (or None), called when the seeds need it. surround:
     optional colour histogram of the band round the polygon (``_surround_seeds``)."""
     timings = {}
     t = time.perf_counter()
@@ -844,8 +852,10 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     d2 = neighbour_sq_differences(feats, params.connectivity)
     mean_sq = _mean_sq(d2)
     levels = affinity_levels(d2, params.sigma_psi * unit, params.affinity_threshold)
-    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread,
-                         flat=_flat(levels), share=params.seed_share, exclude=exclude)
+    flat = _flat(levels)
+    exclude = exclude() if callable(exclude) else exclude
+    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
+                         share=params.seed_share, exclude=exclude)
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
@@ -907,22 +917,21 @@ def _rfc(crop, inside, params, surround=None, lab=None):
     factor = int(params.scale)
     small, small_inside = _downscale(crop, inside, factor)
     # The rim lines serve the seeds (no seed inside a hole's or a bay's rim) and the rim check.
-    t = time.perf_counter()
-    lines, exclude = None, None
+    # They and the outline's carried-on pieces (the lines alone) are drawn on the second
+    # thread while the features are computed here; the seeds wait for the lines' hulls.
+    # Both jobs are done before push-relabel's look-ahead needs that thread (drawn during
+    # the cut instead, the outline delayed the look-ahead: the same mean, slower cuts).
+    # 'rim_lines' in the timings is the lines' time on that thread.
+    lines, carried = None, None
     if params.rim_level > 0:
-        lines = _rim_lines(crop, params.rim_level, params.rim_width, lab)
-        if params.seed_rim_depth > 0:
-            exclude = _curl_hulls(lines, small_inside, factor, params.seed_core,
-                                  params.seed_rim_depth)
-    timings['rim_lines'] = time.perf_counter() - t
-    # The outline's carried-on pieces depend on the lines alone: drawn on the second thread
-    # while the terms are computed here, done before push-relabel's look-ahead needs it
-    # (drawn during the cut instead, it delayed the look-ahead: the same mean, slower cuts).
-    carried = _LOOK_AHEAD.submit(_outline_extensions, lines, inside) \
-        if lines is not None and params.face_level > 0 else None
-    unary_object, unary_background, pairs, seeds, times = _rfc_terms(small, small_inside,
-                                                                     params, exclude,
-                                                                     surround)
+        rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab)
+        if params.face_level > 0:
+            carried = _LOOK_AHEAD.submit(lambda: _outline_extensions(rim.result()[0], inside))
+    unary_object, unary_background, pairs, seeds, times = _rfc_terms(
+        small, small_inside, params, (lambda: rim.result()[1]) if params.rim_level > 0
+        else None, surround)
+    if params.rim_level > 0:
+        lines, _, timings['rim_lines'] = rim.result()
     timings.update(times)
     t = time.perf_counter()
     long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
@@ -953,6 +962,16 @@ def _rfc(crop, inside, params, surround=None, lab=None):
                                           carried=carried.result())
         timings['rim'] = time.perf_counter() - t
     return mask, result
+
+
+def _rim_side(crop, small_inside, params, factor, lab):
+    # The rim lines of the crop (``_rim_lines``), the hulls they keep seeds out of at the
+    # cut's resolution (``_curl_hulls``; None without), and the seconds they took.
+    t = time.perf_counter()
+    lines = _rim_lines(crop, params.rim_level, params.rim_width, lab)
+    exclude = None if params.seed_rim_depth <= 0 else _curl_hulls(
+        lines, small_inside, factor, params.seed_core, params.seed_rim_depth)
+    return lines, exclude, time.perf_counter() - t
 
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
