@@ -145,10 +145,12 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
   carried-on pieces while the coarse features are computed, and floods one of the refine's
   two seed sets (its kernels run without the GIL). None of it changes a result: the masks
-  are bit-identical on the 80 sim scenes with and without it. On the 50 tuning scenes,
-  interleaved with main at 18b8d3d on this 2-core machine, best of 3 at a load of about 1:
-  per image median 113 -> 93 ms, mean 127 -> 101, max 230 -> 182; the machine's other load
-  takes from that second core first.
+  are bit-identical on the 80 sim scenes with and without it (nor do this round's other
+  speed-ups: the K look-ahead, the compiled pieces, the CIELAB converted once). Measured
+  interleaved with 18b8d3d on this 2-core machine, best of 3 per image, load 0.7 to 1.0:
+  the 50 tuning scenes median 117 -> 97 ms, mean 128 -> 105, max 245 -> 184 (over 150 ms:
+  13 -> 7 or 8 of 50); 20 held out mean 131 -> 110, max 240 -> 200; 10 more mean 144 ->
+  117, max 183 -> 146. The machine's other load takes from that second core first.
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
