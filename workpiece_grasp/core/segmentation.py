@@ -183,6 +183,23 @@ FEATURES = ('intensity', 'lab')
 MAX_IMAGE_PIXELS = 40_000_000
 
 
+# The parameters that are shares, levels or weights: (low, high, low allowed, high allowed);
+# NaN lies in none of them.
+_INTERVALS = {
+    'affinity_threshold': (0, 1, True, False), 'k_ratio': (0, 1, False, False),
+    'k_tolerance': (0, 1, True, False), 'seed_share': (0, 1, False, True),
+    'enclosed_weight': (0, 1, True, True), 'hole_level': (0, 1, True, False),
+    'hole_share': (0, 1, False, True), 'seed_rim_depth': (0, 1, True, False),
+    'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
+    'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
+    'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
+    'surround_overlap': (0, 1, True, True),
+    **{name: (0, np.inf, True, False) for name in (
+        'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'face_level',
+        'face_contrast')},
+}
+
+
 @dataclass(frozen=True)
 class SegmentationParams:
     """Parameters of ``segment``; the defaults are the tuned values (config/segmentation.yaml).
@@ -257,52 +274,16 @@ class SegmentationParams:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a positive number, got {value}')
-        if not 0.0 <= self.affinity_threshold < 1.0:
-            raise ValueError('affinity_threshold must lie in [0, 1)')
-        if not 0.0 < self.k_ratio < 1.0:
-            raise ValueError('k_ratio must lie in (0, 1)')
-        if not 0.0 <= self.k_tolerance < 1.0:
-            raise ValueError('k_tolerance must lie in [0, 1)')
-        if not 0.0 < self.seed_share <= 1.0:
-            raise ValueError('seed_share must lie in (0, 1]')
-        if not 0.0 <= self.enclosed_weight <= 1.0:
-            raise ValueError('enclosed_weight must lie in [0, 1]')
-        if not 0.0 <= self.hole_level < 1.0:
-            raise ValueError('hole_level must lie in [0, 1)')
-        if not 0.0 < self.hole_share <= 1.0:
-            raise ValueError('hole_share must lie in (0, 1]')
-        if not 0.0 <= self.seed_rim_depth < 1.0:
-            raise ValueError('seed_rim_depth must lie in [0, 1)')
-        if not np.isfinite(self.hole_margin) or self.hole_margin < 0:
-            raise ValueError('hole_margin must be a number >= 0')
-        if not np.isfinite(self.shading_scale) or self.shading_scale < 0:
-            raise ValueError('shading_scale must be a number >= 0')
+        for name, (low, high, closed_low, closed_high) in _INTERVALS.items():
+            value = getattr(self, name)
+            if not (low <= value if closed_low else low < value) or \
+                    not (value <= high if closed_high else value < high):
+                raise ValueError(f"{name} must lie in {'[' if closed_low else '('}{low}, "
+                                 f"{high}{']' if closed_high else ')'}, got {value}")
         if int(self.band_radius) < 0:
             raise ValueError('band_radius must be at least 0')
-        if not np.isfinite(self.rim_level) or self.rim_level < 0:
-            raise ValueError('rim_level must be a number >= 0')
         if int(self.rim_width) < 3 or int(self.rim_width) % 2 == 0:
             raise ValueError('rim_width must be an odd number of at least 3')
-        if not 0.0 < self.rim_share <= 1.0:
-            raise ValueError('rim_share must lie in (0, 1]')
-        if not 0.0 <= self.hole_arc <= 360.0:
-            raise ValueError('hole_arc must lie in [0, 360] degrees')
-        if not 0.0 <= self.hole_cover <= 1.0:
-            raise ValueError('hole_cover must lie in [0, 1]')
-        if not np.isfinite(self.hole_step) or self.hole_step < 0:
-            raise ValueError('hole_step must be a number >= 0')
-        if not 0.0 < self.hole_step_share <= 1.0:
-            raise ValueError('hole_step_share must lie in (0, 1]')
-        if not np.isfinite(self.face_level) or self.face_level < 0:
-            raise ValueError('face_level must be a number >= 0')
-        if not 0.0 <= self.face_hull <= 1.0:
-            raise ValueError('face_hull must lie in [0, 1]')
-        if not np.isfinite(self.face_contrast) or self.face_contrast < 0:
-            raise ValueError('face_contrast must be a number >= 0')
-        if not 0.0 < self.fallback_fill <= 1.0:
-            raise ValueError('fallback_fill must lie in (0, 1]')
-        if not 0.0 <= self.surround_overlap <= 1.0:
-            raise ValueError('surround_overlap must lie in [0, 1]')
         if self.seed_core >= 1.0:
             raise ValueError('seed_core must be below 1')
         for name in ('k_steps', 'histogram_bins', 'grabcut_iterations', 'scale'):
