@@ -694,14 +694,18 @@ def _mean_sq(d2) -> float:
     return max(float(d2[:2][finite].mean()), 1e-6) if finite.any() else 1.0
 
 
-def _k_sequence(solver, unary_object, unary_background, params):
+def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
     # The stopping rule of the module docstring; returns (mask, ks, changes). Push-relabel
     # cuts the third K from scratch on a second thread meanwhile (``_FlowSolver.ahead``):
     # its solve takes about as long as continuing from the second (22 against 15 ms a
     # solve on the 29 push-relabel scenes of the 80), and 20 of those scenes need it.
+    # ahead: optional function called with the future of the look-ahead cut's mask (None
+    # once cancelled) when that cut is started.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
     if isinstance(solver, _FlowSolver) and len(ks) > 2:
         solver.ahead(unary_object, unary_background, params.data_weight / ks[2])
+        if ahead is not None:
+            ahead(solver.later[2])
     changes, mask, previous = [], None, None
     try:
         for i, k in enumerate(ks):
@@ -921,17 +925,27 @@ def _rfc(crop, inside, params, surround=None, lab=None):
                                        params.data_weight / params.k)
     solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
+    refining = factor > 1 and params.band_radius > 0
+    crop_lab = None if lines is None else lines[8]
+    # The refine's box features depend on the coarse mask only through the box round its
+    # band: with push-relabel's look-ahead, those of the third K's box are computed on the
+    # second thread after its cut, while this thread is still on the second K, and used
+    # when the final mask's box is the same (``_refine``; the third K is the last: the same).
+    early = []
     t = time.perf_counter()
-    small_mask, ks, changes = _k_sequence(solver, unary_object, unary_background, params)
+    small_mask, ks, changes = _k_sequence(
+        solver, unary_object, unary_background, params,
+        (lambda later: early.append(_LOOK_AHEAD.submit(
+            _early_box_features, crop, inside, later, factor, params, crop_lab)))
+        if refining else None)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
                                 object_seed_count=int(seeds.sum()), timings=timings)
-    h, w = inside.shape
-    mask = np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
-    if factor > 1 and params.band_radius > 0:
+    mask = _upscaled(small_mask, factor, inside)
+    if refining:
         t = time.perf_counter()
-        mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1],
-                                           None if lines is None else lines[8])
+        mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
+                                           early[0] if early else None)
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
@@ -1429,30 +1443,67 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
     return out
 
 
-def _refine(crop, inside, coarse, params, k, lab=None):
+def _upscaled(small_mask, factor, inside):
+    # The coarse mask at full resolution (each block's label on its pixels), inside only.
+    h, w = inside.shape
+    return np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
+
+
+def _band(coarse, inside, band_radius):
+    # The refine's band (H x W bool: within band_radius of the coarse mask's boundary, inside
+    # the polygon), its ring of fixed neighbours (H x W bool) and the box round both (x0, y0,
+    # width, height; None when the band is empty).
+    size = 2 * int(band_radius) + 1
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    c8 = coarse.astype(np.uint8)
+    band = (cv2.dilate(c8, disk) > 0) & ~(cv2.erode(c8, disk) > 0) & inside
+    if not band.any():
+        return band, None, None
+    ring = (cv2.dilate(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~band
+    return band, ring, cv2.boundingRect((band | ring).astype(np.uint8))
+
+
+def _box_features(crop, box, params, lab=None):
+    # The refine's features on the box (x0, y0, width, height) of the crop, their noise unit
+    # and Potts sigma^2 (``_smoothed_features``, ``_sampled_mean_sq``): all the box's.
+    x0, y0, bw, bh = box
+    window = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+    feats, unit = _smoothed_features(crop[window], params,
+                                     lab=None if lab is None else lab[window])
+    return box, feats, unit, _sampled_mean_sq(feats)
+
+
+def _early_box_features(crop, inside, later, factor, params, lab):
+    # ``_box_features`` on the box of the band round the coarse mask of the look-ahead cut
+    # (``later``, the future of its mask, done: this runs on its thread after it), or None
+    # when it was cancelled or its band is empty. A guess at the final box.
+    small_mask = later.result()
+    box = None if small_mask is None else _band(
+        _upscaled(small_mask, factor, inside), inside, params.band_radius)[2]
+    return None if box is None else _box_features(crop, box, params, lab)
+
+
+def _refine(crop, inside, coarse, params, k, lab=None, early=None):
     """Full-resolution rfc cut of the pixels within ``band_radius`` of the coarse mask's
     boundary, the rest fixed to the coarse labels: exact (BK) for that restricted energy.
 
     The band's connectedness starts from its fixed neighbours (object seeds on the coarse
     object's side, background seeds on the other) and its paths stay in the band; the Potts
     terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
-    lab: optional, the crop's 8-bit CIELAB (cv2) when converted already.
+    lab: optional, the crop's 8-bit CIELAB (cv2) when converted already. early: optional
+    future of ``_early_box_features``, used when its box is this band's (the same values).
     """
-    size = 2 * int(params.band_radius) + 1
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
-    c8 = coarse.astype(np.uint8)
-    band = (cv2.dilate(c8, disk) > 0) & ~(cv2.erode(c8, disk) > 0) & inside
-    if not band.any():
+    band, ring, box = _band(coarse, inside, params.band_radius)
+    guess = None if early is None else early.result()
+    if box is None:
         return coarse, 0
-    ring = (cv2.dilate(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~band
-    allowed = band | ring
     # Everything on the box around the band and its ring: the features (their noise unit and
     # Potts sigma are the box's), the graph of the allowed pixels in row-major order.
-    x0, y0, bw, bh = cv2.boundingRect(allowed.astype(np.uint8))
+    _, feats, unit, mean_sq = guess if guess is not None and guess[0] == box \
+        else _box_features(crop, box, params, lab)
+    x0, y0, bw, bh = box
     box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    feats, unit = _smoothed_features(crop[box], params, lab=None if lab is None else lab[box])
-    mean_sq = _sampled_mean_sq(feats)
-    allowed_box = allowed[box]
+    allowed_box = (band | ring)[box]
     first, second, sq, starts = region_edges(allowed_box, feats, params.connectivity)
     levels = affinity_levels(sq, params.sigma_psi * unit, params.affinity_threshold)
     weight = potts_weights(sq[None, None], mean_sq)[0, 0]
