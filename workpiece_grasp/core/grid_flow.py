@@ -10,9 +10,16 @@ Why not Boykov-Kolmogorov **(ours)**: on the coarse rfc graph with a large Potts
 the object's source capacity may have to travel to the polygon's edge, and BK then finds tens
 of thousands of augmenting paths a hundred pixels long (PyMaxflow, the K = 4 cut of the
 slowest sim scenes, 50k to 80k nodes: 155 to 345 ms). Push-relabel (FIFO, a global
-relabelling by breadth-first search from the sink every n relabels) moves the excess of many
-pixels in one push: 15 to 30 ms on the same graphs. Where the cut follows the unaries the
-paths are short and BK is the faster (segmentation's ``_smoothness_dominates`` chooses).
+relabelling by breadth-first search from the sink every n / 4 relabels) moves the excess of
+many pixels in one push: 15 to 30 ms on the same graphs. Before each solve every node's excess
+first goes to its own sink link, so the first search starts from the unsaturated sink links
+only (the residual graph's exact distances). With that and the relabelling every n / 4
+relabels rather than n, the three K of the 29 push-relabel scenes of the 80 take 0.66 of the
+time (1645 -> 1092 ms, the same masks; the first alone 0.84; with it every n / 2, n / 3, n / 6,
+n / 8, n / 16, 2 n relabels: 0.72, 0.69, 0.68, 0.73, 0.90, 1.13; the queue after a search
+nearest to the sink first rather than farthest: 0.92 against 0.84). Where the cut follows the
+unaries the paths are short and BK is the faster (segmentation's ``_smoothness_dominates``
+chooses).
 
 Exactness: the returned cut is the one whose sink side is the set of nodes that can still
 reach the sink in the residual graph. At the end of push-relabel's first phase (no active
@@ -86,6 +93,15 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
     order = np.empty(n, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
     queued = np.zeros(n, dtype=np.bool_)
+    if cancelled[0]:
+        return False
+    # A node's own sink capacity takes its excess first: then the search below starts only
+    # from the sink links left unsaturated, and its labels are the residual graph's distances.
+    for i in range(n):
+        if excess[i] > 0 and sink[i] > 0:
+            d = min(excess[i], sink[i])
+            sink[i] -= d
+            excess[i] -= d
     while True:
         if cancelled[0]:
             return False
@@ -101,7 +117,7 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
         if count == 0:
             return True
         relabels = 0
-        while count > 0 and relabels < n:
+        while count > 0 and relabels < n // 4:
             if cancelled[0]:
                 return False
             i = queue[head]
