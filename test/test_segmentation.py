@@ -72,6 +72,39 @@ def test_min_cut_energy_equals_exhaustive_minimum(directions, case):
         assert not (mask & hard).any()
 
 
+@pytest.mark.parametrize('seed', range(3))
+def test_cut_solver_without_the_hard_pixels_gives_the_graph_with_them(seed):
+    # The hard background left out of the graph (its n-links as sink capacity) gives the
+    # same masks, pixel for pixel, as those pixels in the graph tied to the sink by a
+    # capacity above any cut, for each of a sequence of growing unary scales.
+    import maxflow
+    from workpiece_grasp.core.fuzzy_connectedness import FORWARD_OFFSETS
+    rng = np.random.default_rng(seed)
+    h, w = 30, 40
+    u1, u0 = rng.random((h, w)), rng.random((h, w))
+    pw = rng.random((4, h, w)).astype(np.float32)
+    hard = np.ones((h, w), bool)
+    hard[3:-4, 5:-2] = rng.random((h - 7, w - 7)) < 0.1
+    graph = maxflow.GraphFloat()
+    ids = graph.add_grid_nodes((h, w))
+    for k, (dy, dx) in enumerate(FORWARD_OFFSETS):
+        structure = np.zeros((3, 3))
+        structure[1 + dy, 1 + dx] = 1.0
+        graph.add_grid_edges(ids, weights=pw[k], structure=structure, symmetric=True)
+    graph.add_grid_tedges(ids, 0.0, np.where(hard, 2.0 * float(pw.sum()) + 1.0, 0.0))
+    solver, previous = seg._CutSolver(pw, hard), 0.0
+    masks = []
+    for scale in (0.5, 1.0, 4.0):
+        graph.add_grid_tedges(ids, (scale - previous) * u0, (scale - previous) * u1)
+        previous = scale
+        graph.maxflow()
+        mask = solver.solve(u1, u0, scale)
+        np.testing.assert_array_equal(mask, ~graph.get_grid_segments(ids))
+        masks.append(mask)
+    assert masks[-1].any() and not (masks[-1] & hard).any()
+    assert not seg._CutSolver(pw, np.ones((h, w), bool)).solve(u1, u0, 1.0).any()
+
+
 def test_cut_energy_counts_edges():
     mask = np.array([[True, False], [True, True]])
     u1, u0 = np.full((2, 2), 1.0), np.full((2, 2), 10.0)

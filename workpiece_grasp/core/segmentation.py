@@ -487,26 +487,40 @@ def potts_weights(sq_differences, mean_sq: float) -> np.ndarray:
     return w
 
 
-_STRUCTURES = [np.zeros((3, 3)) for _ in FORWARD_OFFSETS]
-for _k, (_dy, _dx) in enumerate(FORWARD_OFFSETS):
-    _STRUCTURES[_k][1 + _dy, 1 + _dx] = 1.0
-
-
 class _CutSolver:
     """One grid graph (n-links = pair weights, hard background), solved for growing unary
-    scales: each step adds t-link capacity and continues the max-flow."""
+    scales: each step adds t-link capacity and continues the max-flow. The hard background
+    pixels are left out of the graph, each n-link to one becoming sink capacity of its free
+    end (exact, as in ``grid_flow``: the cut pays that weight exactly when the free end is
+    object)."""
 
     def __init__(self, pair_weights, hard_background):
-        h, w = pair_weights.shape[1:]
-        self.graph = maxflow.GraphFloat(h * w, pair_weights.shape[0] * h * w)
-        self.ids = self.graph.add_grid_nodes((h, w))
-        for k in range(pair_weights.shape[0]):
-            self.graph.add_grid_edges(self.ids, weights=pair_weights[k],
-                                      structure=_STRUCTURES[k], symmetric=True)
-        if hard_background is not None and hard_background.any():
-            # Larger than any cut that keeps the pixel background: a hard constraint.
-            big = 2.0 * float(pair_weights.sum()) + 1.0
-            self.graph.add_grid_tedges(self.ids, 0.0, np.where(hard_background, big, 0.0))
+        d, h, w = pair_weights.shape
+        self.free = np.ones((h, w), dtype=bool) if hard_background is None \
+            else ~np.asarray(hard_background, dtype=bool)
+        count = int(self.free.sum())
+        node = np.full((h, w), -1, dtype=np.int64)
+        node[self.free] = np.arange(count)
+        starts, ends, weights = [], [], []
+        to_sink = np.zeros((h, w))
+        for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:d]):
+            xs = slice(max(0, -dx), w - max(0, dx))
+            xq = slice(max(0, dx), w + min(0, dx))
+            here, there = self.free[:h - dy, xs], self.free[dy:, xq]
+            both, weight = here & there, pair_weights[k, :h - dy, xs].astype(float)
+            starts.append(node[:h - dy, xs][both])
+            ends.append(node[dy:, xq][both])
+            weights.append(weight[both])
+            to_sink[:h - dy, xs] += np.where(here & ~there, weight, 0.0)
+            to_sink[dy:, xq] += np.where(there & ~here, weight, 0.0)
+        weights = np.concatenate(weights)
+        self.graph = maxflow.GraphFloat(count, weights.size)
+        self.graph.add_nodes(count)
+        self.ids = np.arange(count)
+        if count:   # (PyMaxflow refuses empty arrays)
+            self.graph.add_edges(np.concatenate(starts), np.concatenate(ends), weights,
+                                 weights)
+            self.graph.add_grid_tedges(self.ids, 0.0, to_sink[self.free])
         self.scale = 0.0
 
     def solve(self, unary_object, unary_background, scale):
@@ -520,11 +534,15 @@ class _CutSolver:
         return self._min_cut()
 
     def _add_terminals(self, source, sink):
-        self.graph.add_grid_tedges(self.ids, source, sink)
+        if self.ids.size:
+            self.graph.add_grid_tedges(self.ids, source[self.free], sink[self.free])
 
     def _min_cut(self):
-        self.graph.maxflow()
-        return ~self.graph.get_grid_segments(self.ids)
+        mask = np.zeros(self.free.shape, dtype=bool)
+        if self.ids.size:
+            self.graph.maxflow()
+            mask[self.free] = ~self.graph.get_grid_segments(self.ids)
+        return mask
 
 
 class _FlowSolver(_CutSolver):
