@@ -151,6 +151,17 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the 50 tuning scenes median 117 -> 97 ms, mean 128 -> 105, max 245 -> 184 (over 150 ms:
   13 -> 7 or 8 of 50); 20 held out mean 131 -> 110, max 240 -> 200; 10 more mean 144 ->
   117, max 183 -> 146. The machine's other load takes from that second core first.
+  A third round, the same masks on the 80 scenes: the refine's box features (the box round
+  the band, its blur, bilateral filter, noise unit and Potts sigma) for the look-ahead cut's
+  mask are computed on the second thread right after that cut, while this one is still on
+  the second K, and used when the sequence ends at the third K (the same box); push-relabel
+  starts from exact distance labels and relabels globally four times as often
+  (``grid_flow``: 0.66 of its time); the BK coarse graph leaves the hard background out
+  (0.81 of its time). Interleaved with f8bd51b, best of 3 per image, load 0.6 to 1.1: the 50
+  tuning scenes median 92 -> 91 ms, mean 101 -> 96, max 178 -> 158; 20 held out mean 102 ->
+  94, 10 more 113 -> 107. BK holds the GIL (PyMaxflow), so nothing else runs meanwhile;
+  the whole refine and rim check on the second thread after the look-ahead cut was no
+  faster (sums 1.003: that thread then became the longer one).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
