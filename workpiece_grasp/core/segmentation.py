@@ -726,8 +726,9 @@ def _mean_sq(d2) -> float:
 def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
     # The stopping rule of the module docstring; returns (mask, ks, changes). Push-relabel
     # cuts the third K from scratch on a second thread meanwhile (``_FlowSolver.ahead``):
-    # its solve takes about as long as continuing from the second (22 against 15 ms a
-    # solve on the 29 push-relabel scenes of the 80), and 20 of those scenes need it.
+    # from scratch it costs more than continuing from the second (22 against 15 ms a solve
+    # on the 29 push-relabel scenes of the 80, measured before grid_flow's exact initial
+    # labels made every solve about a third faster), and 20 of those scenes need it.
     # ahead: optional function called with the future of the look-ahead cut's mask (None
     # once cancelled) when that cut is started.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
