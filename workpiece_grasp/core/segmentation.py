@@ -170,6 +170,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
 
 import cv2
 import maxflow
@@ -956,7 +957,7 @@ def _rfc(crop, inside, params, surround=None, lab=None):
     solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     refining = factor > 1 and params.band_radius > 0
-    crop_lab = None if lines is None else lines[8]
+    crop_lab = None if lines is None else lines.lab
     # The refine's box features depend on the coarse mask only through the box round its
     # band: with push-relabel's look-ahead, those of the third K's box are computed on the
     # second thread after its cut, while this thread is still on the second K, and used
@@ -982,7 +983,7 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         mask = _rim_cut(lines, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
-                                       lines[5])
+                                       lines.lightness)
         if params.face_level > 0:
             mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
                                           params.face_hull, params.face_contrast,
@@ -1025,16 +1026,26 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     lines = _rim_lines(image, level, width)
     mask = _rim_cut(lines, mask, share, hole_arc, hole_cover)
     if hole_step > 0:
-        mask = mask & ~_step_holes(image, mask, hole_step, hole_step_share, lines[5])
+        mask = mask & ~_step_holes(image, mask, hole_step, hole_step_share, lines.lightness)
     return mask
 
 
-def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None):
-    """The rim check's thin dark lines: (H x W bool line pixels, int32 labels of the 8-connected
-    line pieces, their cv2 stats, the ids of the pieces kept, width, the image's L* as in
-    ``_lightness``, the line strength: H x W float32 black-hat of L* in noise units, the
-    noise unit in L* levels, the image's 8-bit CIELAB (cv2)). image: H x W x 3 uint8 RGB;
-    level and width as in ``rim_check``; lab: optional, the image's CIELAB if converted."""
+class RimLines(NamedTuple):
+    """The rim check's thin dark lines (``_rim_lines``) and what was measured on the way."""
+    rim: np.ndarray        # H x W bool: the line pixels (of the pieces kept)
+    labels: np.ndarray     # H x W int32: labels of the 8-connected line pieces
+    stats: np.ndarray      # their cv2 connectedComponentsWithStats rows
+    pieces: np.ndarray     # the ids of the pieces kept (at least 3 widths of pixels)
+    width: int             # the widest line, pixels
+    lightness: np.ndarray  # H x W float32 L* on OpenCV's 0 to 255 scale (``_lightness``)
+    strength: np.ndarray   # H x W float32 black-hat of L* in noise units
+    noise: float           # the noise unit, L* levels
+    lab: np.ndarray        # H x W x 3 uint8: the image's CIELAB (cv2)
+
+
+def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None) -> RimLines:
+    """The rim check's thin dark lines (``RimLines``). image: H x W x 3 uint8 RGB; level and
+    width as in ``rim_check``; lab: optional, the image's CIELAB if converted."""
     if lab is None:
         lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
     lightness8 = cv2.extractChannel(lab, 0)
@@ -1053,8 +1064,8 @@ def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None):
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
     kept = np.zeros(count, dtype=bool)
     kept[pieces] = True
-    return (kept[labels], labels, stats, pieces, int(width), lightness8.astype(np.float32),
-            strength, max(noise, 0.5), lab)
+    return RimLines(kept[labels], labels, stats, pieces, int(width),
+                    lightness8.astype(np.float32), strength, max(noise, 0.5), lab)
 
 
 @numba.njit(cache=True)
@@ -1085,7 +1096,8 @@ def _median_level(hist, empty: float) -> float:
 
 def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     # rim_check on the lines of ``_rim_lines``.
-    rim, labels, stats, pieces, width = lines[:5]
+    rim, labels, stats, pieces, width = (lines.rim, lines.labels, lines.stats, lines.pieces,
+                                         lines.width)
     if not mask.any():
         return mask
     if hole_arc > 0:
@@ -1111,7 +1123,7 @@ def _outline_extensions(lines, inside, min_length: int = 40):
     it or where it runs in the shadow; carried on, the pieces on either side of such a gap
     close it. Straight pieces: OpenCV's probabilistic Hough transform of the rim pixels
     (segments of at least ``min_length`` pixels, gaps of at most 3)."""
-    rim, labels = lines[0], lines[1]
+    rim, labels = lines.rim, lines.labels
     out = np.zeros(rim.shape, np.uint8)
     segments = cv2.HoughLinesP(rim.astype(np.uint8), 1, np.pi / 360, 30,
                                minLineLength=min_length, maxLineGap=3)
@@ -1182,7 +1194,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     area = np.count_nonzero(mask)
     if area == 0:
         return out
-    rim, lightness, strength, noise = lines[0], lines[5], lines[6], lines[7]
+    rim, lightness, strength, noise = lines.rim, lines.lightness, lines.strength, lines.noise
     one = np.ones((3, 3), np.uint8)
     carried = _outline_extensions(lines, inside) if carried is None else carried
     barrier = cv2.dilate((rim | carried).astype(np.uint8), one) > 0
@@ -1401,7 +1413,7 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
     least ``depth`` times the polygon's inner radius from its edge, where a part's outline
     does not run; a hull that covers half of the polygon's core (distance to the edge at
     least ``core`` of the largest) is the part's, not a hole's."""
-    rim, labels, stats, pieces, width = lines[:5]
+    labels, stats, pieces, width = lines.labels, lines.stats, lines.pieces, lines.width
     out = np.zeros(inside.shape, np.uint8)
     dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
     core_mask = dist >= core * dist.max()
