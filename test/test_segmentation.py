@@ -880,9 +880,9 @@ def test_colour_histogram_counts_the_joint_bins_of_the_pixels_chosen():
     where = rng.random((70, 90)) < 0.3
     bins = seg._colour_bins(img)[where]
     expected = np.bincount(bins, minlength=seg.SURROUND_BINS ** 3) / bins.size
-    assert seg._colour_histogram(img, where).tobytes() == expected.tobytes()
-    assert not seg._colour_histogram(img, np.zeros((70, 90), bool)).any()
     lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab)
+    assert seg._lab_histogram(lab, where).tobytes() == expected.tobytes()
+    assert not seg._lab_histogram(lab, np.zeros((70, 90), bool)).any()
     given, own = seg._rim_lines(img, 4.0, 7, lab), seg._rim_lines(img, 4.0, 7)
     for a, b in zip(given, own):
         np.testing.assert_array_equal(a, b)

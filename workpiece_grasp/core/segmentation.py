@@ -929,7 +929,7 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
 def _rfc(crop, inside, params, surround=None, lab=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
     exact cut in a band around its boundary at full resolution. surround: the colour
-    histogram of the band round the polygon (``_colour_histogram``) or None. lab: optional,
+    histogram of the band round the polygon (``_lab_histogram``) or None. lab: optional,
     the crop's 8-bit CIELAB (cv2) when converted already."""
     timings = {}
     factor = int(params.scale)
@@ -1627,16 +1627,11 @@ SURROUND_RATIO = 10.0     # a surround seed is this many times likelier the band
 SURROUND_LEAST = 0.002    # and a colour of at least this share of the band
 
 
-def _colour_histogram(image, where) -> np.ndarray:
-    """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
-    ``where`` is empty) of the 8-bit CIELAB colours of the H x W x 3 uint8 RGB ``image`` at
-    the H x W bool ``where``."""
-    return _lab_histogram(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab), where)
-
-
 def _lab_histogram(lab, where) -> np.ndarray:
-    # _colour_histogram of the image's 8-bit CIELAB (H x W x 3 uint8): the counts of the
-    # pixels' joint bins (``_colour_bins``) by a kernel, over their number.
+    """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
+    ``where`` is empty) of an image's 8-bit CIELAB colours (H x W x 3 uint8, cv2) at the
+    H x W bool ``where``: the counts of the pixels' joint bins (``_colour_bins``) by a
+    kernel, over their number."""
     counts = _lab_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
     return counts / max(int(counts.sum()), 1)
 
@@ -1680,8 +1675,9 @@ def _surround_seeds(image, inside, seeds, surround, overlap: float) -> np.ndarra
 
 
 def _background_band(inside_full, roi):
-    # The basic graph cut's background histogram needs more than the one-pixel ring: the
-    # box grown by a quarter of its size (at least 8 pixels) on every side.
+    # The basic graph cut's background histogram and the rfc method's surroundings
+    # (``_surround_seeds``) need more than the one-pixel ring: the box grown by a quarter of
+    # its size (at least 8 pixels) on every side.
     y0, y1, x0, x1 = roi
     h, w = inside_full.shape
     margin = max(8, (y1 - y0 + x1 - x0) // 8)
