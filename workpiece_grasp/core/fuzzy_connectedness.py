@@ -20,11 +20,10 @@ outside it get connectedness 0. Several seed sets on one graph (``connectedness_
 are flooded two at a time, on the calling thread and a second one (the kernel runs without
 the GIL; each flood is the one it would be alone).
 """
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numpy as np
+
+from workpiece_grasp.core.workers import Worker
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
            'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
@@ -333,14 +332,7 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
     return (strength * (1.0 / LEVELS)).astype(np.float32).reshape(seeds.shape)
 
 
-def _second_pool():
-    # The second thread's pool; a forked child has no worker thread: it makes its own.
-    global _SECOND
-    _SECOND = ThreadPoolExecutor(max_workers=1, thread_name_prefix='flood')
-
-
-_second_pool()
-os.register_at_fork(after_in_child=_second_pool)
+_SECOND = Worker('flood')   # every other seed set's flood
 
 
 def fuzzy_connectedness(features, seeds, sigma_psi: float, threshold: float = 0.0,

@@ -166,9 +166,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
@@ -182,6 +180,7 @@ from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, a
                                                       connectedness_on_edges,
                                                       neighbour_sq_differences, region_edges)
 from workpiece_grasp.core.grid_flow import GridFlow
+from workpiece_grasp.core.workers import Worker
 
 __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
@@ -600,15 +599,9 @@ class _FlowSolver(_CutSolver):
         return self.flow.min_cut()
 
 
-def _look_ahead_pool():
-    # One worker: the coarse cut's look-ahead and the outline's extensions (the rest of the
-    # stage runs on the calling thread). A forked child has no worker: it makes its own.
-    global _LOOK_AHEAD
-    _LOOK_AHEAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rfc-look-ahead')
-
-
-_look_ahead_pool()
-os.register_at_fork(after_in_child=_look_ahead_pool)
+# The coarse cut's look-ahead, the rim lines and the outline's extensions (the rest of the
+# stage runs on the calling thread).
+_LOOK_AHEAD = Worker('rfc-look-ahead')
 
 
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
