@@ -27,17 +27,24 @@ def test_same_mask_as_boykov_kolmogorov(directions, case):
         assert not mask[hard].any()
 
 
+def _flat_square(size):
+    # A flat size x size grid (all n-links 1, 8-neighbourhood) with a hard background border
+    # and a source capacity of 0.01 everywhere: the whole of it must cross the grid to the
+    # border. Returns (GridFlow, hard).
+    pw = np.ones((4, size, size))
+    hard = np.zeros((size, size), bool)
+    hard[[0, -1], :] = hard[:, [0, -1]] = True
+    flow = GridFlow(pw, hard)
+    flow.add_terminals(np.full((size, size), 0.01), np.zeros((size, size)))
+    return flow, hard
+
+
 def test_a_degenerate_cut_sends_everything_to_the_edge():
     # A flat square whose unaries barely favour the object: with strong n-links the whole
     # source capacity must cross the grid to the hard border (the slow case for BK).
-    h = w = 60
-    pw = np.ones((4, h, w))
-    hard = np.zeros((h, w), bool)
-    hard[[0, -1], :] = hard[:, [0, -1]] = True
-    flow = GridFlow(pw, hard)
-    flow.add_terminals(np.full((h, w), 0.01), np.zeros((h, w)))
+    flow, hard = _flat_square(60)
     assert not flow.min_cut().any()
-    flow.add_terminals(np.full((h, w), 10.0), np.zeros((h, w)))
+    flow.add_terminals(np.full(hard.shape, 10.0), np.zeros(hard.shape))
     assert np.array_equal(flow.min_cut(), ~hard)
 
 
@@ -79,12 +86,7 @@ def test_a_cut_from_scratch_equals_the_continued_one():
 
 
 def test_a_cancelled_solve_returns_none_and_leaves_a_preflow():
-    h = w = 40
-    pw = np.ones((4, h, w))
-    hard = np.zeros((h, w), bool)
-    hard[[0, -1], :] = hard[:, [0, -1]] = True
-    flow = GridFlow(pw, hard)
-    flow.add_terminals(np.full((h, w), 0.01), np.zeros((h, w)))
+    flow, _ = _flat_square(40)
     excess = flow.excess.sum() + flow.sink.sum()
     flow.cancel()
     assert flow.min_cut() is None
