@@ -86,7 +86,7 @@ def solver_study(loaded, params, repeats=3):
         y0, y1, x0, x1 = seg._roi(inside_full)
         small, inside = seg._downscale(image[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
                                        int(params.scale))
-        u1, u0, pairs, _, _ = seg._rfc_terms(small, inside, params)
+        u1, u0, pairs, _, _, _ = seg._rfc_terms(small, inside, params)
         best, masks = {}, {}
         for _ in range(repeats):
             for solver in (seg._CutSolver, seg._FlowSolver):

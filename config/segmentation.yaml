@@ -33,10 +33,13 @@
 # but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
 # face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
 # carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
-# fallback_fill 0.95 and surround_overlap 0.1 are for ordinary photographs (a strongly
-# textured table of another colour: test/test_segmentation.py's photo_scene); on the sim's
-# 80 scenes neither acts (masks fill at most 0.87 of the polygon; the grey parts' and tables'
-# colours overlap 0.10 to 0.89), 33: 0.45 -> 0.36 %.
+# fallback_fill 0.95 and surround_overlap 0.3 are for ordinary photographs (a strongly
+# textured table of another colour: workpiece_grasp_sim.photos, benchmarks/bench_photos.py);
+# the sim's masks fill at most 0.87 of the polygon. surround_overlap 0.3 (the object's colours:
+# its seeds' and those of pixels connected to them at least 0.9): photo-like scenes 4.97 /
+# 8.09 / 16.89 -> 0.58 / 4.31 / 4.36 % (textured / lines / lines and shadow; GrabCut 0.70 /
+# 1.56 / 1.18); the sim's 80 scenes 1.927 -> 1.931, 7.815 -> 7.840, 1.638 % the same (32 and
+# 1000 by 0.3 and 0.5 % of their areas); 0.2 leaves a lines-and-shadow scene at 107 %.
 segmentation_node:
   ros__parameters:
     method: rfc
@@ -73,7 +76,7 @@ segmentation_node:
     face_hull: 0.9
     face_contrast: 2.0
     fallback_fill: 0.95
-    surround_overlap: 0.1
+    surround_overlap: 0.3
     histogram_bins: 16
     grabcut_iterations: 5
     max_image_pixels: 16000000

@@ -10,6 +10,7 @@ from workpiece_grasp.core import segmentation as seg
 from workpiece_grasp.core.fuzzy_connectedness import (affinity_levels,
                                                       connectedness_from_levels,
                                                       neighbour_sq_differences)
+from workpiece_grasp_sim.photos import photo_scene
 from workpiece_grasp.core.segmentation import (SegmentationParams, cut_energy, error_rate,
                                                mask_boundary, min_cut, polygon_mask, segment)
 
@@ -154,8 +155,11 @@ def test_result_does_not_depend_on_the_frame_around_the_polygon():
     rng = np.random.default_rng(0)
     big = rng.integers(0, 256, (img.shape[0] + 70, img.shape[1] + 90, 3), dtype=np.uint8)
     big[40:40 + img.shape[0], 50:50 + img.shape[1]] = img
-    small = segment(img, polygon)
-    large = segment(big, polygon + [50, 40])
+    # The surroundings' colours (surround_overlap) are meant to see beyond the region worked
+    # on: a frame of random colours round the image changes them. Everything else must not.
+    params = SegmentationParams(surround_overlap=0.0)
+    small = segment(img, polygon, params)
+    large = segment(big, polygon + [50, 40], params)
     np.testing.assert_array_equal(large.mask[40:40 + img.shape[0], 50:50 + img.shape[1]],
                                   small.mask)
     assert large.mask.sum() == small.mask.sum() and small.band_pixels > 0
@@ -745,30 +749,6 @@ def test_rim_check_keeps_a_mask_without_dark_lines():
     assert not seg.rim_check(img, np.zeros_like(mask)).any()
 
 
-def photo_scene(seed, h=480, w=640):
-    # An ordinary colour photograph's case: a textured object (an ellipse of one colour with
-    # its own coarse texture) on a strongly textured table of another colour, soft edges,
-    # noise, in a loose rectangle. Returns (RGB image, polygon, truth 255/0).
-    rng = np.random.default_rng(seed)
-    table = rng.uniform(40, 200, 3)
-    img = table + 25.0 * cv2.resize(rng.normal(0, 1, (h // 8, w // 8, 3)).astype(np.float32),
-                                    (w, h))
-    truth = np.zeros((h, w), np.uint8)
-    centre = (w // 2 + int(rng.integers(-40, 40)), h // 2 + int(rng.integers(-40, 40)))
-    cv2.ellipse(truth, centre, (int(rng.integers(90, 150)), int(rng.integers(70, 120))),
-                float(rng.uniform(0, 180)), 0, 360, 255, -1)
-    colour = rng.uniform(40, 220, 3)
-    while np.abs(colour - table).max() < 40:
-        colour = rng.uniform(40, 220, 3)
-    texture = cv2.resize(rng.normal(0, 1, (h // 16, w // 16, 3)).astype(np.float32), (w, h))
-    img[truth > 0] = (colour + 20.0 * texture)[truth > 0]
-    img = np.clip(cv2.GaussianBlur(img + rng.normal(0, 3, img.shape), (0, 0), 1.2), 0, 255)
-    ys, xs = np.nonzero(truth)
-    polygon = np.array([[xs.min() - 30, ys.min() - 30], [xs.max() + 30, ys.min() - 30],
-                        [xs.max() + 30, ys.max() + 30], [xs.min() - 30, ys.max() + 30]], float)
-    return img.astype(np.uint8), polygon, truth
-
-
 def test_on_a_textured_photo_the_surroundings_seed_the_background():
     # The table's texture stops the background's connectedness short inside the polygon,
     # and the coarse cut took table for object; the table's colours, seen all round the
@@ -784,13 +764,41 @@ def test_on_a_textured_photo_the_surroundings_seed_the_background():
                           segment(img, polygon, SegmentationParams(surround_overlap=0.0)).mask)
 
 
-def test_a_mask_that_fills_the_polygon_is_cut_again_at_full_resolution():
-    img, polygon, truth = photo_scene(2)
+def test_lines_across_a_table_of_another_hue_enclose_no_face():
+    # Dark lines across the table (tiles, seams) with the rim lines part the polygon, and the
+    # lost-face rule took the table between them for faces in shadow (20 % error); where the
+    # colours tell object from surroundings, a region of the table's hue is not taken.
+    img, polygon, truth = photo_scene(0, lines=8, texture=10.0)
     result = segment(img, polygon)
+    assert result.separable and error_rate(result.mask, truth) < 0.02
+    # The filter itself: of two enclosed regions, the one of the band's hue is dropped, the
+    # one of the object's hue (darker: in shadow) kept.
+    lab = np.zeros((40, 90, 3), np.uint8)
+    lab[..., 0] = 120
+    lab[:, :30, 1:] = (150, 110)     # the object seeds' hue
+    lab[:, 30:60, 1:] = (150, 110)   # a face in shadow: same hue
+    lab[:, 30:60, 0] = 60
+    lab[:, 60:, 1:] = (100, 160)     # the table's hue
+    seeds = np.zeros((40, 90), bool)
+    seeds[:, :30] = True
+    faces = np.zeros((40, 90), bool)
+    faces[5:35, 35:55] = faces[5:35, 65:85] = True
+    band = seg._chroma_histogram(seg._chroma_bins(lab[:, 60:]), np.ones((40, 30), bool))
+    kept = seg._unlike_surroundings(faces, lab, seeds, band)
+    assert kept[5:35, 35:55].all() and not kept[:, 60:].any()
+
+
+def test_a_mask_that_fills_the_polygon_is_cut_again_at_full_resolution():
+    # Without the surroundings' colours (which find this table by themselves: 0.7 %).
+    img, polygon, truth = photo_scene(2)
+    params = SegmentationParams(surround_overlap=0.0)
+    result = segment(img, polygon, params)
     assert result.fallback and error_rate(result.mask, truth) < 0.02
     assert 'first_cuts' in result.timings and 'cuts' in result.timings
-    once = segment(img, polygon, SegmentationParams(fallback_fill=1.0))
+    once = segment(img, polygon, params.with_(fallback_fill=1.0))
     assert not once.fallback and error_rate(once.mask, truth) > 0.5
+    colours = segment(img, polygon)
+    assert colours.separable and error_rate(colours.mask, truth) < 0.02
 
 
 def test_tune_lowers_the_mean_error_and_writes_a_yaml_the_node_reads(tmp_path, monkeypatch):

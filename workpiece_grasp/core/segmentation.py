@@ -124,18 +124,31 @@ Choices of ours (METHOD.md marks them **(ours)**):
   contrast, measured the same way: 0.3 to 1.7 units).
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
-  from object there. Two rules for that, neither of which acts on the sim's 80 scenes:
-  (1) when the colours (8-bit CIELAB, 8 levels a channel) of the object seeds and of the band
-  round the polygon (``_background_band``) overlap less than ``surround_overlap``
-  (Bhattacharyya coefficient; the sim's grey parts on grey tables: 0.10 to 0.89), inside
-  pixels whose colour is at least 0.2 % of the band's and 10 times likelier the band's than
-  the seeds' are background seeds; (2) a multi-scale mask that fills at least
+  from object there. Two rules for that:
+  (1) when the colours (8-bit CIELAB, 8 levels a channel) of the object (its seeds and the
+  pixels connected to them at least 0.9: the seeds alone are a narrow core, and a plate's
+  shading spreads its colours beyond them) and of the band round the polygon
+  (``_background_band``) overlap less than ``surround_overlap`` (Bhattacharyya
+  coefficient), inside pixels whose colour is at least 0.2 % of the band's and 10 times
+  likelier the band's than the object's are background seeds, and a face that the lost-face
+  rule (below) would take back is left when more than half of it has a hue (a*, b*, 16
+  levels each) 10 times likelier the band's than the seeds': dark lines across such a table
+  (tiles, seams) enclose table, and a face of the part in shadow is darker, not of another
+  hue (measured: the sim's shadow faces 0.0 of their pixels, the photo-like scenes' table
+  regions 0.73 to 0.95); (2) a multi-scale mask that fills at least
   ``fallback_fill`` of the polygon found no boundary (the coarse blocks blur such a texture
   into the object's look; the sim's masks fill at most 0.87): the cut runs once more at full
   resolution. On 12 photo-like scenes (``photo_scene``, 640 x 480, texture 25 grey levels):
   41.2 % -> 5.0 % mean error (GrabCut 0.7 %); with dark straight lines across a milder
-  texture (10 levels) 45.7 % -> 19.2 % (GrabCut 1.4 %): the method is still weak on tables
-  whose texture and lines the object's colours share.
+  texture (10 levels) 45.7 % -> 19.2 % (GrabCut 1.4 %). With the object's colours taken
+  from its connected pixels, the gate at 0.3 (was 0.1 on the seeds alone) and the hue test
+  on faces (``benchmarks/bench_photos.py``, 12 scenes of each kind): 4.97 / 8.09 / 16.89 %
+  -> 0.58 / 4.31 / 4.36 % on textured / lines / lines and a shadow (GrabCut 0.70 / 1.56 /
+  1.18 %); one object whose colours overlap the table's 0.32 to 0.40 is still lost in
+  both kinds with lines. The sim's 80 scenes: 1.927 -> 1.931 % on the 50 (32: 3.3 ->
+  3.6 %), 7.815 -> 7.840 % held out (1000: 2.5 -> 3.0 %), 1.638 % on 10 more (the same);
+  gate 0.5 lost a glare-white bend on a yellow part (6: 5.7 -> 22.7 %), and on the seeds
+  alone gates above 0.1 lost whole grey plates (16, 1020, 1029: 100 %).
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
@@ -266,9 +279,10 @@ class SegmentationParams:
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
     #   of the polygon found no boundary: cut once more at full resolution (1: never)
-    surround_overlap: float = 0.1    # rfc: when the colours of the object seeds and of the
-    #   band round the polygon overlap less than this (Bhattacharyya coefficient), inside
-    #   pixels far likelier the band's are background seeds (0: off)
+    surround_overlap: float = 0.3    # rfc: when the colours of the object (seeds, pixels
+    #   connected to them at least 0.9) and of the band round the polygon overlap less than
+    #   this (Bhattacharyya coefficient), inside pixels far likelier the band's are
+    #   background seeds, and faces of the band's hue are not taken back along lines (0: off)
     histogram_bins: int = 16         # basic graph cut: bins per feature channel
     grabcut_iterations: int = 5
 
@@ -328,7 +342,9 @@ class SegmentationResult:
     cut but the first. roi: (y0, y1, x0, x1) of the region worked on. timings: seconds per
     stage ('features', 'connectedness', 'graph', 'cuts', 'total'; after a full-resolution
     fallback, the first attempt's as 'first_...'). fallback: whether the rfc method cut
-    again at full resolution (``fallback_fill``).
+    again at full resolution (``fallback_fill``). separable: whether the rfc method found
+    the object's colours and its surroundings' apart (``surround_overlap``: background seeds
+    from the surroundings' colours, no faces taken back along lines).
     """
     mask: np.ndarray
     method: str
@@ -340,6 +356,7 @@ class SegmentationResult:
     band_pixels: int = 0
     timings: dict = field(default_factory=dict)
     fallback: bool = False
+    separable: bool = False
 
 
 def _check_image(image) -> np.ndarray:
@@ -684,21 +701,24 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
     roi = _roi(inside_full)
     y0, y1, x0, x1 = roi
     if params.method == 'rfc':
-        surround, lab = None, None
+        surround, surround_chroma, lab = None, None, None
         if params.surround_overlap > 0:
             b0, b1, c0, c1 = _background_band(inside_full, roi)
             band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
-            surround = _lab_histogram(band_lab, ~inside_full[b0:b1, c0:c1])
+            band = ~inside_full[b0:b1, c0:c1]
+            surround = _lab_histogram(band_lab, band)
+            surround_chroma = _chroma_histogram(_chroma_bins(band_lab), band)
             # The region of interest lies in the band's box: its CIELAB is converted already.
             lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
-        roi_mask, result = _rfc(crop, inside, params, surround, lab)
+        roi_mask, result = _rfc(crop, inside, params, surround, lab, surround_chroma)
         if params.scale > 1 and params.fallback_fill < 1.0 and \
                 np.count_nonzero(roi_mask) >= params.fallback_fill * np.count_nonzero(inside):
             # The polygon is drawn round the target: a mask that fills it found no edge (a
             # texture the coarse blocks blur into the target's look). Once at full size.
             t_first = result.timings
-            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround, lab)
+            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround, lab,
+                                    surround_chroma)
             result.timings = {**{f'first_{k}': v for k, v in t_first.items()},
                               **result.timings}
             result.fallback = True
@@ -853,7 +873,9 @@ def _downscale(crop, inside, factor):
 
 def _rfc_terms(image, inside, params, exclude=None, surround=None):
     """Terms of eq. 1 for the rfc method on an image (region of interest, any resolution):
-    (unary object, unary background, Potts pair weights without K, object seeds, timings).
+    (unary object, unary background, Potts pair weights without K, object seeds, the
+    background seeds from the surroundings' colours (``_surround_seeds``; None where the
+    colours do not tell object from surroundings), timings).
     exclude: optional H x W bool, no object seeds there (``object_seeds``), or a function of
     no arguments that returns it (or None), called when the seeds need it. surround:
     optional colour histogram of the band round the polygon (``_surround_seeds``)."""
@@ -875,15 +897,21 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     # side of that edge, so its pixels become background seeds.
     holes = hole_seeds(mu_object, inside, params.hole_level, params.hole_share,
                        params.hole_margin / params.scale)
+    separable = None
     if surround is not None:
-        holes |= _surround_seeds(image, inside, seeds, surround, params.surround_overlap)
+        # The object's colours: the seeds' and those of the pixels firmly connected to them
+        # (the seeds are a narrow core; a plate's shading spreads its colours wider).
+        own = seeds | (mu_object >= SURROUND_OWN)
+        separable = _surround_seeds(image, inside, own, surround, params.surround_overlap)
+        if separable is not None:
+            holes |= separable
     mu_background = connectedness_from_levels(levels, ~inside | holes)
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
     unary_background = mu_object
     if params.enclosed_weight > 0:
         unary_background = np.maximum(mu_object, params.enclosed_weight * (1.0 - mu_background))
-    return mu_background, unary_background, potts_weights(d2, mean_sq), seeds, timings
+    return mu_background, unary_background, potts_weights(d2, mean_sq), seeds, separable, timings
 
 
 def rfc_energy(image, polygon, mask, params: SegmentationParams, k: float) -> float:
@@ -899,8 +927,8 @@ def rfc_energy(image, polygon, mask, params: SegmentationParams, k: float) -> fl
     if (m & ~inside_full).any():
         return float('inf')
     y0, y1, x0, x1 = _roi(inside_full)
-    u1, u0, pairs, _, _ = _rfc_terms(img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
-                                     params.with_(scale=1))
+    u1, u0, pairs, _, _, _ = _rfc_terms(img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
+                                        params.with_(scale=1))
     lam = params.data_weight
     return cut_energy(m[y0:y1, x0:x1], lam * u1, lam * u0, k * pairs)
 
@@ -919,11 +947,12 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
                                           pairs)
 
 
-def _rfc(crop, inside, params, surround=None, lab=None):
+def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
-    exact cut in a band around its boundary at full resolution. surround: the colour
-    histogram of the band round the polygon (``_lab_histogram``) or None. lab: optional,
-    the crop's 8-bit CIELAB (cv2) when converted already."""
+    exact cut in a band around its boundary at full resolution. surround, surround_chroma:
+    the colour and the a*, b* histograms of the band round the polygon (``_lab_histogram``,
+    ``_chroma_histogram``) or None. lab: optional, the crop's 8-bit CIELAB (cv2) when
+    converted already."""
     timings = {}
     factor = int(params.scale)
     small, small_inside = _downscale(crop, inside, factor)
@@ -938,7 +967,7 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab)
         if params.face_level > 0:
             carried = _LOOK_AHEAD.submit(lambda: _outline_extensions(rim.result()[0], inside))
-    unary_object, unary_background, pairs, seeds, times = _rfc_terms(
+    unary_object, unary_background, pairs, seeds, separable, times = _rfc_terms(
         small, small_inside, params, (lambda: rim.result()[1]) if params.rim_level > 0
         else None, surround)
     if params.rim_level > 0:
@@ -964,7 +993,8 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         if refining else None)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
-                                object_seed_count=int(seeds.sum()), timings=timings)
+                                object_seed_count=int(seeds.sum()), timings=timings,
+                                separable=separable is not None)
     mask = _upscaled(small_mask, factor, inside)
     if refining:
         t = time.perf_counter()
@@ -978,9 +1008,12 @@ def _rfc(crop, inside, params, surround=None, lab=None):
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness)
         if params.face_level > 0:
-            mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
-                                          params.face_hull, params.face_contrast,
-                                          carried=carried.result())
+            faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
+                                    params.face_contrast, carried=carried.result())
+            if separable is not None and faces.any():
+                faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
+                                             surround_chroma)
+            mask = mask | faces
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -1230,6 +1263,39 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
         out[window] |= grown & inside[window] & ~rim[window]
     return out
+
+
+def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
+    """The regions of ``faces`` (H x W bool) of which at most half the pixels have a chroma
+    that is the surroundings' (``_surround_seeds``' test on the a*, b* histograms of the
+    object ``seeds`` and of the band round the polygon, ``surround_chroma``): lines that
+    enclose a region of the table's hue are the table's own (tiles, seams, the edges of
+    other things), not an outline; a face of the part in shadow is darker, not of another
+    hue. lab: H x W x 3 uint8 CIELAB of the region; seeds: H x W bool."""
+    count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return faces
+    bins = _chroma_bins(lab)
+    own = _chroma_histogram(bins, seeds)
+    there = surround_chroma[bins]
+    theirs = (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * own[bins])
+    share = np.bincount(labels[theirs], minlength=count) / np.maximum(
+        np.bincount(labels.ravel(), minlength=count), 1)
+    keep = share <= 0.5
+    keep[0] = False
+    return keep[labels]
+
+
+def _chroma_bins(lab) -> np.ndarray:
+    # H x W int: the joint a*, b* bin (CHROMA_BINS levels each) of 8-bit CIELAB pixels.
+    step = 256 // CHROMA_BINS
+    return (lab[..., 1] // step).astype(np.int32) * CHROMA_BINS + lab[..., 2] // step
+
+
+def _chroma_histogram(bins, where) -> np.ndarray:
+    # Normalised a*, b* histogram (CHROMA_BINS ** 2) of the pixels ``where`` (0 if none).
+    counts = np.bincount(bins[where], minlength=CHROMA_BINS ** 2)
+    return counts / max(int(counts.sum()), 1)
 
 
 def _mouth_contrast(face, virtual, beyond, lightness) -> float:
@@ -1618,6 +1684,8 @@ def _basic_graph_cut(img, inside_full, roi, params):
 SURROUND_BINS = 8         # colour histograms: 8 levels a CIELAB channel, 512 bins
 SURROUND_RATIO = 10.0     # a surround seed is this many times likelier the band's colour
 SURROUND_LEAST = 0.002    # and a colour of at least this share of the band
+SURROUND_OWN = 0.9        # the object's colours: its seeds' and those connected this firmly
+CHROMA_BINS = 16          # hue histograms (faces along lines): 16 levels of a*, of b*
 
 
 def _lab_histogram(lab, where) -> np.ndarray:
@@ -1649,20 +1717,20 @@ def _colour_bins(image) -> np.ndarray:
     return (q[..., 0] * SURROUND_BINS + q[..., 1]) * SURROUND_BINS + q[..., 2]
 
 
-def _surround_seeds(image, inside, seeds, surround, overlap: float) -> np.ndarray:
-    """H x W bool background seeds inside the polygon where its surroundings show through:
-    when the colour histograms of the object seeds and of the band round the polygon
+def _surround_seeds(image, inside, seeds, surround, overlap: float):
+    """H x W bool background seeds inside the polygon where its surroundings show through,
+    or None when the colours do not tell object from surroundings: when the colour
+    histograms of the object's pixels ``seeds`` and of the band round the polygon
     (``surround``) overlap less than ``overlap`` (Bhattacharyya coefficient), the inside
-    pixels, not object seeds, whose colour is at least SURROUND_LEAST of the band and
+    pixels, not in ``seeds``, whose colour is at least SURROUND_LEAST of the band and
     SURROUND_RATIO times likelier the band's than the seeds'. image: the region at the
     cut's resolution (H x W x 3 uint8 RGB); inside, seeds: H x W bool."""
-    out = np.zeros(inside.shape, bool)
     if not seeds.any() or not surround.any():
-        return out
+        return None
     bins = _colour_bins(image)
     own = np.bincount(bins[seeds], minlength=SURROUND_BINS ** 3) / np.count_nonzero(seeds)
     if float(np.sum(np.sqrt(own * surround))) >= overlap:
-        return out
+        return None
     there, here = surround[bins], own[bins]
     return inside & ~seeds & (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * here)
 

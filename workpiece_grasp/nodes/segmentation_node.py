@@ -93,10 +93,11 @@ PARAMETERS = {
     'fallback_fill': ('rfc: a multi-scale mask that fills at least this share of the polygon '
                       'found no boundary: cut once more at full resolution (1: never)',
                       0.01, 1.0),
-    'surround_overlap': ('rfc: when the colours of the object seeds and of the band round the '
-                         'polygon overlap less than this (Bhattacharyya coefficient), inside '
-                         "pixels far likelier the band's colours are background seeds (0: off)",
-                         0.0, 1.0),
+    'surround_overlap': ('rfc: when the colours of the object (seeds, pixels firmly connected '
+                         'to them) and of the band round the polygon overlap less than this '
+                         "(Bhattacharyya coefficient), inside pixels far likelier the band's "
+                         'colours are background seeds, and faces of its hue along lines are '
+                         'not taken back (0: off)', 0.0, 1.0),
     'histogram_bins': ('basic graph cut: histogram bins per feature channel', 2, 64),
     'grabcut_iterations': ('GrabCut iterations', 1, 50),
 }
