@@ -788,6 +788,32 @@ def test_lines_across_a_table_of_another_hue_enclose_no_face():
     assert kept[5:35, 35:55].all() and not kept[:, 60:].any()
 
 
+def test_the_outline_lines_inner_pixel_goes_to_the_part():
+    # A plate ringed by a 3-pixel dark line (its cut edge's flank and shadow): the cut stops
+    # on the line's inner side; the mask takes the line's pixel next to it, not more.
+    rng = np.random.default_rng(1)
+    img = np.full((200, 240, 3), 120.0)
+    img[47:154, 57:184] = 60.0
+    img[50:151, 60:181] = 170.0
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    mask = segment(img, np.array([[30, 20], [210, 20], [210, 180], [30, 180]], float)).mask
+    assert mask[100, 59] and not mask[100, 58] and mask[46 + 3, 120] and not mask[47, 120]
+    assert mask[100, 181] and not mask[100, 182]
+
+
+def test_a_face_taken_back_is_joined_to_the_mask_across_its_carried_on_line():
+    mask = np.zeros((30, 40), bool)
+    mask[5:25, 5:18] = True
+    faces = np.zeros_like(mask)
+    faces[5:25, 21:35] = True            # stopped short of the line at x = 19..20
+    carried = np.zeros_like(mask)
+    carried[:, 19] = True
+    joined = seg._seamed(mask, faces, carried, np.ones_like(mask))
+    assert joined[5:25, 5:35].all() and joined.sum() == 20 * 30
+    assert np.array_equal(seg._seamed(mask, faces, np.zeros_like(mask), np.ones_like(mask)),
+                          mask | faces)
+
+
 def test_a_mask_that_fills_the_polygon_is_cut_again_at_full_resolution():
     # Without the surroundings' colours (which find this table by themselves: 0.7 %).
     img, polygon, truth = photo_scene(2)

@@ -121,7 +121,17 @@ Choices of ours (METHOD.md marks them **(ours)**):
   both sides; the plate in a shadow is not the table in the same shadow): 2.14 -> 1.95 % on
   the 50 (16: 10.6 -> 1.0 %), held out the same (6.19, 1.66 %); 1.5 the same, 3 and 4 take
   only 16's larger patch (1.99 %), and below 2 the margin to the bays is thin (their
-  contrast, measured the same way: 0.3 to 1.7 units).
+  contrast, measured the same way: 0.3 to 1.7 units). A face taken back stops a pixel short
+  of the lines that parted it, so where it meets the mask along a carried-on line (a
+  shadow's edge, no rim) that line stayed out, a seam across the part: the pixels of the
+  carried-on lines (grown by a pixel) that a 5 x 5 closing of mask and face adds are the
+  part (11: 1.38 -> 0.96 %; 1.931 -> 1.920 % on the 50, held out the same).
+- Last, the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
+  the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
+  pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
+  -> 0.22 %, held out 7.840 -> 7.834 %, 1.638 -> 1.634 %; better by up to 0.37 % of a
+  scene's area (45), worse by at most 0.09 (23: masks already on the line's outer side);
+  two pixels: 1.965 %).
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that:
@@ -1013,7 +1023,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
-            mask = mask | faces
+            if faces.any():
+                mask = _seamed(mask, faces, carried.result(), inside)
+        # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
+        # the cut stops on its inner side as often as not, a pixel short of the part.
+        mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
+            lines.rim & inside
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -1263,6 +1278,19 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
         out[window] |= grown & inside[window] & ~rim[window]
     return out
+
+
+def _seamed(mask, faces, carried, inside) -> np.ndarray:
+    """``mask | faces`` with the carried-on outline between them filled: a face taken back
+    stops a pixel short of the lines that parted it (``_enclosed_faces``), and where it
+    meets the mask along a carried-on line (no rim there: a shadow's edge) that line is the
+    part. Fills the pixels of the carried-on lines, grown by a pixel, that a 5 x 5 closing
+    of the union adds, inside the polygon (all H x W bool)."""
+    union = mask | faces
+    closed = cv2.morphologyEx(union.astype(np.uint8), cv2.MORPH_CLOSE,
+                              np.ones((5, 5), np.uint8)) > 0
+    seams = cv2.dilate(carried.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return union | (closed & seams & inside)
 
 
 def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
