@@ -206,7 +206,7 @@ _INTERVALS = {
     'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
-        'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'face_level',
+        'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
         'face_contrast')},
 }
 
@@ -257,6 +257,8 @@ class SegmentationParams:
     hole_step: float = 10.0          # rfc: rim check, a region of the mask that lightness
     #   steps stronger than this many noise units ring all round is a hole (0: off)
     hole_step_share: float = 0.07    # rfc: rim check, if smaller than this share of the mask
+    hole_soft: float = 5.0           # rfc: rim check, a thick, convex region of the mask that
+    #   soft edges (Canny at 2 px, this many median gradients) ring all round is a hole (0: off)
     face_level: float = 8.0          # rfc: a region off the mask that the outline (its straight
     #   lines carried on over gaps) encloses is a face lost in shadow if no rim line stronger
     #   than this many noise units parts it from the mask (0: off)
@@ -981,6 +983,10 @@ def _rfc(crop, inside, params, surround=None, lab=None):
             mask = mask | _enclosed_faces(lines, inside, mask, params.face_level,
                                           params.face_hull, params.face_contrast,
                                           carried=carried.result())
+        if params.hole_soft > 0:
+            # Last: a face added above can close the mask round a hole near its outline.
+            mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
+                                       lines.lightness)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -997,7 +1003,7 @@ def _rim_side(crop, small_inside, params, factor, lab):
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
               hole_arc: float = 120.0, hole_cover: float = 0.0, hole_step: float = 0.0,
-              hole_step_share: float = 0.07):
+              hole_step_share: float = 0.07, hole_soft: float = 0.0):
     """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
     cut off and that are smaller than ``share`` of the largest such region.
 
@@ -1011,7 +1017,10 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     dropped too (0: no such test; ``_hull_holes``). hole_step: a region of the mask that
     steps of lightness (not lines) stronger than this many noise units ring all round,
     smaller than ``hole_step_share`` of the mask, is a hole and dropped last (0: no such
-    test; ``_step_holes``). Returns H x W bool.
+    test; ``_step_holes``). hole_soft: a thick, convex region of the mask that soft edges
+    (Canny at 2 pixels, this many median gradients) ring all round, smaller than
+    ``hole_step_share`` of the mask, is a hole and dropped after those (0: no such test;
+    ``_soft_holes``). Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
@@ -1020,6 +1029,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     mask = _rim_cut(lines, mask, share, hole_arc, hole_cover)
     if hole_step > 0:
         mask = mask & ~_step_holes(image, mask, hole_step, hole_step_share, lines.lightness)
+    if hole_soft > 0:
+        mask = mask & ~_soft_holes(image, mask, hole_soft, hole_step_share, lines.lightness)
     return mask
 
 
@@ -1294,6 +1305,64 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
             continue
         region = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
         if (cv2.dilate(region, np.ones((13, 13), np.uint8)) > filled[r0:r1, c0:c1]).any():
+            continue
+        ring = cv2.dilate(region, np.ones((5, 5), np.uint8)) > 0
+        out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] |= ring
+    return out & mask
+
+
+def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
+                min_area: int = 150, thick: float = 4.0, solid: float = 0.8):
+    """H x W bool: the regions of ``mask`` (H x W bool) that soft edges ring all round, each
+    with its ring (2 pixels), when smaller than ``max_share`` of the mask, at least
+    ``min_area`` pixels, at least ``thick`` pixels from their own outline somewhere (not a
+    rim line's strip between its two flanks) and convex (at least ``solid`` of their convex
+    hull: a hole or a slot, not a cell of texture). image: H x W x 3 uint8 RGB (or
+    ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Edges: Canny of L*
+    after a 2-pixel Gaussian, thresholds ``level`` and 0.4 ``level`` times the median
+    gradient magnitude on the mask (a soft step's ridge is traced where its gradient is
+    only a few times that of the part's texture and shading), grown by a pixel. Ringed all
+    round: grown by 6 pixels, the region stays inside the mask with its holes filled."""
+    out = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    h, w = mask.shape
+    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
+    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
+    lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
+        else lightness[y0:y1, x0:x1]
+    box = mask[y0:y1, x0:x1]
+    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    # Canny on the gradients in units of 1/16 of the median magnitude (int16, as it wants).
+    scale = 16.0 / max(float(np.median(cv2.magnitude(gx, gy)[box])), 1e-3)
+    edges = cv2.Canny(np.clip(gx * scale, -32000, 32000).astype(np.int16),
+                      np.clip(gy * scale, -32000, 32000).astype(np.int16),
+                      0.4 * level * 16.0, level * 16.0, L2gradient=True)
+    edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (box & ~edges).astype(np.uint8), connectivity=4)
+    bh, bw = box.shape
+    filled = np.zeros(box.shape, np.uint8)
+    contours, _ = cv2.findContours(box.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    wide = np.minimum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= 2 * thick
+    for i in np.flatnonzero((area >= min_area) & (area < max_share * mask.sum()) & wide) + 1:
+        c, r, cw, ch = stats[i, :4]
+        r0, c0, r1, c1 = r - 7, c - 7, r + ch + 7, c + cw + 7
+        if r0 < 0 or c0 < 0 or r1 > bh or c1 > bw:
+            continue
+        region = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+        if (cv2.dilate(region, np.ones((13, 13), np.uint8)) > filled[r0:r1, c0:c1]).any():
+            continue
+        if cv2.distanceTransform(np.pad(region, 1), cv2.DIST_L2, 5).max() < thick:
+            continue
+        outline, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        if area[i - 1] < solid * cv2.contourArea(cv2.convexHull(np.vstack(outline))):
             continue
         ring = cv2.dilate(region, np.ones((5, 5), np.uint8)) > 0
         out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] |= ring
