@@ -70,6 +70,7 @@ segmentation_node:
     hole_step: 10.0
     hole_step_share: 0.07
     hole_soft: 5.0
+    hole_soft_arc: 180.0
     face_level: 8.0
     face_hull: 0.9
     face_contrast: 2.0

@@ -203,6 +203,7 @@ _INTERVALS = {
     'hole_share': (0, 1, False, True), 'seed_rim_depth': (0, 1, True, False),
     'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
+    'hole_soft_arc': (0, 360, True, True),
     'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
@@ -259,6 +260,8 @@ class SegmentationParams:
     hole_step_share: float = 0.07    # rfc: rim check, if smaller than this share of the mask
     hole_soft: float = 5.0           # rfc: rim check, a thick, convex region of the mask that
     #   soft edges (Canny at 2 px, this many median gradients) ring all round is a hole (0: off)
+    hole_soft_arc: float = 180.0     # rfc: rim check, and a piece of those edges on a circle
+    #   around at least this many degrees is a round hole's edge, its disc dropped (0: off)
     face_level: float = 8.0          # rfc: a region off the mask that the outline (its straight
     #   lines carried on over gaps) encloses is a face lost in shadow if no rim line stronger
     #   than this many noise units parts it from the mask (0: off)
@@ -986,7 +989,7 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         if params.hole_soft > 0:
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
-                                       lines.lightness)
+                                       lines.lightness, arc_deg=params.hole_soft_arc)
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -1003,7 +1006,8 @@ def _rim_side(crop, small_inside, params, factor, lab):
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
               hole_arc: float = 120.0, hole_cover: float = 0.0, hole_step: float = 0.0,
-              hole_step_share: float = 0.07, hole_soft: float = 0.0):
+              hole_step_share: float = 0.07, hole_soft: float = 0.0,
+              hole_soft_arc: float = 0.0):
     """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
     cut off and that are smaller than ``share`` of the largest such region.
 
@@ -1020,7 +1024,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     test; ``_step_holes``). hole_soft: a thick, convex region of the mask that soft edges
     (Canny at 2 pixels, this many median gradients) ring all round, smaller than
     ``hole_step_share`` of the mask, is a hole and dropped after those (0: no such test;
-    ``_soft_holes``). Returns H x W bool.
+    ``_soft_holes``); with hole_soft_arc > 0, a piece of those edges on a circle around at
+    least that many degrees has its disc dropped too. Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
@@ -1030,7 +1035,8 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     if hole_step > 0:
         mask = mask & ~_step_holes(image, mask, hole_step, hole_step_share, lines.lightness)
     if hole_soft > 0:
-        mask = mask & ~_soft_holes(image, mask, hole_soft, hole_step_share, lines.lightness)
+        mask = mask & ~_soft_holes(image, mask, hole_soft, hole_step_share, lines.lightness,
+                                   arc_deg=hole_soft_arc)
     return mask
 
 
@@ -1312,7 +1318,8 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
 
 
 def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
-                min_area: int = 150, thick: float = 4.0, solid: float = 0.8):
+                min_area: int = 150, thick: float = 4.0, solid: float = 0.8,
+                arc_deg: float = 0.0, arc_width: int = 5):
     """H x W bool: the regions of ``mask`` (H x W bool) that soft edges ring all round, each
     with its ring (2 pixels), when smaller than ``max_share`` of the mask, at least
     ``min_area`` pixels, at least ``thick`` pixels from their own outline somewhere (not a
@@ -1322,7 +1329,13 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     after a 2-pixel Gaussian, thresholds ``level`` and 0.4 ``level`` times the median
     gradient magnitude on the mask (a soft step's ridge is traced where its gradient is
     only a few times that of the part's texture and shading), grown by a pixel. Ringed all
-    round: grown by 6 pixels, the region stays inside the mask with its holes filled."""
+    round: grown by 6 pixels, the region stays inside the mask with its holes filled.
+    With ``arc_deg`` > 0, then, the round holes whose edge shows round part of the circle
+    only (a hole's edge fades where the table beyond it is as light as the part): the
+    discs of the 8-connected edge pieces of at least 20 pixels that ``_round_holes`` takes
+    for a round hole's rim (around ``arc_deg`` degrees, in the mask with its holes filled,
+    under ``max_share`` of it, fewer than 3 ``arc_width`` other edge pixels inside: the
+    table's texture seen through a hole draws a few)."""
     out = np.zeros(mask.shape, bool)
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
@@ -1341,6 +1354,7 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     edges = cv2.Canny(np.clip(gx * scale, -32000, 32000).astype(np.int16),
                       np.clip(gy * scale, -32000, 32000).astype(np.int16),
                       0.4 * level * 16.0, level * 16.0, L2gradient=True)
+    thin = (edges > 0) & box
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
     count, labels, stats, _ = cv2.connectedComponentsWithStats(
         (box & ~edges).astype(np.uint8), connectivity=4)
@@ -1366,6 +1380,13 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
             continue
         ring = cv2.dilate(region, np.ones((5, 5), np.uint8)) > 0
         out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] |= ring
+    if arc_deg > 0:
+        rest = box & ~out[y0:y1, x0:x1]
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(
+            (thin & rest).astype(np.uint8), connectivity=8)
+        pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 20) + 1
+        out[y0:y1, x0:x1] |= _round_holes(labels, stats, pieces, thin & rest, rest, arc_deg,
+                                          max_share * mask.sum(), arc_width)
     return out & mask
 
 
