@@ -1349,10 +1349,13 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
     gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
-    # Canny on the gradients in units of 1/16 of the median magnitude (int16, as it wants).
-    scale = 16.0 / max(float(np.median(cv2.magnitude(gx, gy)[box])), 1e-3)
-    edges = cv2.Canny(np.clip(gx * scale, -32000, 32000).astype(np.int16),
-                      np.clip(gy * scale, -32000, 32000).astype(np.int16),
+    # Canny on the gradients in units of 1/16 of the median magnitude (int16, as it wants,
+    # saturated); the median from every other row and column of the mask.
+    every = (slice(None, None, 2), slice(None, None, 2))
+    magnitude = cv2.magnitude(gx[every], gy[every])[box[every]]
+    scale = 16.0 / max(float(np.median(magnitude)) if magnitude.size else 0.0, 1e-3)
+    edges = cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
+                      cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
                       0.4 * level * 16.0, level * 16.0, L2gradient=True)
     thin = (edges > 0) & box
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
@@ -1384,7 +1387,9 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
         rest = box & ~out[y0:y1, x0:x1]
         count, labels, stats, _ = cv2.connectedComponentsWithStats(
             (thin & rest).astype(np.uint8), connectivity=8)
-        pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 20) + 1
+        # Half a circle of radius r spans at least r by 2 r: no texture streak, no speck.
+        pieces = np.flatnonzero((stats[1:, cv2.CC_STAT_AREA] >= 20) & (np.minimum(
+            stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= 2 * arc_width)) + 1
         out[y0:y1, x0:x1] |= _round_holes(labels, stats, pieces, thin & rest, rest, arc_deg,
                                           max_share * mask.sum(), arc_width)
     return out & mask
