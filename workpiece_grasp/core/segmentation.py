@@ -1359,39 +1359,67 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
                       0.4 * level * 16.0, level * 16.0, L2gradient=True)
     thin = (edges > 0) & box
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
-        (box & ~edges).astype(np.uint8), connectivity=4)
+    free = (box & ~edges).astype(np.uint8)
     bh, bw = box.shape
     filled = np.zeros(box.shape, np.uint8)
     contours, _ = cv2.findContours(box.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
-    area = stats[1:, cv2.CC_STAT_AREA]
-    wide = np.minimum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= 2 * thick
-    for i in np.flatnonzero((area >= min_area) & (area < max_share * mask.sum()) & wide) + 1:
-        c, r, cw, ch = stats[i, :4]
+    largest = max_share * np.count_nonzero(mask)
+    # The regions by their outer outlines (RETR_CCOMP puts every region's at the top level;
+    # the grown edges are 3 pixels thick, so that their 8-connectivity and 4-connectivity
+    # part the same regions but where a gap opens): far cheaper than labelling the box.
+    regions, hierarchy = cv2.findContours(free, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    for k, outline in enumerate(regions):
+        if hierarchy[0, k, 3] >= 0:
+            continue   # a hole's boundary
+        c, r, cw, ch = cv2.boundingRect(outline)
+        if min(cw, ch) < 2 * thick or cw * ch < min_area:
+            continue
+        outer_area = cv2.contourArea(outline)
+        if outer_area >= largest:
+            continue
         r0, c0, r1, c1 = r - 7, c - 7, r + ch + 7, c + cw + 7
         if r0 < 0 or c0 < 0 or r1 > bh or c1 > bw:
             continue
-        region = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+        region = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        cv2.drawContours(region, [outline - np.array([c0, r0], np.int32)], -1, 1, thickness=-1)
+        region &= free[r0:r1, c0:c1]
+        area = np.count_nonzero(region)
+        if area < min_area:
+            continue
         if (cv2.dilate(region, np.ones((13, 13), np.uint8)) > filled[r0:r1, c0:c1]).any():
             continue
         if cv2.distanceTransform(np.pad(region, 1), cv2.DIST_L2, 5).max() < thick:
             continue
-        outline, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        if area[i - 1] < solid * cv2.contourArea(cv2.convexHull(np.vstack(outline))):
+        if area < solid * cv2.contourArea(cv2.convexHull(outline)):
             continue
         ring = cv2.dilate(region, np.ones((5, 5), np.uint8)) > 0
         out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] |= ring
     if arc_deg > 0:
         rest = box & ~out[y0:y1, x0:x1]
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(
-            (thin & rest).astype(np.uint8), connectivity=8)
-        # Half a circle of radius r spans at least r by 2 r: no texture streak, no speck.
-        pieces = np.flatnonzero((stats[1:, cv2.CC_STAT_AREA] >= 20) & (np.minimum(
-            stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= 2 * arc_width)) + 1
-        out[y0:y1, x0:x1] |= _round_holes(labels, stats, pieces, thin & rest, rest, arc_deg,
-                                          max_share * mask.sum(), arc_width)
+        on = thin & rest
+        # The edge pieces by their outlines too; those that could be half a circle (of
+        # radius r: at least r by 2 r, no texture streak or speck) drawn as labels.
+        pieces, hierarchy = cv2.findContours(on.astype(np.uint8), cv2.RETR_CCOMP,
+                                             cv2.CHAIN_APPROX_NONE)
+        labels = np.zeros(box.shape, np.int32)
+        stats, kept = [np.zeros(5, np.int64)], []
+        for k, piece in enumerate(pieces):
+            x, y, pw, ph = cv2.boundingRect(piece)
+            if hierarchy[0, k, 3] >= 0 or min(pw, ph) < 2 * arc_width:
+                continue
+            points = piece[:, 0, :]
+            labels[points[:, 1], points[:, 0]] = len(stats)
+            size = np.count_nonzero(labels[y:y + ph, x:x + pw] == len(stats))
+            if size < 20:
+                labels[points[:, 1], points[:, 0]] = 0
+                continue
+            kept.append(len(stats))
+            stats.append(np.array([x, y, pw, ph, size], np.int64))
+        if kept:
+            out[y0:y1, x0:x1] |= _round_holes(labels, np.array(stats), np.array(kept), on,
+                                              rest, arc_deg, largest, arc_width)
     return out & mask
 
 
