@@ -978,6 +978,10 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
+        # The soft edges on the second thread meanwhile (their median gradient on the mask
+        # as it is here, before the rim check).
+        soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
+            _soft_edges, lines.lightness, mask, params.hole_soft)
         mask = _rim_cut(lines, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
@@ -989,7 +993,7 @@ def _rfc(crop, inside, params, surround=None, lab=None):
         if params.hole_soft > 0:
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
-                                       lines.lightness, arc_deg=params.hole_soft_arc)
+                                       arc_deg=params.hole_soft_arc, edges=soft.result())
         timings['rim'] = time.perf_counter() - t
     return mask, result
 
@@ -1317,25 +1321,42 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     return out & mask
 
 
+def _soft_edges(lightness, mask, level: float) -> np.ndarray:
+    """H x W uint8, nonzero on the soft edges of ``_soft_holes``: Canny of ``lightness`` (H x W
+    float32) blurred by 2 pixels, thresholds ``level`` and 0.4 ``level`` times the median
+    gradient magnitude on ``mask`` (H x W bool; every other row and column of it)."""
+    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    # Canny on the gradients in units of 1/16 of that median (int16, as it wants, saturated).
+    every = (slice(None, None, 2), slice(None, None, 2))
+    magnitude = cv2.magnitude(gx[every], gy[every])[mask[every]]
+    scale = 16.0 / max(float(np.median(magnitude)) if magnitude.size else 0.0, 1e-3)
+    return cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
+                     cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
+                     0.4 * level * 16.0, level * 16.0, L2gradient=True)
+
+
 def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
                 min_area: int = 150, thick: float = 4.0, solid: float = 0.8,
-                arc_deg: float = 0.0, arc_width: int = 5):
+                arc_deg: float = 0.0, arc_width: int = 5, edges=None):
     """H x W bool: the regions of ``mask`` (H x W bool) that soft edges ring all round, each
     with its ring (2 pixels), when smaller than ``max_share`` of the mask, at least
     ``min_area`` pixels, at least ``thick`` pixels from their own outline somewhere (not a
     rim line's strip between its two flanks) and convex (at least ``solid`` of their convex
     hull: a hole or a slot, not a cell of texture). image: H x W x 3 uint8 RGB (or
-    ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Edges: Canny of L*
-    after a 2-pixel Gaussian, thresholds ``level`` and 0.4 ``level`` times the median
-    gradient magnitude on the mask (a soft step's ridge is traced where its gradient is
-    only a few times that of the part's texture and shading), grown by a pixel. Ringed all
-    round: grown by 6 pixels, the region stays inside the mask with its holes filled.
-    With ``arc_deg`` > 0, then, the round holes whose edge shows round part of the circle
-    only (a hole's edge fades where the table beyond it is as light as the part): the
-    discs of the 8-connected edge pieces of at least 20 pixels that ``_round_holes`` takes
-    for a round hole's rim (around ``arc_deg`` degrees, in the mask with its holes filled,
-    under ``max_share`` of it, fewer than 3 ``arc_width`` other edge pixels inside: the
-    table's texture seen through a hole draws a few)."""
+    ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Edges
+    (``_soft_edges``, at ``level``, on the mask's box; or ``edges``, H x W, computed
+    already): Canny of L* after a 2-pixel Gaussian, thresholds a few times the median
+    gradient (a soft step's ridge is traced where its gradient is only a few times that of
+    the part's texture and shading), grown by a pixel. Ringed all round: grown by 6
+    pixels, the region stays inside the mask with its holes filled. With ``arc_deg`` > 0,
+    then, the round holes whose edge shows round part of the circle only (it fades where
+    the table beyond is as light as the part): the discs of the 8-connected edge pieces of
+    at least 20 pixels that ``_round_holes`` takes for a round hole's rim (around
+    ``arc_deg`` degrees, in the mask with its holes filled, under ``max_share`` of it,
+    fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
+    a hole draws a few)."""
     out = np.zeros(mask.shape, bool)
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
@@ -1343,20 +1364,13 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     h, w = mask.shape
     y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
     x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
-    lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
-        else lightness[y0:y1, x0:x1]
     box = mask[y0:y1, x0:x1]
-    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
-    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
-    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
-    # Canny on the gradients in units of 1/16 of the median magnitude (int16, as it wants,
-    # saturated); the median from every other row and column of the mask.
-    every = (slice(None, None, 2), slice(None, None, 2))
-    magnitude = cv2.magnitude(gx[every], gy[every])[box[every]]
-    scale = 16.0 / max(float(np.median(magnitude)) if magnitude.size else 0.0, 1e-3)
-    edges = cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
-                      cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
-                      0.4 * level * 16.0, level * 16.0, L2gradient=True)
+    if edges is None:
+        lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
+            else lightness[y0:y1, x0:x1]
+        edges = _soft_edges(lightness, box, level)
+    else:
+        edges = edges[y0:y1, x0:x1]
     thin = (edges > 0) & box
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
     free = (box & ~edges).astype(np.uint8)
