@@ -33,6 +33,12 @@
 # but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
 # face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
 # carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
+# hole_soft 5 with hole_soft_arc 180 (a thick, convex region of the mask that Canny edges of L*
+# at 2 px, thresholds 5 and 2 median gradients, ring all round is a hole; so is the disc of an
+# edge piece on a circle round 180 deg or more): 1.93 -> 1.67 % on the 50, 7.82 -> 7.60 % held
+# out, 1.64 -> 1.44 % on 10 more (35 37.3 -> 28.6, 1018 22.4 -> 19.8, 1026 2.7 -> 0.8; none
+# worse); the rings alone 1.81 / 7.73 / 1.64; hole_soft 4 the same, 6: 1.82 / 7.81;
+# hole_soft_arc 150: 1.72 / 7.62 / 1.44 (1014 3.9 -> 4.1), 120 takes small glare patches too.
 # fallback_fill 0.95 and surround_overlap 0.1 are for ordinary photographs (a strongly
 # textured table of another colour: test/test_segmentation.py's photo_scene); on the sim's
 # 80 scenes neither acts (masks fill at most 0.87 of the polygon; the grey parts' and tables'

@@ -645,6 +645,75 @@ def test_rim_check_drops_a_hole_ringed_by_a_step_not_a_line():
     assert big[inner].all()                          # 2 % of the mask: too large a hole
 
 
+def _soft_hole_plate(seed, depth=6.0):
+    # A plate (lightness 150) with a disc of the table seen through a hole, ``depth`` levels
+    # darker, its edge blurred over several pixels (no dark rim line, no sharp step); noise
+    # of 2 levels. Returns (image, plate mask, hole mask).
+    rng = np.random.default_rng(seed)
+    img = np.full((160, 200), 90.0)
+    plate = np.zeros((160, 200), np.uint8)
+    cv2.rectangle(plate, (20, 20), (180, 140), 1, -1)
+    img[plate > 0] = 150.0
+    hole = np.zeros_like(plate)
+    cv2.circle(hole, (80, 80), 20, 1, -1)
+    img[hole > 0] = 150.0 - depth
+    img = cv2.GaussianBlur(img, (0, 0), 3.0)
+    img[plate == 0] = 90.0
+    img = img[:, :, None] + rng.normal(0.0, 2.0, (160, 200, 3))
+    return np.clip(img, 0, 255).astype(np.uint8), plate > 0, hole > 0
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_rim_check_drops_a_hole_ringed_by_a_soft_edge(seed):
+    # The disc's edge is neither a line nor a step strong enough for hole_step; Canny at
+    # 2 pixels traces it all round: the disc goes, the plate stays. Off, or on a plate with
+    # no hole, nothing goes.
+    img, plate, hole = _soft_hole_plate(seed)
+    inner = cv2.erode(hole.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    near = cv2.dilate(hole.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+    body = cv2.erode((plate & ~near).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert seg.rim_check(img, plate, hole_arc=0.0, hole_step=10.0)[inner].all()
+    out = seg.rim_check(img, plate, hole_arc=0.0, hole_step=10.0, hole_soft=5.0)
+    assert not out[inner].any()
+    assert out[body].all()
+    flat, _, _ = _soft_hole_plate(seed, depth=0.0)
+    assert seg.rim_check(flat, plate, hole_arc=0.0, hole_soft=5.0,
+                         hole_soft_arc=180.0)[plate & ~cv2.dilate(
+                             (~plate).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(
+                             bool)].all()
+
+
+def _edges(draw, shape=(160, 200)):
+    # An H x W uint8 edge image (255 on the edges) drawn by ``draw`` (a function of it).
+    edges = np.zeros(shape, np.uint8)
+    draw(edges)
+    return edges
+
+
+def test_soft_holes_take_a_circle_from_half_its_edge_not_a_ring_or_an_arc():
+    # Given the edges: a circle's edge round 220 degrees drops its disc when hole_soft_arc
+    # asks 180 (not 240, nor off); round 150 degrees it stays; the strip between two
+    # concentric edges (a rim line's two flanks) is thin and stays, the disc inside them goes.
+    mask = np.zeros((160, 200), bool)
+    mask[20:141, 20:181] = True
+    yy, xx = np.mgrid[0:160, 0:200]
+    disc = (yy - 80) ** 2 + (xx - 80) ** 2 < 14 ** 2
+    arc = _edges(lambda e: cv2.ellipse(e, (80, 80), (16, 16), 0, -20, 200, 255, 1))
+    for degrees, gone in ((180.0, True), (240.0, False), (0.0, False)):
+        out = seg._soft_holes(None, mask, 5.0, 0.07, arc_deg=degrees, edges=arc)
+        assert (out[disc].mean() > 0.95) == gone
+        assert not out[~((yy - 80) ** 2 + (xx - 80) ** 2 < 19 ** 2)].any()
+    short = _edges(lambda e: cv2.ellipse(e, (80, 80), (16, 16), 0, 15, 165, 255, 1))
+    assert not seg._soft_holes(None, mask, 5.0, 0.07, arc_deg=180.0, edges=short).any()
+    rings = _edges(lambda e: (cv2.circle(e, (80, 80), 16, 255, 1),
+                              cv2.circle(e, (80, 80), 20, 255, 1)))
+    out = seg._soft_holes(None, mask, 5.0, 0.07, edges=rings)
+    assert out[disc].all()
+    strip = ((yy - 80) ** 2 + (xx - 80) ** 2 > 17.5 ** 2) & \
+        ((yy - 80) ** 2 + (xx - 80) ** 2 < 18.5 ** 2)
+    assert not out[strip].any()
+
+
 def _outlined_plate(seed, rim, shadow):
     # A 180 x 120 plate on a table of another grey, its outline a dark rim line only along
     # the polyline ``rim`` (N x 2, x y), inside a loose polygon; the pixels of ``shadow``

@@ -31,6 +31,8 @@ TUNE_GRID = {
     'hole_cover': [0.0, 0.5, 0.6, 0.7],
     'hole_step': [0.0, 6.0, 10.0, 15.0],
     'hole_step_share': [0.03, 0.07, 0.1],
+    'hole_soft': [0.0, 4.0, 5.0, 6.0],
+    'hole_soft_arc': [0.0, 150.0, 180.0, 240.0],
     'face_level': [0.0, 6.0, 8.0, 12.0],
     'face_hull': [0.5, 0.9, 1.0],
     'face_contrast': [0.0, 2.0, 4.0],

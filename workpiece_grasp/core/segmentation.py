@@ -122,6 +122,34 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the 50 (16: 10.6 -> 1.0 %), held out the same (6.19, 1.66 %); 1.5 the same, 3 and 4 take
   only 16's larger patch (1.99 %), and below 2 the margin to the bays is thin (their
   contrast, measured the same way: 0.3 to 1.7 units).
+- Holes with soft edges, last (after the faces: a face added can close the mask round a
+  hole near its outline): where the table seen through a hole is lit much as the part
+  round it (in a shadow, in glare, out of focus) its edge is neither a dark line nor a
+  step that ``hole_step`` sees, but a soft step of a few L* levels over several pixels
+  (35: the slot 124 against 133 round it, pixel spread 3 to 4). Canny of L* after a
+  2-pixel blur, thresholds ``hole_soft`` and 0.4 of it times the median gradient on the
+  mask (drawn on the second thread during the rim check), grown by a pixel, traces such an
+  edge as a closed curve more often than not; a region of the mask that it rings, 6 pixels
+  from the mask's outline (holes filled), smaller than ``hole_step_share`` of the mask, at
+  least 4 pixels from its own outline somewhere (not the strip between a rim line's two
+  flanks) and convex (at least 0.8 of its hull: not a cell of the texture's streaks), is
+  dropped with a 2-pixel ring. Where the edge fades on one side (35's round hole: lit like
+  the part at its top), an edge piece on a circle around at least ``hole_soft_arc``
+  degrees has its disc dropped (``_round_holes`` on the edge pieces; a few edge pixels of
+  the table's texture inside are allowed). Measured: 1.93 -> 1.67 % mean error on the 50
+  tuning scenes, 7.82 -> 7.60 % on 20 held out, 1.64 -> 1.44 % on 10 more; better 22
+  (2.8 -> 1.5 %), 24 (2.0 -> 0.8), 29 (9.6 -> 9.0), 32 (3.3 -> 2.3), 35 (37.3 -> 28.6),
+  1002 (2.3 -> 0.8), 1005, 1018 (22.4 -> 19.8), 1026 (2.7 -> 0.8); none worse. The
+  rings alone: 1.81 / 7.73 / 1.64 %; hole_soft 4 the same, 6 1.82 / 7.81 %; hole_soft_arc
+  150: 1.72 / 7.62 / 1.44 % (1014 3.9 -> 4.1 %), 120 more small patches of glare taken.
+  Tried and left: the step rings of ``hole_step`` at a 2-pixel blur (glare bands and
+  pieces of texture ringed: 2.36 % on the 50); a contrast test of such regions against
+  the part round them (the holes' contrast lies below that of the false ones); circles
+  found by the radial gradient along them (the texture supports any circle); bays by the
+  contrast across their carried-on mouth (true bays 3 to 6 noise units, the part's
+  regions cut off the same way 0 to 45: no margin); the rule on 2 x 2 blocks (1.86 % on
+  the 50 against 1.69, and little faster). Holes in deep shadow with no visible edge (34,
+  2) and bays open to the side (35, 1010, 1018) stay.
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that, neither of which acts on the sim's 80 scenes:
@@ -1352,8 +1380,9 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     the part's texture and shading), grown by a pixel. Ringed all round: grown by 6
     pixels, the region stays inside the mask with its holes filled. With ``arc_deg`` > 0,
     then, the round holes whose edge shows round part of the circle only (it fades where
-    the table beyond is as light as the part): the discs of the 8-connected edge pieces of
-    at least 20 pixels that ``_round_holes`` takes for a round hole's rim (around
+    the table beyond is as light as the part): the discs (of ``min_area`` pixels or more:
+    a glare spot's clipped core is ringed by a small circle) of the 8-connected edge pieces
+    of at least 20 pixels that ``_round_holes`` takes for a round hole's rim (around
     ``arc_deg`` degrees, in the mask with its holes filled, under ``max_share`` of it,
     fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
     a hole draws a few)."""
@@ -1433,7 +1462,8 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
             stats.append(np.array([x, y, pw, ph, size], np.int64))
         if kept:
             out[y0:y1, x0:x1] |= _round_holes(labels, np.array(stats), np.array(kept), on,
-                                              rest, arc_deg, largest, arc_width)
+                                              rest, arc_deg, largest, arc_width,
+                                              min_area=min_area)
     return out & mask
 
 
@@ -1473,14 +1503,14 @@ def _rim_ellipse(xs, ys):
 
 
 def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bins=36,
-                 within=0.97):
+                 within=0.97, min_area=0.0):
     """H x W bool: the discs inside ``mask`` of the rim pieces (``labels`` ids ``pieces``,
     stats from cv2.connectedComponentsWithStats; ``rim`` H x W bool, their pixels) that lie
     on a circle or a slanted one's ellipse (``_rim_ellipse``) around at least ``arc_deg``
     degrees (``bins`` angular sectors with a rim pixel), whose centre is on the mask, whose
-    area is below ``max_area`` pixels, that lies within the mask with its holes filled and
-    holds, ``width`` pixels inside its edge, fewer than a rim piece's least size (3 *
-    ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
+    area is ``min_area`` to ``max_area`` pixels, that lies within the mask with its holes
+    filled and holds, ``width`` pixels inside its edge, fewer than a rim piece's least size
+    (3 * ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
     out, filled = np.zeros(mask.shape, dtype=bool), None
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
@@ -1499,7 +1529,7 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
         if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
             continue
         inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
-        if inner <= 0 or np.pi * a * b * inner ** 2 >= max_area:
+        if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
             continue
         if filled is None:   # the mask with its holes filled: a hole lies within the part
             filled = np.zeros(mask.shape, dtype=np.uint8)

@@ -82,6 +82,12 @@ PARAMETERS = {
                   'many noise units ring all round is a hole (0: off)', 0.0, 100.0),
     'hole_step_share': ('rfc: rim check, such a region is a hole if smaller than this share of '
                         'the mask', 0.001, 1.0),
+    'hole_soft': ('rfc: rim check, a thick, convex region of the mask that soft edges (Canny '
+                  'of L* at 2 px, thresholds this many median gradients) ring all round is a '
+                  'hole (0: off)', 0.0, 100.0),
+    'hole_soft_arc': ('rfc: rim check, a piece of those soft edges on a circle around at least '
+                      "this many degrees is a round hole's edge, its disc dropped (0: off)",
+                      0.0, 360.0),
     'face_level': ('rfc: a region off the mask that the outline (its straight lines carried '
                    'on over gaps) encloses is a face lost in shadow if no rim line stronger '
                    'than this many noise units parts it from the mask (0: off)', 0.0, 100.0),
