@@ -152,7 +152,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   2) and bays open to the side (35, 1010, 1018) stay. Time, interleaved with the rule off
   on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
   median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
-  box with cv2's statistics instead of tracing the outlines took 5 ms more).
+  box with cv2's statistics instead of tracing the outlines took 4 ms more).
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that, neither of which acts on the sim's 80 scenes:
