@@ -126,6 +126,37 @@ Choices of ours (METHOD.md marks them **(ours)**):
   shadow's edge, no rim) that line stayed out, a seam across the part: the pixels of the
   carried-on lines (grown by a pixel) that a 5 x 5 closing of mask and face adds are the
   part (11: 1.38 -> 0.96 %; 1.931 -> 1.920 % on the 50, held out the same).
+- Holes with soft edges, after the faces (a face added can close the mask round a
+  hole near its outline): where the table seen through a hole is lit much as the part
+  round it (in a shadow, in glare, out of focus) its edge is neither a dark line nor a
+  step that ``hole_step`` sees, but a soft step of a few L* levels over several pixels
+  (35: the slot 124 against 133 round it, pixel spread 3 to 4). Canny of L* after a
+  2-pixel blur, thresholds ``hole_soft`` and 0.4 of it times the median gradient on the
+  mask (drawn on the second thread during the rim check), grown by a pixel, traces such an
+  edge as a closed curve more often than not; a region of the mask that it rings, 6 pixels
+  from the mask's outline (holes filled), smaller than ``hole_step_share`` of the mask, at
+  least 4 pixels from its own outline somewhere (not the strip between a rim line's two
+  flanks) and convex (at least 0.8 of its hull: not a cell of the texture's streaks), is
+  dropped with a 2-pixel ring. Where the edge fades on one side (35's round hole: lit like
+  the part at its top), an edge piece on a circle around at least ``hole_soft_arc``
+  degrees has its disc dropped (``_round_holes`` on the edge pieces; a few edge pixels of
+  the table's texture inside are allowed). Measured: 1.93 -> 1.67 % mean error on the 50
+  tuning scenes, 7.82 -> 7.60 % on 20 held out, 1.64 -> 1.44 % on 10 more; better 22
+  (2.8 -> 1.5 %), 24 (2.0 -> 0.8), 29 (9.6 -> 9.0), 32 (3.3 -> 2.3), 35 (37.3 -> 28.6),
+  1002 (2.3 -> 0.8), 1005, 1018 (22.4 -> 19.8), 1026 (2.7 -> 0.8); none worse. The
+  rings alone: 1.81 / 7.73 / 1.64 %; hole_soft 4 the same, 6 1.82 / 7.81 %; hole_soft_arc
+  150: 1.72 / 7.62 / 1.44 % (1014 3.9 -> 4.1 %), 120 more small patches of glare taken.
+  Tried and left: the step rings of ``hole_step`` at a 2-pixel blur (glare bands and
+  pieces of texture ringed: 2.36 % on the 50); a contrast test of such regions against
+  the part round them (the holes' contrast lies below that of the false ones); circles
+  found by the radial gradient along them (the texture supports any circle); bays by the
+  contrast across their carried-on mouth (true bays 3 to 6 noise units, the part's
+  regions cut off the same way 0 to 45: no margin); the rule on 2 x 2 blocks (1.86 % on
+  the 50 against 1.69, and little faster). Holes in deep shadow with no visible edge (34,
+  2) and bays open to the side (35, 1010, 1018) stay. Time, interleaved with the rule off
+  on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
+  median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
+  box with cv2's statistics instead of tracing the outlines took 4 ms more).
 - Last, the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -226,10 +257,11 @@ _INTERVALS = {
     'hole_share': (0, 1, False, True), 'seed_rim_depth': (0, 1, True, False),
     'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
+    'hole_soft_arc': (0, 360, True, True),
     'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
-        'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'face_level',
+        'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
         'face_contrast')},
 }
 
@@ -280,6 +312,10 @@ class SegmentationParams:
     hole_step: float = 10.0          # rfc: rim check, a region of the mask that lightness
     #   steps stronger than this many noise units ring all round is a hole (0: off)
     hole_step_share: float = 0.07    # rfc: rim check, if smaller than this share of the mask
+    hole_soft: float = 5.0           # rfc: rim check, a thick, convex region of the mask that
+    #   soft edges (Canny at 2 px, this many median gradients) ring all round is a hole (0: off)
+    hole_soft_arc: float = 180.0     # rfc: rim check, and a piece of those edges on a circle
+    #   around at least this many degrees is a round hole's edge, its disc dropped (0: off)
     face_level: float = 8.0          # rfc: a region off the mask that the outline (its straight
     #   lines carried on over gaps) encloses is a face lost in shadow if no rim line stronger
     #   than this many noise units parts it from the mask (0: off)
@@ -1013,6 +1049,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
+        # The soft edges on the second thread meanwhile (their median gradient on the mask
+        # as it is here, before the rim check).
+        soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
+            _soft_edges, lines.lightness, mask, params.hole_soft)
         mask = _rim_cut(lines, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
@@ -1025,6 +1065,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                                              surround_chroma)
             if faces.any():
                 mask = _seamed(mask, faces, carried.result(), inside)
+        if params.hole_soft > 0:
+            # Last: a face added above can close the mask round a hole near its outline.
+            mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
+                                       arc_deg=params.hole_soft_arc, edges=soft.result())
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part.
         mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
@@ -1045,7 +1089,8 @@ def _rim_side(crop, small_inside, params, factor, lab):
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
               hole_arc: float = 120.0, hole_cover: float = 0.0, hole_step: float = 0.0,
-              hole_step_share: float = 0.07):
+              hole_step_share: float = 0.07, hole_soft: float = 0.0,
+              hole_soft_arc: float = 0.0):
     """The rim check of the module docstring: ``mask`` less its regions that thin dark lines
     cut off and that are smaller than ``share`` of the largest such region.
 
@@ -1059,7 +1104,11 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     dropped too (0: no such test; ``_hull_holes``). hole_step: a region of the mask that
     steps of lightness (not lines) stronger than this many noise units ring all round,
     smaller than ``hole_step_share`` of the mask, is a hole and dropped last (0: no such
-    test; ``_step_holes``). Returns H x W bool.
+    test; ``_step_holes``). hole_soft: a thick, convex region of the mask that soft edges
+    (Canny at 2 pixels, this many median gradients) ring all round, smaller than
+    ``hole_step_share`` of the mask, is a hole and dropped after those (0: no such test;
+    ``_soft_holes``); with hole_soft_arc > 0, a piece of those edges on a circle around at
+    least that many degrees has its disc dropped too. Returns H x W bool.
     """
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
@@ -1068,6 +1117,9 @@ def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.
     mask = _rim_cut(lines, mask, share, hole_arc, hole_cover)
     if hole_step > 0:
         mask = mask & ~_step_holes(image, mask, hole_step, hole_step_share, lines.lightness)
+    if hole_soft > 0:
+        mask = mask & ~_soft_holes(image, mask, hole_soft, hole_step_share, lines.lightness,
+                                   arc_deg=hole_soft_arc)
     return mask
 
 
@@ -1394,6 +1446,124 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     return out & mask
 
 
+def _soft_edges(lightness, mask, level: float) -> np.ndarray:
+    """H x W uint8, nonzero on the soft edges of ``_soft_holes``: Canny of ``lightness`` (H x W
+    float32) blurred by 2 pixels, thresholds ``level`` and 0.4 ``level`` times the median
+    gradient magnitude on ``mask`` (H x W bool; every other row and column of it)."""
+    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    # Canny on the gradients in units of 1/16 of that median (int16, as it wants, saturated).
+    every = (slice(None, None, 2), slice(None, None, 2))
+    magnitude = cv2.magnitude(gx[every], gy[every])[mask[every]]
+    scale = 16.0 / max(float(np.median(magnitude)) if magnitude.size else 0.0, 1e-3)
+    return cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
+                     cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
+                     0.4 * level * 16.0, level * 16.0, L2gradient=True)
+
+
+def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
+                min_area: int = 150, thick: float = 4.0, solid: float = 0.8,
+                arc_deg: float = 0.0, arc_width: int = 5, edges=None):
+    """H x W bool: the regions of ``mask`` (H x W bool) that soft edges ring all round, each
+    with its ring (2 pixels), when smaller than ``max_share`` of the mask, at least
+    ``min_area`` pixels, at least ``thick`` pixels from their own outline somewhere (not a
+    rim line's strip between its two flanks) and convex (at least ``solid`` of their convex
+    hull: a hole or a slot, not a cell of texture). image: H x W x 3 uint8 RGB (or
+    ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Edges
+    (``_soft_edges``, at ``level``, on the mask's box; or ``edges``, H x W, computed
+    already): Canny of L* after a 2-pixel Gaussian, thresholds a few times the median
+    gradient (a soft step's ridge is traced where its gradient is only a few times that of
+    the part's texture and shading), grown by a pixel. Ringed all round: grown by 6
+    pixels, the region stays inside the mask with its holes filled. With ``arc_deg`` > 0,
+    then, the round holes whose edge shows round part of the circle only (it fades where
+    the table beyond is as light as the part): the discs (of ``min_area`` pixels or more:
+    a glare spot's clipped core is ringed by a small circle) of the 8-connected edge pieces
+    of at least 20 pixels that ``_round_holes`` takes for a round hole's rim (around
+    ``arc_deg`` degrees, in the mask with its holes filled, under ``max_share`` of it,
+    fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
+    a hole draws a few)."""
+    out = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    h, w = mask.shape
+    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
+    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
+    box = mask[y0:y1, x0:x1]
+    if edges is None:
+        lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
+            else lightness[y0:y1, x0:x1]
+        edges = _soft_edges(lightness, box, level)
+    else:
+        edges = edges[y0:y1, x0:x1]
+    thin = (edges > 0) & box
+    edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
+    free = (box & ~edges).astype(np.uint8)
+    bh, bw = box.shape
+    filled = np.zeros(box.shape, np.uint8)
+    contours, _ = cv2.findContours(box.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    largest = max_share * np.count_nonzero(mask)
+    # The regions by their outer outlines (RETR_CCOMP puts every region's at the top level;
+    # the grown edges are 3 pixels thick, so that their 8-connectivity and 4-connectivity
+    # part the same regions but where a gap opens): far cheaper than labelling the box.
+    regions, hierarchy = cv2.findContours(free, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    for k, outline in enumerate(regions):
+        if hierarchy[0, k, 3] >= 0:
+            continue   # a hole's boundary
+        c, r, cw, ch = cv2.boundingRect(outline)
+        if min(cw, ch) < 2 * thick or cw * ch < min_area:
+            continue
+        outer_area = cv2.contourArea(outline)
+        if outer_area >= largest:
+            continue
+        r0, c0, r1, c1 = r - 7, c - 7, r + ch + 7, c + cw + 7
+        if r0 < 0 or c0 < 0 or r1 > bh or c1 > bw:
+            continue
+        region = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        cv2.drawContours(region, [outline - np.array([c0, r0], np.int32)], -1, 1, thickness=-1)
+        region &= free[r0:r1, c0:c1]
+        area = np.count_nonzero(region)
+        if area < min_area:
+            continue
+        if (cv2.dilate(region, np.ones((13, 13), np.uint8)) > filled[r0:r1, c0:c1]).any():
+            continue
+        if cv2.distanceTransform(np.pad(region, 1), cv2.DIST_L2, 5).max() < thick:
+            continue
+        if area < solid * cv2.contourArea(cv2.convexHull(outline)):
+            continue
+        ring = cv2.dilate(region, np.ones((5, 5), np.uint8)) > 0
+        out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] |= ring
+    if arc_deg > 0:
+        rest = box & ~out[y0:y1, x0:x1]
+        on = thin & rest
+        # The edge pieces by their outlines too; those that could be half a circle (of
+        # radius r: at least r by 2 r, no texture streak or speck) drawn as labels.
+        pieces, hierarchy = cv2.findContours(on.astype(np.uint8), cv2.RETR_CCOMP,
+                                             cv2.CHAIN_APPROX_NONE)
+        labels = np.zeros(box.shape, np.int32)
+        stats, kept = [np.zeros(5, np.int64)], []
+        for k, piece in enumerate(pieces):
+            x, y, pw, ph = cv2.boundingRect(piece)
+            if hierarchy[0, k, 3] >= 0 or min(pw, ph) < 2 * arc_width:
+                continue
+            points = piece[:, 0, :]
+            labels[points[:, 1], points[:, 0]] = len(stats)
+            size = np.count_nonzero(labels[y:y + ph, x:x + pw] == len(stats))
+            if size < 20:
+                labels[points[:, 1], points[:, 0]] = 0
+                continue
+            kept.append(len(stats))
+            stats.append(np.array([x, y, pw, ph, size], np.int64))
+        if kept:
+            out[y0:y1, x0:x1] |= _round_holes(labels, np.array(stats), np.array(kept), on,
+                                              rest, arc_deg, largest, arc_width,
+                                              min_area=min_area)
+    return out & mask
+
+
 def _lightness(image) -> np.ndarray:
     # L* of an H x W x 3 uint8 RGB image, H x W float32 on OpenCV's 0 to 255 scale.
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)[:, :, 0].astype(
@@ -1430,14 +1600,14 @@ def _rim_ellipse(xs, ys):
 
 
 def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bins=36,
-                 within=0.97):
+                 within=0.97, min_area=0.0):
     """H x W bool: the discs inside ``mask`` of the rim pieces (``labels`` ids ``pieces``,
     stats from cv2.connectedComponentsWithStats; ``rim`` H x W bool, their pixels) that lie
     on a circle or a slanted one's ellipse (``_rim_ellipse``) around at least ``arc_deg``
     degrees (``bins`` angular sectors with a rim pixel), whose centre is on the mask, whose
-    area is below ``max_area`` pixels, that lies within the mask with its holes filled and
-    holds, ``width`` pixels inside its edge, fewer than a rim piece's least size (3 *
-    ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
+    area is ``min_area`` to ``max_area`` pixels, that lies within the mask with its holes
+    filled and holds, ``width`` pixels inside its edge, fewer than a rim piece's least size
+    (3 * ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
     out, filled = np.zeros(mask.shape, dtype=bool), None
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
@@ -1456,7 +1626,7 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
         if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
             continue
         inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
-        if inner <= 0 or np.pi * a * b * inner ** 2 >= max_area:
+        if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
             continue
         if filled is None:   # the mask with its holes filled: a hole lies within the part
             filled = np.zeros(mask.shape, dtype=np.uint8)
