@@ -740,6 +740,44 @@ def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
 
 
+def _two_faces(gap):
+    # A 160 x 120 plate at (40, 30) whose bend, a vertical strip ``gap`` pixels wide at
+    # x = 110, the cut left out; the polygon 20 pixels round it. Returns (inside, plate, mask).
+    shape = (180, 240)
+    inside = np.zeros(shape, bool)
+    inside[10:170, 20:220] = True
+    plate = np.zeros(shape, bool)
+    plate[30:150, 40:200] = True
+    strip = np.zeros(shape, bool)
+    strip[30:150, 110:110 + gap] = True
+    return inside, plate, plate & ~strip
+
+
+def test_a_bend_strip_that_crosses_the_mask_is_taken_back():
+    inside, plate, mask = _two_faces(14)
+    channel = seg._bend_channels(mask, inside, 25)
+    assert channel[36:144, 110:124].all()             # the strip
+    assert channel[30:150, 110:124].mean() > 0.97     # to its ends, but for a few pixels
+    near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert not (channel & ~near).any()                # nothing of the table
+    assert not seg._bend_channels(mask, inside, 9).any()   # wider than the disc
+
+
+def test_no_bend_in_a_slot_or_a_notch():
+    inside, plate, _ = _two_faces(0)
+    # A slot open at the bottom edge, half way up the plate; a closed slot; a notch.
+    mask = plate.copy()
+    mask[90:150, 70:80] = False
+    mask[50:110, 150:160] = False
+    mask[30:42, 120:132] = False
+    assert not seg._bend_channels(mask, inside, 25).any()
+    # Nor between the plate and a bit of table taken beside it (the mask on one side only).
+    mask = plate.copy()
+    mask[30:150, 20:30] = True
+    mask &= inside
+    assert not seg._bend_channels(mask, inside, 25)[30:150, 30:40].any()
+
+
 def test_rim_check_keeps_a_mask_without_dark_lines():
     rng = np.random.default_rng(4)
     img = np.clip(rng.normal(150, 2.0, (80, 100, 3)), 0, 255).astype(np.uint8)

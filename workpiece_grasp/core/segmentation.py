@@ -126,12 +126,29 @@ Choices of ours (METHOD.md marks them **(ours)**):
   shadow's edge, no rim) that line stayed out, a seam across the part: the pixels of the
   carried-on lines (grown by a pixel) that a 5 x 5 closing of mask and face adds are the
   part (11: 1.38 -> 0.96 %; 1.931 -> 1.920 % on the 50, held out the same).
-- Last, the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
+  Later rules took 16's patch before this one, and the contrast then took only a bay (1012:
+  0.2 -> 11.2 %, its table lighter in the bay than across its mouth): off by default
+  (``face_contrast`` 0), 1.927 % on the 50 the same, 7.815 -> 7.266 % held out, 1.638 % on
+  10 more the same.
+- Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
   -> 0.22 %, held out 7.840 -> 7.834 %, 1.638 -> 1.634 %; better by up to 0.37 % of a
   scene's area (45), worse by at most 0.09 (23: masks already on the line's outer side);
   two pixels: 1.965 %).
+- Bends in glare, after the rim check: the bend line of a bent part can image as a bright
+  strip, a mirror of the light, straight across the part; its lightness is neither face's
+  and the cut gives it to the table, leaving two faces with a channel between them. A
+  workpiece is one piece, and a thin straight channel that crosses the whole mask between
+  two of its faces is the part, not table: the mask closed by a disc ``bend_width`` pixels
+  across adds it; an added piece is taken when it is long and thin (its minimal rectangle
+  at least 4 times as long as wide), open to the outside at an end, bordered by the mask
+  on both long sides, and at least 0.75 of the closed mask's run along its axis (a slot,
+  open or closed, is thin too but has the part beyond its end; the slots and holes the
+  closing fills on the 80 scenes reach 0.07 to 0.52 of that run, 6's strip 0.99). Worked at
+  half resolution. Measured: 1.852 % on the 50 from 1.927 (6: 5.69 -> 1.98 %; the glare
+  that bleeds in at its top edge stays), held out and on 10 more the same; 21 pixels takes a
+  third of 6's strip, 31 the same as 25. About 1 to 3 ms.
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that:
@@ -285,8 +302,10 @@ class SegmentationParams:
     #   than this many noise units parts it from the mask (0: off)
     face_hull: float = 0.9           # rfc: and at most this share of it lies in the mask's
     #   convex hull (a bay lies in it)
-    face_contrast: float = 2.0       # rfc: or its lightness differs by this many noise units
+    face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    bend_width: int = 25             # rfc: a straight channel off the mask at most this many
+    #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
     #   of the polygon found no boundary: cut once more at full resolution (1: never)
     surround_overlap: float = 0.3    # rfc: when the colours of the object (seeds, pixels
@@ -315,8 +334,9 @@ class SegmentationParams:
                     not (value <= high if closed_high else value < high):
                 raise ValueError(f"{name} must lie in {'[' if closed_low else '('}{low}, "
                                  f"{high}{']' if closed_high else ')'}, got {value}")
-        if int(self.band_radius) < 0:
-            raise ValueError('band_radius must be at least 0')
+        for name in ('band_radius', 'bend_width'):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f'{name} must be at least 0')
         if int(self.rim_width) < 3 or int(self.rim_width) % 2 == 0:
             raise ValueError('rim_width must be an odd number of at least 3')
         if self.seed_core >= 1.0:
@@ -1030,6 +1050,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
             lines.rim & inside
         timings['rim'] = time.perf_counter() - t
+    if params.bend_width > 0:
+        mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
 
 
@@ -1324,6 +1346,84 @@ def _chroma_histogram(bins, where) -> np.ndarray:
     # Normalised a*, b* histogram (CHROMA_BINS ** 2) of the pixels ``where`` (0 if none).
     counts = np.bincount(bins[where], minlength=CHROMA_BINS ** 2)
     return counts / max(int(counts.sum()), 1)
+
+
+def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
+                   crossing: float = 0.75):
+    """H x W bool: the thin straight channels off ``mask`` that cross it from side to side
+    (a bend's line imaged as a glare strip between two faces). mask, inside: H x W bool, the
+    mask and the polygon. At half resolution, the mask closed by a disc ``width`` pixels
+    across (distance transforms); each 8-connected part of the polygon that the closing adds
+    is a channel when its minimal rectangle is at least ``elongation`` times as long as wide,
+    at least one of its ends opens onto what the closing leaves outside (not a hole), the
+    mask borders it on both long sides for half its length or more, and it is at least
+    ``crossing`` of the closed mask's run along its axis through its centre (it crosses the
+    part; a slot, open or not, has the part beyond its end). Returned grown by a pixel (of
+    the half resolution) and cut to the polygon."""
+    out = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    h, w = mask.shape
+    pad = width + 2
+    y0, y1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h)
+    x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)
+    full = mask[y0:y1, x0:x1]
+    bh, bw = full.shape
+    box = full[::2, ::2].astype(np.uint8)
+    small_inside = inside[y0:y1:2, x0:x1:2]
+    across = width / 2.0   # the disc, at half resolution
+    radius = across / 2.0
+    near = cv2.distanceTransform(1 - box, cv2.DIST_L2, 5) <= radius
+    closed = (cv2.distanceTransform(near.astype(np.uint8), cv2.DIST_L2, 5) > radius) | (box > 0)
+    cand = closed & (box == 0) & small_inside
+    grown = np.zeros(box.shape, np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8),
+                                                               connectivity=8)
+    one = np.ones((3, 3), np.uint8)
+    for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= across * across) + 1:
+        c, r, cw, ch = stats[i, :4]
+        r0, c0 = max(r - 2, 0), max(c - 2, 0)
+        r1, c1 = min(r + ch + 2, box.shape[0]), min(c + cw + 2, box.shape[1])
+        comp = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+        pts = np.column_stack(np.nonzero(comp))[:, ::-1].astype(np.float32)
+        (cx, cy), (a, b), ang = cv2.minAreaRect(pts)
+        long, short = max(a, b), max(min(a, b), 1.0)
+        if long < elongation * short:
+            continue
+        ring = (cv2.dilate(comp, one) > 0) & (comp == 0)
+        if cv2.connectedComponents((ring & ~closed[r0:r1, c0:c1]).astype(np.uint8),
+                                   connectivity=8)[0] < 2:
+            continue   # no end open to the outside: a slot
+        t = np.deg2rad(ang if a >= b else ang + 90)
+        ux, uy = np.cos(t), np.sin(t)
+        sy, sx = np.nonzero(ring & (box[r0:r1, c0:c1] > 0))
+        cross = (sx - cx) * -uy + (sy - cy) * ux
+        left, right = int((cross < 0).sum()), int((cross > 0).sum())
+        x, y = c0 + cx, r0 + cy
+        # Crossing: the closed mask's run along the axis through the centre is the channel's;
+        # between faces: across it, either side, the closed mask runs on a quarter of its
+        # length beyond it (not a strip of table taken beside the part).
+        if min(left, right) >= 0.5 * long and \
+                long >= crossing * (_run(closed, x, y, ux, uy) + _run(closed, x, y, -ux, -uy)) \
+                and min(_run(closed, x, y, -uy, ux), _run(closed, x, y, uy, -ux)) \
+                >= 0.5 * short + 0.25 * long:
+            grown[r0:r1, c0:c1] |= comp
+    if grown.any():
+        up = np.repeat(np.repeat(cv2.dilate(grown, one), 2, axis=0), 2, axis=1)[:bh, :bw] > 0
+        out[y0:y1, x0:x1] = up & inside[y0:y1, x0:x1]
+    return out
+
+
+def _run(region, x, y, ux, uy) -> int:
+    # How many steps of the unit vector (ux, uy) from (x, y) stay in ``region`` (H x W bool).
+    h, w = region.shape
+    k = np.arange(1, h + w)
+    px = np.rint(x + ux * k).astype(np.int64)
+    py = np.rint(y + uy * k).astype(np.int64)
+    good = (px >= 0) & (py >= 0) & (px < w) & (py < h)
+    good[good] = region[py[good], px[good]]
+    return int(np.argmin(good)) if not good.all() else good.size
 
 
 def _mouth_contrast(face, virtual, beyond, lightness) -> float:

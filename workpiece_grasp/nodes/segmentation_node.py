@@ -90,6 +90,9 @@ PARAMETERS = {
     'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
                       'from what lies across its carried-on outline (a bay: the table either '
                       'side)', 0.0, 100.0),
+    'bend_width': ('rfc: a straight channel off the mask at most this many pixels wide that '
+                   "crosses it from side to side is a bend's glare strip and is added (0: off)",
+                   0, 200),
     'fallback_fill': ('rfc: a multi-scale mask that fills at least this share of the polygon '
                       'found no boundary: cut once more at full resolution (1: never)',
                       0.01, 1.0),
