@@ -289,6 +289,23 @@ def test_object_seeds_leave_out_a_hole_that_looks_like_the_plate():
     assert flat[12, 12] or flat[20, 12] or flat.sum() > 100
 
 
+def test_object_seeds_take_a_part_half_in_glare_and_half_in_shadow():
+    # Three fifths of the core saturated white (the features exactly 0, no noise), the rest
+    # the part in shadow (noisy, a slight tint). The glare's zero deviations alone would
+    # make the spread nil and leave the shadowed half out; the pixels with noise give it.
+    rng = np.random.default_rng(3)
+    feats = np.zeros((60, 60, 3), np.float32)
+    feats[:, 36:] = rng.normal([0.0, 0.4, -0.3], 0.15, (60, 24, 3))
+    inside = np.zeros((60, 60), bool)
+    inside[:, :] = True
+    valid = np.zeros((60, 60), bool)
+    valid[:, 36:] = True
+    plain = seg.object_seeds(feats, inside, 0.01, 2.5)
+    seeds = seg.object_seeds(feats, inside, 0.01, 2.5, valid=valid)
+    assert plain[:, :36].all() and plain[:, 36:].mean() < 0.1
+    assert seeds[:, :36].all() and seeds[:, 36:].mean() > 0.9
+
+
 def test_band_refinement_changes_only_the_band_and_keeps_the_error_low():
     img, polygon, truth = plate_scene(9)
     img = cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)

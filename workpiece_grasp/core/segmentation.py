@@ -15,8 +15,11 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - Seeds. Outside the polygon is background (a hard constraint). Object seeds are the inner
   part of the polygon (distance to its edge at least ``seed_core`` of the largest), less the
   pixels whose feature is far from that region's median (robust spread, so glare, shadow and
-  bits of other parts under a loose polygon are dropped), and of the rest only the largest
-  region free of edges (a hole under the core looks like the plate but is ringed by its own
+  bits of other parts under a loose polygon are dropped; the spread from the pixels neither
+  saturated nor black: a glare's pixels are all alike, and where they filled over half the
+  core their zero deviations made the spread nil and the part's other half, in shadow, no
+  seed: 1006 54.4 -> 10.6 %, 20 held out 7.266 -> 5.075 %, the 50 and 10 more the same
+  masks), and of the rest only the largest region free of edges (a hole under the core looks like the plate but is ringed by its own
   edge). Nor inside a hole's or a bay's rim: the core of a U-shaped part's polygon is
   partly the table in its bays, which looks like the part once shading is flattened, and,
   seeded, hands the bay (and the table strip that closes its mouth) to the part. A rim
@@ -468,7 +471,7 @@ def _lab_features(lab, lightness_weight):
 
 
 def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
-                 flat=None, share: float = 1.0, exclude=None) -> np.ndarray:
+                 flat=None, share: float = 1.0, exclude=None, valid=None) -> np.ndarray:
     """Robust object seeds inside the polygon.
 
     features: H x W x C float; inside: H x W bool (the polygon). The core is the set of inside
@@ -480,7 +483,8 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     is cut off by its own edge, however alike it looks, and is small, while a cast shadow
     splits the part into large regions. ``exclude`` (H x W bool): pixels left out of the core
     (the insides of holes' and bays' rims, ``_curl_hulls``) unless that would empty it.
-    Returns H x W bool (the core itself when fewer than 10 pixels would be left).
+    ``valid`` (H x W bool, the pixels neither saturated nor black, ``_has_noise``): only
+    these give the deviations (when at least 10 lie in the core). Returns H x W bool (the core itself when fewer than 10 pixels would be left).
     """
     padded = np.pad(inside, 1).astype(np.uint8)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
@@ -489,7 +493,14 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
         core_mask &= ~exclude
     samples = features[core_mask]
     median = np.median(samples, axis=0)
-    mad = 1.4826 * np.median(np.abs(samples - median), axis=0)
+    deviating = samples
+    if valid is not None:
+        # Saturated glare and black shadow have no noise: their deviations, all zero, would
+        # shrink the spread until the rest of the part (in a shadow beside a glare) is off.
+        with_noise = valid[core_mask]
+        if np.count_nonzero(with_noise) >= 10:
+            deviating = samples[with_noise]
+    mad = 1.4826 * np.median(np.abs(deviating - median), axis=0)
     span = samples.max(axis=0) - samples.min(axis=0)
     scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
     z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
@@ -918,7 +929,9 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     flat = _flat(levels)
     exclude = exclude() if callable(exclude) else exclude
     seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
-                         share=params.seed_share, exclude=exclude)
+                         share=params.seed_share, exclude=exclude,
+                         valid=_has_noise(cv2.cvtColor(np.ascontiguousarray(image),
+                                                       cv2.COLOR_RGB2GRAY)))
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
