@@ -19,19 +19,19 @@ Choices of ours (METHOD.md marks them **(ours)**):
   saturated nor black: a glare's pixels are all alike, and where they filled over half the
   core their zero deviations made the spread nil and the part's other half, in shadow, no
   seed: 1006 54.4 -> 10.6 %, 20 held out 7.266 -> 5.075 %, the 50 and 10 more the same
-  masks), and of the rest only the largest region free of edges (a hole under the core looks like the plate but is ringed by its own
-  edge). Nor inside a hole's or a bay's rim: the core of a U-shaped part's polygon is
-  partly the table in its bays, which looks like the part once shading is flattened, and,
-  seeded, hands the bay (and the table strip that closes its mouth) to the part. A rim
-  piece (the rim check's lines, below) that turns through 180 degrees (a U's end, with one
-  side or both) and runs, by its median pixel, at least ``seed_rim_depth`` of the polygon's
-  inner radius inside it has its convex hull left out of the core (a part's outline runs
-  near the polygon drawn round it: measured 0.07 to 0.18 of the radius on the sim scenes,
-  the rims of holes and bays 0.33 to 0.90), unless that hull covers half the core (the
-  part's own outline in a loose polygon). Measured: 4.72 -> 4.23 % mean error on the 50
-  tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 % on 10 more (the same); better 8
-  (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141 (51.4 -> 30.8); worse 1010
-  (23.4 -> 24.1).
+  masks), and of the rest only the largest region free of edges (a hole under the core looks
+  like the plate but is ringed by its own edge). Nor inside a hole's or a bay's rim: the
+  core of a U-shaped part's polygon is partly the table in its bays, which looks like the
+  part once shading is flattened, and, seeded, hands the bay (and the table strip that
+  closes its mouth) to the part. A rim piece (the rim check's lines, below) that turns
+  through 180 degrees (a U's end, with one side or both) and runs, by its median pixel, at
+  least ``seed_rim_depth`` of the polygon's inner radius inside it has its convex hull left
+  out of the core (a part's outline runs near the polygon drawn round it: measured 0.07 to
+  0.18 of the radius on the sim scenes, the rims of holes and bays 0.33 to 0.90), unless
+  that hull covers half the core (the part's own outline in a loose polygon). Measured:
+  4.72 -> 4.23 % mean error on the 50 tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 %
+  on 10 more (the same); better 8 (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141
+  (51.4 -> 30.8); worse 1010 (23.4 -> 24.1).
   Background seeds inside the polygon: the pixels whose object connectedness is at most
   ``hole_level`` (relative FC alone would give a hole to the object, since its path to
   the outside crosses the target's edge twice), but only in regions smaller than
@@ -484,7 +484,8 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     splits the part into large regions. ``exclude`` (H x W bool): pixels left out of the core
     (the insides of holes' and bays' rims, ``_curl_hulls``) unless that would empty it.
     ``valid`` (H x W bool, the pixels neither saturated nor black, ``_has_noise``): only
-    these give the deviations (when at least 10 lie in the core). Returns H x W bool (the core itself when fewer than 10 pixels would be left).
+    these give the deviations (when at least 10 lie in the core). Returns H x W bool (the
+    core itself when fewer than 10 pixels would be left).
     """
     padded = np.pad(inside, 1).astype(np.uint8)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
