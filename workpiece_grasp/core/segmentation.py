@@ -15,11 +15,10 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - Seeds. Outside the polygon is background (a hard constraint). Object seeds are the inner
   part of the polygon (distance to its edge at least ``seed_core`` of the largest), less the
   pixels whose feature is far from that region's median (robust spread, so glare, shadow and
-  bits of other parts under a loose polygon are dropped; the spread from the pixels neither
-  saturated nor black: a glare's pixels are all alike, and where they filled over half the
-  core their zero deviations made the spread nil and the part's other half, in shadow, no
-  seed: 1006 54.4 -> 10.6 %, 20 held out 7.266 -> 5.075 %, the 50 and 10 more the same
-  masks), and of the rest only the largest region free of edges (a hole under the core looks
+  bits of other parts under a loose polygon are dropped; where over half the core is
+  saturated or black, the spread from the rest: a glare's pixels are all alike, their zero
+  deviations made the spread nil and the part's other half, in shadow, no seed: 1006 54.4
+  -> 10.6 %, 20 held out 7.266 -> 5.075 %, the 50 and 10 more the same masks), and of the rest only the largest region free of edges (a hole under the core looks
   like the plate but is ringed by its own edge). Nor inside a hole's or a bay's rim: the
   core of a U-shaped part's polygon is partly the table in its bays, which looks like the
   part once shading is flattened, and, seeded, hands the bay (and the table strip that
@@ -483,9 +482,10 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     is cut off by its own edge, however alike it looks, and is small, while a cast shadow
     splits the part into large regions. ``exclude`` (H x W bool): pixels left out of the core
     (the insides of holes' and bays' rims, ``_curl_hulls``) unless that would empty it.
-    ``valid`` (H x W bool, the pixels neither saturated nor black, ``_has_noise``): only
-    these give the deviations (when at least 10 lie in the core). Returns H x W bool (the
-    core itself when fewer than 10 pixels would be left).
+    ``valid`` (H x W bool, the pixels neither saturated nor black, ``_has_noise``): when
+    fewer than half the core's pixels (but at least 10) are valid, the deviations are those
+    of the valid ones. Returns H x W bool (the core itself when fewer than 10 pixels would be
+    left).
     """
     padded = np.pad(inside, 1).astype(np.uint8)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
@@ -496,10 +496,11 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     median = np.median(samples, axis=0)
     deviating = samples
     if valid is not None:
-        # Saturated glare and black shadow have no noise: their deviations, all zero, would
-        # shrink the spread until the rest of the part (in a shadow beside a glare) is off.
+        # A saturated glare's pixels are all alike: where they fill over half the core,
+        # their deviations, all zero, make the median one nil and leave the rest of the
+        # part (in shadow beside the glare) unseeded. Then the pixels with noise give it.
         with_noise = valid[core_mask]
-        if np.count_nonzero(with_noise) >= 10:
+        if 10 <= np.count_nonzero(with_noise) < 0.5 * with_noise.size:
             deviating = samples[with_noise]
     mad = 1.4826 * np.median(np.abs(deviating - median), axis=0)
     span = samples.max(axis=0) - samples.min(axis=0)
