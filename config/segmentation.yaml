@@ -34,11 +34,11 @@
 # face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
 # carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
 # Later rules took 16's patch before this one; the contrast then took only 1012's bay
-# (0.2 -> 11.2 %): face_contrast 0.0 gives 1.927 % on the 50 (the same), 7.815 -> 7.266 %
-# held out, 1.638 % on 10 more (the same).
+# (0.13 -> 11.15 %): face_contrast 0.0 gives the 50 the same, 7.834 -> 7.283 % held out, 10
+# more the same.
 # bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
-# side: a bend's glare strip): 1.927 -> 1.852 % on the 50 (6: 5.69 -> 1.98 %), held out and
-# 10 more the same (7.266, 1.638 %); 21 takes a third of 6's strip, 31 the same as 25.
+# side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
+# 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.
 # fallback_fill 0.95 and surround_overlap 0.3 are for ordinary photographs (a strongly
 # textured table of another colour: workpiece_grasp_sim.photos, benchmarks/bench_photos.py);
 # the sim's masks fill at most 0.87 of the polygon. surround_overlap 0.3 (the object's colours:

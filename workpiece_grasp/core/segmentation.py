@@ -17,20 +17,21 @@ Choices of ours (METHOD.md marks them **(ours)**):
   pixels whose feature is far from that region's median (robust spread, so glare, shadow and
   bits of other parts under a loose polygon are dropped; where over half the core is
   saturated or black, the spread from the rest: a glare's pixels are all alike, their zero
-  deviations made the spread nil and the part's other half, in shadow, no seed: 1006 54.4
-  -> 10.6 %, 20 held out 7.266 -> 5.075 %, the 50 and 10 more the same masks), and of the rest only the largest region free of edges (a hole under the core looks
-  like the plate but is ringed by its own edge). Nor inside a hole's or a bay's rim: the
-  core of a U-shaped part's polygon is partly the table in its bays, which looks like the
-  part once shading is flattened, and, seeded, hands the bay (and the table strip that
-  closes its mouth) to the part. A rim piece (the rim check's lines, below) that turns
-  through 180 degrees (a U's end, with one side or both) and runs, by its median pixel, at
-  least ``seed_rim_depth`` of the polygon's inner radius inside it has its convex hull left
-  out of the core (a part's outline runs near the polygon drawn round it: measured 0.07 to
-  0.18 of the radius on the sim scenes, the rims of holes and bays 0.33 to 0.90), unless
-  that hull covers half the core (the part's own outline in a loose polygon). Measured:
-  4.72 -> 4.23 % mean error on the 50 tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 %
-  on 10 more (the same); better 8 (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141
-  (51.4 -> 30.8); worse 1010 (23.4 -> 24.1).
+  deviations made the spread nil and the part's other half, in shadow, no seed: 1006 54.4 ->
+  10.6 %, 20 held out 7.283 -> 5.092 %, the 50 and 10 more the same masks), and of the rest
+  only the largest region free of edges (a hole under the core looks like the plate but is
+  ringed by its own edge). Nor inside a hole's or a bay's rim: the core of a U-shaped part's
+  polygon is partly the table in its bays, which looks like the part once shading is
+  flattened, and, seeded, hands the bay (and the table strip that closes its mouth) to the
+  part. A rim piece (the rim check's lines, below) that turns through 180 degrees (a U's
+  end, with one side or both) and runs, by its median pixel, at least ``seed_rim_depth`` of
+  the polygon's inner radius inside it has its convex hull left out of the core (a part's
+  outline runs near the polygon drawn round it: measured 0.07 to 0.18 of the radius on the
+  sim scenes, the rims of holes and bays 0.33 to 0.90), unless that hull covers half the
+  core (the part's own outline in a loose polygon). Measured: 4.72 -> 4.23 % mean error on
+  the 50 tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 % on 10 more (the same); better
+  8 (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141 (51.4 -> 30.8); worse 1010 (23.4
+  -> 24.1).
   Background seeds inside the polygon: the pixels whose object connectedness is at most
   ``hole_level`` (relative FC alone would give a hole to the object, since its path to
   the outside crosses the target's edge twice), but only in regions smaller than
@@ -130,8 +131,8 @@ Choices of ours (METHOD.md marks them **(ours)**):
   part (11: 1.38 -> 0.96 %; 1.931 -> 1.920 % on the 50, held out the same).
   Later rules took 16's patch before this one, and the contrast then took only a bay (1012:
   0.2 -> 11.2 %, its table lighter in the bay than across its mouth): off by default
-  (``face_contrast`` 0), 1.927 % on the 50 the same, 7.815 -> 7.266 % held out, 1.638 % on
-  10 more the same.
+  (``face_contrast`` 0), the 50 the same, held out 7.834 -> 7.283 % (1012: 11.15 -> 0.13
+  %), 10 more the same.
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -148,9 +149,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   on both long sides, and at least 0.75 of the closed mask's run along its axis (a slot,
   open or closed, is thin too but has the part beyond its end; the slots and holes the
   closing fills on the 80 scenes reach 0.07 to 0.52 of that run, 6's strip 0.99). Worked at
-  half resolution. Measured: 1.852 % on the 50 from 1.927 (6: 5.69 -> 1.98 %; the glare
-  that bleeds in at its top edge stays), held out and on 10 more the same; 21 pixels takes a
-  third of 6's strip, 31 the same as 25. About 1 to 3 ms.
+  half resolution. Measured: 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %; the glare that
+  bleeds in at its top edge stays), held out and on 10 more the same masks; 21 pixels takes
+  a third of 6's strip, 31 the same as 25. About 1 to 3 ms.
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that:
