@@ -39,6 +39,10 @@
 # bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
 # side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
 # 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.
+# rim_gap 30 (a straight rim piece carried on to the next one at most 30 px on closes that gap
+# before the lines part the mask): 1.833 -> 1.830 % on the 50, 5.092 -> 5.059 % held out
+# (1003 0.78 -> 0.11), 1.634 % on 10 more the same; 15 and 45 the same, 80 worse (1.888 /
+# 5.059 / 1.680; 9 0.19 -> 1.46 %).
 # fallback_fill 0.95 and surround_overlap 0.3 are for ordinary photographs (a strongly
 # textured table of another colour: workpiece_grasp_sim.photos, benchmarks/bench_photos.py);
 # the sim's masks fill at most 0.87 of the polygon. surround_overlap 0.3 (the object's colours:
@@ -74,6 +78,7 @@ segmentation_node:
     rim_level: 4.0
     rim_width: 7
     rim_share: 0.5
+    rim_gap: 30.0
     hole_arc: 120.0
     hole_cover: 0.6
     hole_step: 10.0

@@ -757,6 +757,31 @@ def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
 
 
+def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
+    # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
+    # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.
+    rng = np.random.default_rng(5)
+    img = np.full((160, 220, 3), 100, np.uint8)
+    cv2.rectangle(img, (60, 30), (190, 130), (150, 150, 150), -1)
+    cv2.rectangle(img, (60, 30), (190, 130), (60, 60, 60), 2)
+    img[70:90, 59:62] = 150
+    img[55:105, 189:192] = 150
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    inside = np.zeros((160, 220), bool)
+    inside[10:150, 20:210] = True
+    plate = np.zeros((160, 220), bool)
+    plate[31:130, 61:190] = True
+    mask = plate.copy()
+    mask[60:100, 30:62] = True                       # through the gap onto the table
+    lines = seg._rim_lines(img, 4.0, 7)
+    carried, bridges = seg._outline_pieces(lines, inside, 30.0)
+    assert bridges[70:90, 58:63].any(axis=1).all()   # the gap, closed
+    assert not seg._outline_pieces(lines, inside, 10.0)[1].any()   # longer than 10
+    assert seg._rim_cut(lines, mask, 0.5, 120.0, 0.6)[75, 40]       # leaks without
+    cut = seg._rim_cut(lines._replace(rim=lines.rim | bridges), mask, 0.5, 120.0, 0.6)
+    assert not cut[60:100, 30:57].any() and cut[40:120, 70:180].all()
+
+
 def _two_faces(gap):
     # A 160 x 120 plate at (40, 30) whose bend, a vertical strip ``gap`` pixels wide at
     # x = 110, the cut left out; the polygon 20 pixels round it. Returns (inside, plate, mask).

@@ -37,6 +37,7 @@ TUNE_GRID = {
     'bend_width': [0, 15, 25, 41],
     'surround_overlap': [0.0, 0.1, 0.3],
     'rim_level': [0.0, 3.0, 4.0, 6.0],
+    'rim_gap': [0.0, 15.0, 30.0, 60.0],
     'seed_share': [0.01, 0.03, 0.1, 0.3],
     'seed_rim_depth': [0.0, 0.15, 0.25, 0.4],
     'smoothing': [0.0, 1.5, 3.0, 5.0],

@@ -76,9 +76,14 @@ Choices of ours (METHOD.md marks them **(ours)**):
   ``rim_share`` of the largest are dropped (a hole, or a bit of table, that the cut gave to
   the object), and so are the line pixels that border no kept region. Measured on the 50
   tuning scenes: mean error 10.97 % -> 7.60 %, better in 28 scenes, worse in 3 (by at most
-  0.3 % of the target's area). A round hole's wall images dark on its shaded side only, so
-  its rim is an open arc that closes no region: a rim piece that lies on a circle, or on
-  the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
+  0.3 % of the target's area). Where the outline's line has a short gap (a pixel or a few
+  dozen below the level), the mask leaks through it onto the table beyond: the rim's
+  straight pieces (``_outline_pieces``) carried on along their direction to another rim
+  piece at most ``rim_gap`` pixels on close that gap first (1.833 -> 1.830 % on the 50, held
+  out 5.092 -> 5.059 %, 1003 0.78 -> 0.11 %, 10 more the same; 15 and 45 pixels the same, 80
+  worse: 1.888 % on the 50, 1.680 % on 10 more, 9 0.19 -> 1.46 %). A round hole's wall
+  images dark on its shaded side only, so its rim is an open arc that closes no region: a
+  rim piece that lies on a circle, or on the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
   ``hole_arc`` degrees, centred on the mask, inside the mask with its holes filled, with no
   other rim within it, has its disc dropped (7.09 % -> 6.32 % on the 50 scenes, 11.87 % ->
   10.91 % on 20 held out; no scene worse). A slot's rim, open the same way, is no circle:
@@ -250,7 +255,7 @@ _INTERVALS = {
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'face_level',
-        'face_contrast')},
+        'face_contrast', 'rim_gap')},
 }
 
 
@@ -293,6 +298,8 @@ class SegmentationParams:
     rim_width: int = 7               # rfc: rim check, widest such line (pixels, odd)
     rim_share: float = 0.5           # rfc: rim check, keep the regions of at least this
     #   fraction of the largest one's area
+    rim_gap: float = 30.0            # rfc: rim check, a straight rim piece carried on to
+    #   another at most this many pixels on closes that gap first (0: off)
     hole_arc: float = 120.0          # rfc: rim check, a rim piece on a circle around at least
     #   this many degrees is a round hole's rim, its disc dropped (0: off)
     hole_cover: float = 0.6          # rfc: rim check, a rim piece along at least this share
@@ -1008,11 +1015,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     # Both jobs are done before push-relabel's look-ahead needs that thread (drawn during
     # the cut instead, the outline delayed the look-ahead: the same mean, slower cuts).
     # 'rim_lines' in the timings is the lines' time on that thread.
-    lines, carried = None, None
+    lines, outline = None, None
     if params.rim_level > 0:
         rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab)
-        if params.face_level > 0:
-            carried = _LOOK_AHEAD.submit(lambda: _outline_extensions(rim.result()[0], inside))
+        if params.face_level > 0 or params.rim_gap > 0:
+            outline = _LOOK_AHEAD.submit(lambda: _outline_pieces(rim.result()[0], inside,
+                                                                 params.rim_gap))
     unary_object, unary_background, pairs, seeds, separable, times = _rfc_terms(
         small, small_inside, params, (lambda: rim.result()[1]) if params.rim_level > 0
         else None, surround)
@@ -1049,18 +1057,22 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
-        mask = _rim_cut(lines, mask, params.rim_share, params.hole_arc, params.hole_cover)
+        cutting = lines
+        if params.rim_gap > 0:
+            # The outline's straight pieces close their own short gaps before the cut.
+            cutting = lines._replace(rim=lines.rim | outline.result()[1])
+        mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
-                                    params.face_contrast, carried=carried.result())
+                                    params.face_contrast, carried=outline.result()[0])
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
             if faces.any():
-                mask = _seamed(mask, faces, carried.result(), inside)
+                mask = _seamed(mask, faces, outline.result()[0], inside)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part.
         mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
@@ -1202,16 +1214,26 @@ def _outline_extensions(lines, inside, min_length: int = 40):
     it or where it runs in the shadow; carried on, the pieces on either side of such a gap
     close it. Straight pieces: OpenCV's probabilistic Hough transform of the rim pixels
     (segments of at least ``min_length`` pixels, gaps of at most 3)."""
+    return _outline_pieces(lines, inside, 0, min_length)[0]
+
+
+def _outline_pieces(lines, inside, gap: float = 0.0, min_length: int = 40):
+    """(carried, bridges), H x W bool each: ``_outline_extensions``, and of those carried-on
+    pieces the ones that stop on another rim piece at most ``gap`` pixels on (a short gap
+    in a straight outline, closed; none when ``gap`` is 0)."""
     rim, labels = lines.rim, lines.labels
     out = np.zeros(rim.shape, np.uint8)
+    bridges = np.zeros(rim.shape, np.uint8)
     segments = cv2.HoughLinesP(rim.astype(np.uint8), 1, np.pi / 360, 30,
                                minLineLength=min_length, maxLineGap=3)
     if segments is None:
-        return out > 0
+        return out > 0, bridges > 0
     for x, y, x_end, y_end in _carried_ends(segments.reshape(-1, 4).astype(np.int64), rim,
                                             labels, inside):
         cv2.line(out, (int(x), int(y)), (int(x_end), int(y_end)), 1, 2)
-    return out > 0
+        if rim[y_end, x_end] and np.hypot(x_end - x, y_end - y) <= gap:
+            cv2.line(bridges, (int(x), int(y)), (int(x_end), int(y_end)), 1, 2)
+    return out > 0, bridges > 0
 
 
 @numba.njit(cache=True, nogil=True)

@@ -73,6 +73,9 @@ PARAMETERS = {
     'rim_width': ('rfc: rim check, widest dark line in pixels (odd)', 3, 31),
     'rim_share': ('rfc: rim check, keep regions of at least this fraction of the largest',
                   0.001, 1.0),
+    'rim_gap': ('rfc: rim check, a straight rim piece carried on to another at most this many '
+                'pixels on closes that gap before the lines part the mask (0: off)', 0.0,
+                500.0),
     'hole_arc': ('rfc: rim check, a rim piece on a circle around at least this many degrees is '
                  "a round hole's rim and its disc is dropped (0: off)", 0.0, 360.0),
     'hole_cover': ('rfc: rim check, a rim piece along at least this share of its convex '
