@@ -5,7 +5,8 @@ Three methods on the same inputs (an H x W x 3 uint8 RGB image and a polygon in 
 - ``rfc``: graph cut whose data term is relative fuzzy connectedness (eq. 2 to 5) and whose
   boundary term is the generalised Potts model (eq. 6), solved exactly by max-flow
   (Boykov-Kolmogorov, PyMaxflow; the coarse cut by push-relabel, ``grid_flow``, where the
-  smoothness term dominates), with the Potts parameter K chosen per image by a stopping rule;
+  smoothness term dominates), with the Potts parameter K chosen per image by a stopping
+  rule;
 - ``graphcut``: basic Boykov-Jolly graph cut, data term from the seeds' feature histograms,
   same boundary term (the paper's first comparison);
 - ``grabcut``: OpenCV GrabCut initialised from the polygon's mask.
@@ -45,30 +46,31 @@ Choices of ours (METHOD.md marks them **(ours)**):
   worse; hole_margin 6 to 30 pixels the same on the sim scenes (which have a smooth table),
   and 9 (3 coarse pixels) is what the textured-table tests need.
 - Data term: eq. 2 as METHOD.md reads it, D_p(1) = lambda mu_B(p), and for the background
-  label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face of
-  the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold) is
-  weakly connected to both seed sets, and plain relative FC hands it to whichever edge is
+  label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face
+  of the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold)
+  is weakly connected to both seed sets, and plain relative FC hands it to whichever edge is
   weaker; but the target is enclosed by its own outline inside the polygon, so a region the
   outside hardly reaches costs as background (measured: 11.7 % -> 11.0 % mean error on the
   50 tuning scenes, 22.2 % -> 18.0 % on 20 held-out scenes).
 - Object connectedness is computed with paths confined to the polygon, since the target lies
   inside it; background connectedness from the background seeds. Both are exactly what the
-  whole frame would give, so the work is done on the polygon's bounding box plus one pixel and
-  the result does not depend on that region of interest.
+  whole frame would give, so the work is done on the polygon's bounding box plus one pixel
+  and the result does not depend on that region of interest.
 - Feature scale: sigma_psi is given in noise units, the median feature distance of pixels
   two apart in the (smoothed) region (robust: edges and texture are a minority), the Potts
-  sigma^2 is the mean squared neighbour difference (GrabCut's beta), so that no absolute grey
-  level or colour is assumed. The paper's "sigma^2 the variance of the image" would let one
-  bright glare change every weight. Before the affinities, the lightness less its local mean
-  (width ``shading_scale``: shading, glare and soft shadow edges flattened, a part's sharp
-  edge kept) and an edge-preserving bilateral filter (range width ``smoothing`` noise units)
-  that keeps sensor noise from drowning the edge steps.
+  sigma^2 is the mean squared neighbour difference (GrabCut's beta), so that no absolute
+  grey level or colour is assumed. The paper's "sigma^2 the variance of the image" would
+  let one bright glare change every weight. Before the affinities, the lightness less its
+  local mean (width ``shading_scale``: shading, glare and soft shadow edges flattened, a
+  part's sharp edge kept) and an edge-preserving bilateral filter (range width
+  ``smoothing`` noise units) that keeps sensor noise from drowning the edge steps.
 - Two resolutions: the cut (connectedness, Potts, K rule) runs on the region downscaled by
   ``scale`` (block means), then the pixels within ``band_radius`` of its boundary are cut
   again at full resolution, the others fixed: there the band's connectedness runs from its
   fixed neighbours (object side, background side) along paths inside the band, the Potts
-  terms to fixed neighbours become t-links, and BK gives the exact minimum of that restricted
-  energy. ``rfc_energy`` measures the result against the single full-resolution cut.
+  terms to fixed neighbours become t-links, and BK gives the exact minimum of that
+  restricted energy. ``rfc_energy`` measures the result against the single full-resolution
+  cut.
 - Rim check, after the cut: a sheet part's outline and the rims of its holes image as thin
   dark lines (the cut edge's flank and its shadow), while faces, glare and soft shadows do
   not. The lines (morphological black-hat of L* over ``rim_width`` pixels, above
@@ -83,29 +85,30 @@ Choices of ours (METHOD.md marks them **(ours)**):
   out 5.092 -> 5.059 %, 1003 0.78 -> 0.11 %, 10 more the same; 15 and 45 pixels the same, 80
   worse: 1.888 % on the 50, 1.680 % on 10 more, 9 0.19 -> 1.46 %). A round hole's wall
   images dark on its shaded side only, so its rim is an open arc that closes no region: a
-  rim piece that lies on a circle, or on the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
-  ``hole_arc`` degrees, centred on the mask, inside the mask with its holes filled, with no
-  other rim within it, has its disc dropped (7.09 % -> 6.32 % on the 50 scenes, 11.87 % ->
-  10.91 % on 20 held out; no scene worse). A slot's rim, open the same way, is no circle:
-  a rim piece that runs along at least ``hole_cover`` of its convex hull's outline (a U
-  covers about two thirds; an L, two sides of a triangle, 0.59 at most), whose hull is at
-  least two line widths thick (not a line), with the mask all round it (a hole, not a corner
-  of the outline) and no other rim inside, has its hull dropped (4.77 % -> 4.72 % on the
-  50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10 more; no scene worse). In a shadow a
-  hole's wall shows no dark line at all, and the table seen through it is a disc of another
-  lightness whose edge the coarse cut's shading-flattened features hardly see: a region of
-  the mask that steps of lightness (the gradient of L* after a 1-pixel blur, above
-  ``hole_step`` noise units, grown by a pixel so that noise leaves no gap in a ring) ring
-  all round, 6 pixels from the mask's outline (a corner that a shadow's edge cuts off
-  reaches the outline and stays), smaller than ``hole_step_share`` of the mask, is dropped
-  with its ring (4.23 % -> 3.96 % on the 50, 8.14 % -> 7.79 % held out, 4.02 % -> 3.66 %
-  on 10 more; better: 36 8.1 -> 0.1 %, 8, 22, 24, 25, 31, 32, 11, 1015 9.8 -> 2.9 % (its
-  holes; the sharp shadow patch they lie in, 10 % of the mask, is kept: 0.1 dropped it),
-  1017, 1022, 1027, 1029, cell scenes 1027 2.6 -> 0.0 %, 1178 3.2 -> 0.6 %, 1097; worse:
-  1016 1.68 -> 1.90 %; in a first version hole_step 8 to 12 gave the same; without the
-  one-pixel growth the cell's hole in 1027 stayed in 3 of 6 noise draws of the same view,
-  with it in none). A dark or bright patch ringed by sharp steps inside a part (a print, a
-  sticker, a sharp shadow) is taken for a hole if it is that small.
+  rim piece that lies on a circle, or on the ellipse of one seen at a slant (RMS residual <=
+  1.5 px or 5 %), around at least ``hole_arc`` degrees, centred on the mask, inside the mask
+  with its holes filled, with no other rim within it, has its disc dropped (7.09 % -> 6.32 %
+  on the 50 scenes, 11.87 % -> 10.91 % on 20 held out; no scene worse). A slot's rim, open
+  the same way, is no circle: a rim piece that runs along at least ``hole_cover`` of its
+  convex hull's outline (a U covers about two thirds; an L, two sides of a triangle, 0.59
+  at most), whose hull is at least two line widths thick (not a line), with the mask all
+  round it (a hole, not a corner of the outline) and no other rim inside, has its hull
+  dropped (4.77 % -> 4.72 % on the 50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10
+  more; no scene worse). In a shadow a hole's wall shows no dark line at all, and the table
+  seen through it is a disc of another lightness whose edge the coarse cut's
+  shading-flattened features hardly see: a region of the mask that steps of lightness (the
+  gradient of L* after a 1-pixel blur, above ``hole_step`` noise units, grown by a pixel so
+  that noise leaves no gap in a ring) ring all round, 6 pixels from the mask's outline (a
+  corner that a shadow's edge cuts off reaches the outline and stays), smaller than
+  ``hole_step_share`` of the mask, is dropped with its ring (4.23 % -> 3.96 % on the 50,
+  8.14 % -> 7.79 % held out, 4.02 % -> 3.66 % on 10 more; better: 36 8.1 -> 0.1 %, 8, 22,
+  24, 25, 31, 32, 11, 1015 9.8 -> 2.9 % (its holes; the sharp shadow patch they lie in, 10
+  % of the mask, is kept: 0.1 dropped it), 1017, 1022, 1027, 1029, cell scenes 1027 2.6 ->
+  0.0 %, 1178 3.2 -> 0.6 %, 1097; worse: 1016 1.68 -> 1.90 %; in a first version hole_step
+  8 to 12 gave the same; without the one-pixel growth the cell's hole in 1027 stayed in 3
+  of 6 noise draws of the same view, with it in none). A dark or bright patch ringed by
+  sharp steps inside a part (a print, a sticker, a sharp shadow) is taken for a hole if it
+  is that small.
 - Faces lost in a cast shadow, last: a hard shadow's edge across the part is a strong step
   of the shading-flattened features, and the face beyond it, cut off from the object seeds,
   goes to the background, though the part's outline, a dark line, runs round it. Where the
