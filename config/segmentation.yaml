@@ -33,6 +33,16 @@
 # but with face_hull 1.0 (no hull test) bays came in (41, 1012); 0.9 keeps them out.
 # face_contrast 2.0 (a face in the hull taken all the same when it is not the table across its
 # carried-on outline): 2.14 -> 1.95 % on the 50 (16), held out the same; 1.5 the same, 3: 1.99.
+# Later rules took 16's patch before this one; the contrast then took only 1012's bay
+# (0.13 -> 11.15 %): face_contrast 0.0 gives the 50 the same, 7.834 -> 7.283 % held out, 10
+# more the same.
+# bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
+# side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
+# 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.
+# rim_gap 30 (a straight rim piece carried on to the next one at most 30 px on closes that gap
+# before the lines part the mask): 1.833 -> 1.830 % on the 50, 5.092 -> 5.059 % held out
+# (1003 0.78 -> 0.11), 1.634 % on 10 more the same; 15 and 45 the same, 80 worse (1.888 /
+# 5.059 / 1.680; 9 0.19 -> 1.46 %).
 # hole_soft 5 with hole_soft_arc 180 (a thick, convex region of the mask that Canny edges of L*
 # at 2 px, thresholds 5 and 2 median gradients, ring all round is a hole; so is the disc of an
 # edge piece on a circle round 180 deg or more): 1.93 -> 1.67 % on the 50, 7.82 -> 7.60 % held
@@ -74,6 +84,7 @@ segmentation_node:
     rim_level: 4.0
     rim_width: 7
     rim_share: 0.5
+    rim_gap: 30.0
     hole_arc: 120.0
     hole_cover: 0.6
     hole_step: 10.0
@@ -82,7 +93,8 @@ segmentation_node:
     hole_soft_arc: 180.0
     face_level: 8.0
     face_hull: 0.9
-    face_contrast: 2.0
+    face_contrast: 0.0
+    bend_width: 25
     fallback_fill: 0.95
     surround_overlap: 0.3
     histogram_bins: 16

@@ -289,6 +289,23 @@ def test_object_seeds_leave_out_a_hole_that_looks_like_the_plate():
     assert flat[12, 12] or flat[20, 12] or flat.sum() > 100
 
 
+def test_object_seeds_take_a_part_half_in_glare_and_half_in_shadow():
+    # Three fifths of the core saturated white (the features exactly 0, no noise), the rest
+    # the part in shadow (noisy, a slight tint). The glare's zero deviations alone would
+    # make the spread nil and leave the shadowed half out; the pixels with noise give it.
+    rng = np.random.default_rng(3)
+    feats = np.zeros((60, 60, 3), np.float32)
+    feats[:, 36:] = rng.normal([0.0, 0.4, -0.3], 0.15, (60, 24, 3))
+    inside = np.zeros((60, 60), bool)
+    inside[:, :] = True
+    valid = np.zeros((60, 60), bool)
+    valid[:, 36:] = True
+    plain = seg.object_seeds(feats, inside, 0.01, 2.5)
+    seeds = seg.object_seeds(feats, inside, 0.01, 2.5, valid=valid)
+    assert plain[:, :36].all() and plain[:, 36:].mean() < 0.1
+    assert seeds[:, :36].all() and seeds[:, 36:].mean() > 0.9
+
+
 def test_band_refinement_changes_only_the_band_and_keeps_the_error_low():
     img, polygon, truth = plate_scene(9)
     img = cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
@@ -807,6 +824,69 @@ def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     assert not (seg._enclosed_faces(lines, inside, mask, 1e9, 0.9) & bay).any()
     assert not (seg._enclosed_faces(lines, inside, mask, 1e9, 0.9, 2.0) & bay).any()
     assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
+
+
+def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
+    # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
+    # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.
+    rng = np.random.default_rng(5)
+    img = np.full((160, 220, 3), 100, np.uint8)
+    cv2.rectangle(img, (60, 30), (190, 130), (150, 150, 150), -1)
+    cv2.rectangle(img, (60, 30), (190, 130), (60, 60, 60), 2)
+    img[70:90, 59:62] = 150
+    img[55:105, 189:192] = 150
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    inside = np.zeros((160, 220), bool)
+    inside[10:150, 20:210] = True
+    plate = np.zeros((160, 220), bool)
+    plate[31:130, 61:190] = True
+    mask = plate.copy()
+    mask[60:100, 30:62] = True                       # through the gap onto the table
+    lines = seg._rim_lines(img, 4.0, 7)
+    carried, bridges = seg._outline_pieces(lines, inside, 30.0)
+    assert bridges[70:90, 58:63].any(axis=1).all()   # the gap, closed
+    assert not seg._outline_pieces(lines, inside, 10.0)[1].any()   # longer than 10
+    assert seg._rim_cut(lines, mask, 0.5, 120.0, 0.6)[75, 40]       # leaks without
+    cut = seg._rim_cut(lines._replace(rim=lines.rim | bridges), mask, 0.5, 120.0, 0.6)
+    assert not cut[60:100, 30:57].any() and cut[40:120, 70:180].all()
+
+
+def _two_faces(gap):
+    # A 160 x 120 plate at (40, 30) whose bend, a vertical strip ``gap`` pixels wide at
+    # x = 110, the cut left out; the polygon 20 pixels round it. Returns (inside, plate, mask).
+    shape = (180, 240)
+    inside = np.zeros(shape, bool)
+    inside[10:170, 20:220] = True
+    plate = np.zeros(shape, bool)
+    plate[30:150, 40:200] = True
+    strip = np.zeros(shape, bool)
+    strip[30:150, 110:110 + gap] = True
+    return inside, plate, plate & ~strip
+
+
+def test_a_bend_strip_that_crosses_the_mask_is_taken_back():
+    inside, plate, mask = _two_faces(14)
+    channel = seg._bend_channels(mask, inside, 25)
+    assert channel[36:144, 110:124].all()             # the strip
+    assert channel[30:150, 110:124].mean() > 0.97     # to its ends, but for a few pixels
+    near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert not (channel & ~near).any()                # nothing of the table
+    assert not seg._bend_channels(mask, inside, 9).any()   # wider than the disc
+
+
+def test_no_bend_in_a_slot_or_a_notch():
+    inside, plate, _ = _two_faces(0)
+    # A slot open at the bottom edge, half way up the plate; a closed slot; a notch.
+    mask = plate.copy()
+    mask[90:150, 70:80] = False
+    mask[50:110, 150:160] = False
+    mask[30:42, 120:132] = False
+    assert not seg._bend_channels(mask, inside, 25).any()
+    # Nor between the plate and a bit of table taken beside it (the mask on one side only).
+    mask = plate.copy()
+    mask[30:150, 20:30] = True
+    mask &= inside
+    assert not seg._bend_channels(mask, inside, 25)[30:150, 30:40].any()
 
 
 def test_rim_check_keeps_a_mask_without_dark_lines():

@@ -5,7 +5,8 @@ Three methods on the same inputs (an H x W x 3 uint8 RGB image and a polygon in 
 - ``rfc``: graph cut whose data term is relative fuzzy connectedness (eq. 2 to 5) and whose
   boundary term is the generalised Potts model (eq. 6), solved exactly by max-flow
   (Boykov-Kolmogorov, PyMaxflow; the coarse cut by push-relabel, ``grid_flow``, where the
-  smoothness term dominates), with the Potts parameter K chosen per image by a stopping rule;
+  smoothness term dominates), with the Potts parameter K chosen per image by a stopping
+  rule;
 - ``graphcut``: basic Boykov-Jolly graph cut, data term from the seeds' feature histograms,
   same boundary term (the paper's first comparison);
 - ``grabcut``: OpenCV GrabCut initialised from the polygon's mask.
@@ -15,20 +16,23 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - Seeds. Outside the polygon is background (a hard constraint). Object seeds are the inner
   part of the polygon (distance to its edge at least ``seed_core`` of the largest), less the
   pixels whose feature is far from that region's median (robust spread, so glare, shadow and
-  bits of other parts under a loose polygon are dropped), and of the rest only the largest
-  region free of edges (a hole under the core looks like the plate but is ringed by its own
-  edge). Nor inside a hole's or a bay's rim: the core of a U-shaped part's polygon is
-  partly the table in its bays, which looks like the part once shading is flattened, and,
-  seeded, hands the bay (and the table strip that closes its mouth) to the part. A rim
-  piece (the rim check's lines, below) that turns through 180 degrees (a U's end, with one
-  side or both) and runs, by its median pixel, at least ``seed_rim_depth`` of the polygon's
-  inner radius inside it has its convex hull left out of the core (a part's outline runs
-  near the polygon drawn round it: measured 0.07 to 0.18 of the radius on the sim scenes,
-  the rims of holes and bays 0.33 to 0.90), unless that hull covers half the core (the
-  part's own outline in a loose polygon). Measured: 4.72 -> 4.23 % mean error on the 50
-  tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 % on 10 more (the same); better 8
-  (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141 (51.4 -> 30.8); worse 1010
-  (23.4 -> 24.1).
+  bits of other parts under a loose polygon are dropped; where over half the core is
+  saturated or black, the spread from the rest: a glare's pixels are all alike, their zero
+  deviations made the spread nil and the part's other half, in shadow, no seed: 1006 54.4 ->
+  10.6 %, 20 held out 7.283 -> 5.092 %, the 50 and 10 more the same masks), and of the rest
+  only the largest region free of edges (a hole under the core looks like the plate but is
+  ringed by its own edge). Nor inside a hole's or a bay's rim: the core of a U-shaped part's
+  polygon is partly the table in its bays, which looks like the part once shading is
+  flattened, and, seeded, hands the bay (and the table strip that closes its mouth) to the
+  part. A rim piece (the rim check's lines, below) that turns through 180 degrees (a U's
+  end, with one side or both) and runs, by its median pixel, at least ``seed_rim_depth`` of
+  the polygon's inner radius inside it has its convex hull left out of the core (a part's
+  outline runs near the polygon drawn round it: measured 0.07 to 0.18 of the radius on the
+  sim scenes, the rims of holes and bays 0.33 to 0.90), unless that hull covers half the
+  core (the part's own outline in a loose polygon). Measured: 4.72 -> 4.23 % mean error on
+  the 50 tuning scenes, 8.18 -> 8.14 % on 20 held out, 4.02 % on 10 more (the same); better
+  8 (25.7 -> 1.2 %), 1018 (27.3 -> 25.7), cell scene 1141 (51.4 -> 30.8); worse 1010 (23.4
+  -> 24.1).
   Background seeds inside the polygon: the pixels whose object connectedness is at most
   ``hole_level`` (relative FC alone would give a hole to the object, since its path to
   the outside crosses the target's edge twice), but only in regions smaller than
@@ -42,30 +46,31 @@ Choices of ours (METHOD.md marks them **(ours)**):
   worse; hole_margin 6 to 30 pixels the same on the sim scenes (which have a smooth table),
   and 9 (3 coarse pixels) is what the textured-table tests need.
 - Data term: eq. 2 as METHOD.md reads it, D_p(1) = lambda mu_B(p), and for the background
-  label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face of
-  the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold) is
-  weakly connected to both seed sets, and plain relative FC hands it to whichever edge is
+  label D_p(0) = lambda max(mu_O(p), w (1 - mu_B(p))) with w = ``enclosed_weight``. A face
+  of the part cut off from the object seeds by an inner edge (a sharp cast shadow, a fold)
+  is weakly connected to both seed sets, and plain relative FC hands it to whichever edge is
   weaker; but the target is enclosed by its own outline inside the polygon, so a region the
   outside hardly reaches costs as background (measured: 11.7 % -> 11.0 % mean error on the
   50 tuning scenes, 22.2 % -> 18.0 % on 20 held-out scenes).
 - Object connectedness is computed with paths confined to the polygon, since the target lies
   inside it; background connectedness from the background seeds. Both are exactly what the
-  whole frame would give, so the work is done on the polygon's bounding box plus one pixel and
-  the result does not depend on that region of interest.
+  whole frame would give, so the work is done on the polygon's bounding box plus one pixel
+  and the result does not depend on that region of interest.
 - Feature scale: sigma_psi is given in noise units, the median feature distance of pixels
   two apart in the (smoothed) region (robust: edges and texture are a minority), the Potts
-  sigma^2 is the mean squared neighbour difference (GrabCut's beta), so that no absolute grey
-  level or colour is assumed. The paper's "sigma^2 the variance of the image" would let one
-  bright glare change every weight. Before the affinities, the lightness less its local mean
-  (width ``shading_scale``: shading, glare and soft shadow edges flattened, a part's sharp
-  edge kept) and an edge-preserving bilateral filter (range width ``smoothing`` noise units)
-  that keeps sensor noise from drowning the edge steps.
+  sigma^2 is the mean squared neighbour difference (GrabCut's beta), so that no absolute
+  grey level or colour is assumed. The paper's "sigma^2 the variance of the image" would
+  let one bright glare change every weight. Before the affinities, the lightness less its
+  local mean (width ``shading_scale``: shading, glare and soft shadow edges flattened, a
+  part's sharp edge kept) and an edge-preserving bilateral filter (range width
+  ``smoothing`` noise units) that keeps sensor noise from drowning the edge steps.
 - Two resolutions: the cut (connectedness, Potts, K rule) runs on the region downscaled by
   ``scale`` (block means), then the pixels within ``band_radius`` of its boundary are cut
   again at full resolution, the others fixed: there the band's connectedness runs from its
   fixed neighbours (object side, background side) along paths inside the band, the Potts
-  terms to fixed neighbours become t-links, and BK gives the exact minimum of that restricted
-  energy. ``rfc_energy`` measures the result against the single full-resolution cut.
+  terms to fixed neighbours become t-links, and BK gives the exact minimum of that
+  restricted energy. ``rfc_energy`` measures the result against the single full-resolution
+  cut.
 - Rim check, after the cut: a sheet part's outline and the rims of its holes image as thin
   dark lines (the cut edge's flank and its shadow), while faces, glare and soft shadows do
   not. The lines (morphological black-hat of L* over ``rim_width`` pixels, above
@@ -73,31 +78,37 @@ Choices of ours (METHOD.md marks them **(ours)**):
   ``rim_share`` of the largest are dropped (a hole, or a bit of table, that the cut gave to
   the object), and so are the line pixels that border no kept region. Measured on the 50
   tuning scenes: mean error 10.97 % -> 7.60 %, better in 28 scenes, worse in 3 (by at most
-  0.3 % of the target's area). A round hole's wall images dark on its shaded side only, so
-  its rim is an open arc that closes no region: a rim piece that lies on a circle, or on
-  the ellipse of one seen at a slant (RMS residual <= 1.5 px or 5 %), around at least
-  ``hole_arc`` degrees, centred on the mask, inside the mask with its holes filled, with no
-  other rim within it, has its disc dropped (7.09 % -> 6.32 % on the 50 scenes, 11.87 % ->
-  10.91 % on 20 held out; no scene worse). A slot's rim, open the same way, is no circle:
-  a rim piece that runs along at least ``hole_cover`` of its convex hull's outline (a U
-  covers about two thirds; an L, two sides of a triangle, 0.59 at most), whose hull is at
-  least two line widths thick (not a line), with the mask all round it (a hole, not a corner
-  of the outline) and no other rim inside, has its hull dropped (4.77 % -> 4.72 % on the
-  50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10 more; no scene worse). In a shadow a
-  hole's wall shows no dark line at all, and the table seen through it is a disc of another
-  lightness whose edge the coarse cut's shading-flattened features hardly see: a region of
-  the mask that steps of lightness (the gradient of L* after a 1-pixel blur, above
-  ``hole_step`` noise units, grown by a pixel so that noise leaves no gap in a ring) ring
-  all round, 6 pixels from the mask's outline (a corner that a shadow's edge cuts off
-  reaches the outline and stays), smaller than ``hole_step_share`` of the mask, is dropped
-  with its ring (4.23 % -> 3.96 % on the 50, 8.14 % -> 7.79 % held out, 4.02 % -> 3.66 %
-  on 10 more; better: 36 8.1 -> 0.1 %, 8, 22, 24, 25, 31, 32, 11, 1015 9.8 -> 2.9 % (its
-  holes; the sharp shadow patch they lie in, 10 % of the mask, is kept: 0.1 dropped it),
-  1017, 1022, 1027, 1029, cell scenes 1027 2.6 -> 0.0 %, 1178 3.2 -> 0.6 %, 1097; worse:
-  1016 1.68 -> 1.90 %; in a first version hole_step 8 to 12 gave the same; without the
-  one-pixel growth the cell's hole in 1027 stayed in 3 of 6 noise draws of the same view,
-  with it in none). A dark or bright patch ringed by sharp steps inside a part (a print, a
-  sticker, a sharp shadow) is taken for a hole if it is that small.
+  0.3 % of the target's area). Where the outline's line has a short gap (a pixel or a few
+  dozen below the level), the mask leaks through it onto the table beyond: the rim's
+  straight pieces (``_outline_pieces``) carried on along their direction to another rim
+  piece at most ``rim_gap`` pixels on close that gap first (1.833 -> 1.830 % on the 50, held
+  out 5.092 -> 5.059 %, 1003 0.78 -> 0.11 %, 10 more the same; 15 and 45 pixels the same, 80
+  worse: 1.888 % on the 50, 1.680 % on 10 more, 9 0.19 -> 1.46 %). A round hole's wall
+  images dark on its shaded side only, so its rim is an open arc that closes no region: a
+  rim piece that lies on a circle, or on the ellipse of one seen at a slant (RMS residual <=
+  1.5 px or 5 %), around at least ``hole_arc`` degrees, centred on the mask, inside the mask
+  with its holes filled, with no other rim within it, has its disc dropped (7.09 % -> 6.32 %
+  on the 50 scenes, 11.87 % -> 10.91 % on 20 held out; no scene worse). A slot's rim, open
+  the same way, is no circle: a rim piece that runs along at least ``hole_cover`` of its
+  convex hull's outline (a U covers about two thirds; an L, two sides of a triangle, 0.59
+  at most), whose hull is at least two line widths thick (not a line), with the mask all
+  round it (a hole, not a corner of the outline) and no other rim inside, has its hull
+  dropped (4.77 % -> 4.72 % on the 50, held out 8.18 % the same, 4.05 % -> 4.02 % on 10
+  more; no scene worse). In a shadow a hole's wall shows no dark line at all, and the table
+  seen through it is a disc of another lightness whose edge the coarse cut's
+  shading-flattened features hardly see: a region of the mask that steps of lightness (the
+  gradient of L* after a 1-pixel blur, above ``hole_step`` noise units, grown by a pixel so
+  that noise leaves no gap in a ring) ring all round, 6 pixels from the mask's outline (a
+  corner that a shadow's edge cuts off reaches the outline and stays), smaller than
+  ``hole_step_share`` of the mask, is dropped with its ring (4.23 % -> 3.96 % on the 50,
+  8.14 % -> 7.79 % held out, 4.02 % -> 3.66 % on 10 more; better: 36 8.1 -> 0.1 %, 8, 22,
+  24, 25, 31, 32, 11, 1015 9.8 -> 2.9 % (its holes; the sharp shadow patch they lie in, 10
+  % of the mask, is kept: 0.1 dropped it), 1017, 1022, 1027, 1029, cell scenes 1027 2.6 ->
+  0.0 %, 1178 3.2 -> 0.6 %, 1097; worse: 1016 1.68 -> 1.90 %; in a first version hole_step
+  8 to 12 gave the same; without the one-pixel growth the cell's hole in 1027 stayed in 3
+  of 6 noise draws of the same view, with it in none). A dark or bright patch ringed by
+  sharp steps inside a part (a print, a sticker, a sharp shadow) is taken for a hole if it
+  is that small.
 - Faces lost in a cast shadow, last: a hard shadow's edge across the part is a strong step
   of the shading-flattened features, and the face beyond it, cut off from the object seeds,
   goes to the background, though the part's outline, a dark line, runs round it. Where the
@@ -126,6 +137,10 @@ Choices of ours (METHOD.md marks them **(ours)**):
   shadow's edge, no rim) that line stayed out, a seam across the part: the pixels of the
   carried-on lines (grown by a pixel) that a 5 x 5 closing of mask and face adds are the
   part (11: 1.38 -> 0.96 %; 1.931 -> 1.920 % on the 50, held out the same).
+  Later rules took 16's patch before this one, and the contrast then took only a bay (1012:
+  0.2 -> 11.2 %, its table lighter in the bay than across its mouth): off by default
+  (``face_contrast`` 0), the 50 the same, held out 7.834 -> 7.283 % (1012: 11.15 -> 0.13
+  %), 10 more the same.
 - Holes with soft edges, after the faces (a face added can close the mask round a
   hole near its outline): where the table seen through a hole is lit much as the part
   round it (in a shadow, in glare, out of focus) its edge is neither a dark line nor a
@@ -157,12 +172,25 @@ Choices of ours (METHOD.md marks them **(ours)**):
   on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
   median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
   box with cv2's statistics instead of tracing the outlines took 4 ms more).
-- Last, the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
+- Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
   -> 0.22 %, held out 7.840 -> 7.834 %, 1.638 -> 1.634 %; better by up to 0.37 % of a
   scene's area (45), worse by at most 0.09 (23: masks already on the line's outer side);
   two pixels: 1.965 %).
+- Bends in glare, after the rim check: the bend line of a bent part can image as a bright
+  strip, a mirror of the light, straight across the part; its lightness is neither face's
+  and the cut gives it to the table, leaving two faces with a channel between them. A
+  workpiece is one piece, and a thin straight channel that crosses the whole mask between
+  two of its faces is the part, not table: the mask closed by a disc ``bend_width`` pixels
+  across adds it; an added piece is taken when it is long and thin (its minimal rectangle
+  at least 4 times as long as wide), open to the outside at an end, bordered by the mask
+  on both long sides, and at least 0.75 of the closed mask's run along its axis (a slot,
+  open or closed, is thin too but has the part beyond its end; the slots and holes the
+  closing fills on the 80 scenes reach 0.07 to 0.52 of that run, 6's strip 0.99). Worked at
+  half resolution. Measured: 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %; the glare that
+  bleeds in at its top edge stays), held out and on 10 more the same masks; 21 pixels takes
+  a third of 6's strip, 31 the same as 25. About 1 to 3 ms.
 - Ordinary photographs: a strongly textured table stops the background's connectedness
   short inside the polygon (every path crosses texture), so relative FC cannot tell table
   from object there. Two rules for that:
@@ -262,7 +290,7 @@ _INTERVALS = {
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
-        'face_contrast')},
+        'face_contrast', 'rim_gap')},
 }
 
 
@@ -305,6 +333,8 @@ class SegmentationParams:
     rim_width: int = 7               # rfc: rim check, widest such line (pixels, odd)
     rim_share: float = 0.5           # rfc: rim check, keep the regions of at least this
     #   fraction of the largest one's area
+    rim_gap: float = 30.0            # rfc: rim check, a straight rim piece carried on to
+    #   another at most this many pixels on closes that gap first (0: off)
     hole_arc: float = 120.0          # rfc: rim check, a rim piece on a circle around at least
     #   this many degrees is a round hole's rim, its disc dropped (0: off)
     hole_cover: float = 0.6          # rfc: rim check, a rim piece along at least this share
@@ -321,8 +351,10 @@ class SegmentationParams:
     #   than this many noise units parts it from the mask (0: off)
     face_hull: float = 0.9           # rfc: and at most this share of it lies in the mask's
     #   convex hull (a bay lies in it)
-    face_contrast: float = 2.0       # rfc: or its lightness differs by this many noise units
+    face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    bend_width: int = 25             # rfc: a straight channel off the mask at most this many
+    #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
     #   of the polygon found no boundary: cut once more at full resolution (1: never)
     surround_overlap: float = 0.3    # rfc: when the colours of the object (seeds, pixels
@@ -351,8 +383,9 @@ class SegmentationParams:
                     not (value <= high if closed_high else value < high):
                 raise ValueError(f"{name} must lie in {'[' if closed_low else '('}{low}, "
                                  f"{high}{']' if closed_high else ')'}, got {value}")
-        if int(self.band_radius) < 0:
-            raise ValueError('band_radius must be at least 0')
+        for name in ('band_radius', 'bend_width'):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f'{name} must be at least 0')
         if int(self.rim_width) < 3 or int(self.rim_width) % 2 == 0:
             raise ValueError('rim_width must be an odd number of at least 3')
         if self.seed_core >= 1.0:
@@ -484,7 +517,7 @@ def _lab_features(lab, lightness_weight):
 
 
 def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
-                 flat=None, share: float = 1.0, exclude=None) -> np.ndarray:
+                 flat=None, share: float = 1.0, exclude=None, valid=None) -> np.ndarray:
     """Robust object seeds inside the polygon.
 
     features: H x W x C float; inside: H x W bool (the polygon). The core is the set of inside
@@ -496,7 +529,10 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     is cut off by its own edge, however alike it looks, and is small, while a cast shadow
     splits the part into large regions. ``exclude`` (H x W bool): pixels left out of the core
     (the insides of holes' and bays' rims, ``_curl_hulls``) unless that would empty it.
-    Returns H x W bool (the core itself when fewer than 10 pixels would be left).
+    ``valid`` (H x W bool, the pixels neither saturated nor black, ``_has_noise``): when
+    fewer than half the core's pixels (but at least 10) are valid, the deviations are those
+    of the valid ones. Returns H x W bool (the core itself when fewer than 10 pixels would be
+    left).
     """
     padded = np.pad(inside, 1).astype(np.uint8)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
@@ -505,7 +541,15 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
         core_mask &= ~exclude
     samples = features[core_mask]
     median = np.median(samples, axis=0)
-    mad = 1.4826 * np.median(np.abs(samples - median), axis=0)
+    deviating = samples
+    if valid is not None:
+        # A saturated glare's pixels are all alike: where they fill over half the core,
+        # their deviations, all zero, make the median one nil and leave the rest of the
+        # part (in shadow beside the glare) unseeded. Then the pixels with noise give it.
+        with_noise = valid[core_mask]
+        if 10 <= np.count_nonzero(with_noise) < 0.5 * with_noise.size:
+            deviating = samples[with_noise]
+    mad = 1.4826 * np.median(np.abs(deviating - median), axis=0)
     span = samples.max(axis=0) - samples.min(axis=0)
     scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
     z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
@@ -934,7 +978,9 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     flat = _flat(levels)
     exclude = exclude() if callable(exclude) else exclude
     seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
-                         share=params.seed_share, exclude=exclude)
+                         share=params.seed_share, exclude=exclude,
+                         valid=_has_noise(cv2.cvtColor(np.ascontiguousarray(image),
+                                                       cv2.COLOR_RGB2GRAY)))
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
@@ -1008,11 +1054,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     # Both jobs are done before push-relabel's look-ahead needs that thread (drawn during
     # the cut instead, the outline delayed the look-ahead: the same mean, slower cuts).
     # 'rim_lines' in the timings is the lines' time on that thread.
-    lines, carried = None, None
+    lines, outline = None, None
     if params.rim_level > 0:
         rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab)
-        if params.face_level > 0:
-            carried = _LOOK_AHEAD.submit(lambda: _outline_extensions(rim.result()[0], inside))
+        if params.face_level > 0 or params.rim_gap > 0:
+            outline = _LOOK_AHEAD.submit(lambda: _outline_pieces(rim.result()[0], inside,
+                                                                 params.rim_gap))
     unary_object, unary_background, pairs, seeds, separable, times = _rfc_terms(
         small, small_inside, params, (lambda: rim.result()[1]) if params.rim_level > 0
         else None, surround)
@@ -1053,18 +1100,22 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # as it is here, before the rim check).
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft)
-        mask = _rim_cut(lines, mask, params.rim_share, params.hole_arc, params.hole_cover)
+        cutting = lines
+        if params.rim_gap > 0:
+            # The outline's straight pieces close their own short gaps before the cut.
+            cutting = lines._replace(rim=lines.rim | outline.result()[1])
+        mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
-                                    params.face_contrast, carried=carried.result())
+                                    params.face_contrast, carried=outline.result()[0])
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
             if faces.any():
-                mask = _seamed(mask, faces, carried.result(), inside)
+                mask = _seamed(mask, faces, outline.result()[0], inside)
         if params.hole_soft > 0:
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
@@ -1074,6 +1125,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
             lines.rim & inside
         timings['rim'] = time.perf_counter() - t
+    if params.bend_width > 0:
+        mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
 
 
@@ -1216,16 +1269,26 @@ def _outline_extensions(lines, inside, min_length: int = 40):
     it or where it runs in the shadow; carried on, the pieces on either side of such a gap
     close it. Straight pieces: OpenCV's probabilistic Hough transform of the rim pixels
     (segments of at least ``min_length`` pixels, gaps of at most 3)."""
+    return _outline_pieces(lines, inside, 0, min_length)[0]
+
+
+def _outline_pieces(lines, inside, gap: float = 0.0, min_length: int = 40):
+    """(carried, bridges), H x W bool each: ``_outline_extensions``, and of those carried-on
+    pieces the ones that stop on another rim piece at most ``gap`` pixels on (a short gap
+    in a straight outline, closed; none when ``gap`` is 0)."""
     rim, labels = lines.rim, lines.labels
     out = np.zeros(rim.shape, np.uint8)
+    bridges = np.zeros(rim.shape, np.uint8)
     segments = cv2.HoughLinesP(rim.astype(np.uint8), 1, np.pi / 360, 30,
                                minLineLength=min_length, maxLineGap=3)
     if segments is None:
-        return out > 0
+        return out > 0, bridges > 0
     for x, y, x_end, y_end in _carried_ends(segments.reshape(-1, 4).astype(np.int64), rim,
                                             labels, inside):
         cv2.line(out, (int(x), int(y)), (int(x_end), int(y_end)), 1, 2)
-    return out > 0
+        if rim[y_end, x_end] and np.hypot(x_end - x, y_end - y) <= gap:
+            cv2.line(bridges, (int(x), int(y)), (int(x_end), int(y_end)), 1, 2)
+    return out > 0, bridges > 0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1376,6 +1439,84 @@ def _chroma_histogram(bins, where) -> np.ndarray:
     # Normalised a*, b* histogram (CHROMA_BINS ** 2) of the pixels ``where`` (0 if none).
     counts = np.bincount(bins[where], minlength=CHROMA_BINS ** 2)
     return counts / max(int(counts.sum()), 1)
+
+
+def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
+                   crossing: float = 0.75):
+    """H x W bool: the thin straight channels off ``mask`` that cross it from side to side
+    (a bend's line imaged as a glare strip between two faces). mask, inside: H x W bool, the
+    mask and the polygon. At half resolution, the mask closed by a disc ``width`` pixels
+    across (distance transforms); each 8-connected part of the polygon that the closing adds
+    is a channel when its minimal rectangle is at least ``elongation`` times as long as wide,
+    at least one of its ends opens onto what the closing leaves outside (not a hole), the
+    mask borders it on both long sides for half its length or more, and it is at least
+    ``crossing`` of the closed mask's run along its axis through its centre (it crosses the
+    part; a slot, open or not, has the part beyond its end). Returned grown by a pixel (of
+    the half resolution) and cut to the polygon."""
+    out = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    h, w = mask.shape
+    pad = width + 2
+    y0, y1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h)
+    x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)
+    full = mask[y0:y1, x0:x1]
+    bh, bw = full.shape
+    box = full[::2, ::2].astype(np.uint8)
+    small_inside = inside[y0:y1:2, x0:x1:2]
+    across = width / 2.0   # the disc, at half resolution
+    radius = across / 2.0
+    near = cv2.distanceTransform(1 - box, cv2.DIST_L2, 5) <= radius
+    closed = (cv2.distanceTransform(near.astype(np.uint8), cv2.DIST_L2, 5) > radius) | (box > 0)
+    cand = closed & (box == 0) & small_inside
+    grown = np.zeros(box.shape, np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8),
+                                                               connectivity=8)
+    one = np.ones((3, 3), np.uint8)
+    for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= across * across) + 1:
+        c, r, cw, ch = stats[i, :4]
+        r0, c0 = max(r - 2, 0), max(c - 2, 0)
+        r1, c1 = min(r + ch + 2, box.shape[0]), min(c + cw + 2, box.shape[1])
+        comp = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+        pts = np.column_stack(np.nonzero(comp))[:, ::-1].astype(np.float32)
+        (cx, cy), (a, b), ang = cv2.minAreaRect(pts)
+        long, short = max(a, b), max(min(a, b), 1.0)
+        if long < elongation * short:
+            continue
+        ring = (cv2.dilate(comp, one) > 0) & (comp == 0)
+        if cv2.connectedComponents((ring & ~closed[r0:r1, c0:c1]).astype(np.uint8),
+                                   connectivity=8)[0] < 2:
+            continue   # no end open to the outside: a slot
+        t = np.deg2rad(ang if a >= b else ang + 90)
+        ux, uy = np.cos(t), np.sin(t)
+        sy, sx = np.nonzero(ring & (box[r0:r1, c0:c1] > 0))
+        cross = (sx - cx) * -uy + (sy - cy) * ux
+        left, right = int((cross < 0).sum()), int((cross > 0).sum())
+        x, y = c0 + cx, r0 + cy
+        # Crossing: the closed mask's run along the axis through the centre is the channel's;
+        # between faces: across it, either side, the closed mask runs on a quarter of its
+        # length beyond it (not a strip of table taken beside the part).
+        if min(left, right) >= 0.5 * long and \
+                long >= crossing * (_run(closed, x, y, ux, uy) + _run(closed, x, y, -ux, -uy)) \
+                and min(_run(closed, x, y, -uy, ux), _run(closed, x, y, uy, -ux)) \
+                >= 0.5 * short + 0.25 * long:
+            grown[r0:r1, c0:c1] |= comp
+    if grown.any():
+        up = np.repeat(np.repeat(cv2.dilate(grown, one), 2, axis=0), 2, axis=1)[:bh, :bw] > 0
+        out[y0:y1, x0:x1] = up & inside[y0:y1, x0:x1]
+    return out
+
+
+def _run(region, x, y, ux, uy) -> int:
+    # How many steps of the unit vector (ux, uy) from (x, y) stay in ``region`` (H x W bool).
+    h, w = region.shape
+    k = np.arange(1, h + w)
+    px = np.rint(x + ux * k).astype(np.int64)
+    py = np.rint(y + uy * k).astype(np.int64)
+    good = (px >= 0) & (py >= 0) & (px < w) & (py < h)
+    good[good] = region[py[good], px[good]]
+    return int(np.argmin(good)) if not good.all() else good.size
 
 
 def _mouth_contrast(face, virtual, beyond, lightness) -> float:

@@ -73,6 +73,9 @@ PARAMETERS = {
     'rim_width': ('rfc: rim check, widest dark line in pixels (odd)', 3, 31),
     'rim_share': ('rfc: rim check, keep regions of at least this fraction of the largest',
                   0.001, 1.0),
+    'rim_gap': ('rfc: rim check, a straight rim piece carried on to another at most this many '
+                'pixels on closes that gap before the lines part the mask (0: off)', 0.0,
+                500.0),
     'hole_arc': ('rfc: rim check, a rim piece on a circle around at least this many degrees is '
                  "a round hole's rim and its disc is dropped (0: off)", 0.0, 360.0),
     'hole_cover': ('rfc: rim check, a rim piece along at least this share of its convex '
@@ -96,6 +99,9 @@ PARAMETERS = {
     'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
                       'from what lies across its carried-on outline (a bay: the table either '
                       'side)', 0.0, 100.0),
+    'bend_width': ('rfc: a straight channel off the mask at most this many pixels wide that '
+                   "crosses it from side to side is a bend's glare strip and is added (0: off)",
+                   0, 200),
     'fallback_fill': ('rfc: a multi-scale mask that fills at least this share of the polygon '
                       'found no boundary: cut once more at full resolution (1: never)',
                       0.01, 1.0),
