@@ -945,9 +945,13 @@ def test_the_outline_lines_inner_pixel_goes_to_the_part():
     img[47:154, 57:184] = 60.0
     img[50:151, 60:181] = 170.0
     img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
-    mask = segment(img, np.array([[30, 20], [210, 20], [210, 180], [30, 180]], float)).mask
+    polygon = np.array([[30, 20], [210, 20], [210, 180], [30, 180]], float)
+    # (Two flat greys are colours apart, which turns the rule off: surroundings' seeds off.)
+    mask = segment(img, polygon, SegmentationParams(surround_overlap=0.0)).mask
     assert mask[100, 59] and not mask[100, 58] and mask[46 + 3, 120] and not mask[47, 120]
     assert mask[100, 181] and not mask[100, 182]
+    coloured = segment(img, polygon)
+    assert coloured.separable and not coloured.mask[100, 59] and coloured.mask[100, 60]
 
 
 def test_a_face_taken_back_is_joined_to_the_mask_across_its_carried_on_line():

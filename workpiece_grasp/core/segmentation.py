@@ -177,7 +177,10 @@ Choices of ours (METHOD.md marks them **(ours)**):
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
   -> 0.22 %, held out 7.840 -> 7.834 %, 1.638 -> 1.634 %; better by up to 0.37 % of a
   scene's area (45), worse by at most 0.09 (23: masks already on the line's outer side);
-  two pixels: 1.965 %).
+  two pixels: 1.965 %). Not where the colours tell object from surroundings
+  (``surround_overlap``): there the boundary is a step of colour and the dark lines next to
+  it texture (photo-like scenes 0.72 / 4.53 / 4.55 -> 0.58 / 4.39 / 4.44 %; the sim's
+  1.586 -> 1.590 %, 4.845 -> 4.848 %, 1.437 % the same).
 - Bends in glare, after the rim check: the bend line of a bent part can image as a bright
   strip, a mirror of the light, straight across the part; its lightness is neither face's
   and the cut gives it to the table, leaving two faces with a channel between them. A
@@ -1121,9 +1124,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
-        # the cut stops on its inner side as often as not, a pixel short of the part.
-        mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
-            lines.rim & inside
+        # the cut stops on its inner side as often as not, a pixel short of the part. (Not
+        # where colours part object and surroundings: that boundary is a step of colour,
+        # and the dark lines next to it are texture.)
+        if separable is None:
+            mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
+                lines.rim & inside
         timings['rim'] = time.perf_counter() - t
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
