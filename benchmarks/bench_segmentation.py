@@ -11,8 +11,9 @@ image's rfc and GrabCut timed back to back; then issue 3's check (rfc at most 15
 0.1 x GrabCut per image) with the machine's load average, since the load moves the times, and
 rfc's processor time per image (rfc runs part of its work on a second thread, so on a loaded
 machine its time moves more than its processor time).
-Pictures of the rfc method's worst 5 samples (false object red, missed object blue, polygon
-yellow) go to --pictures (default: a temporary folder, named in the output). --compare-full N
+Pictures of the rfc method's worst 5 samples (cropped to the polygon, the image beside its
+errors: false object red, missed object blue, polygon yellow) go to --pictures (default: a
+temporary folder, named in the output). --compare-full N
 also runs the single full-resolution cut (scale 1) on the first N samples and prints both
 cuts' error and their energy under the full-resolution energy (rfc_energy). --k-study
 prints the mean error of the run-time K rule beside that of every fixed K it may pick.
@@ -36,14 +37,19 @@ from workpiece_grasp.core import segmentation as seg
 from workpiece_grasp.core.segmentation import METHODS, error_rate, rfc_energy, segment
 
 
-def write_picture(path, image, polygon, mask, truth):
-    """The image with false object pixels red, missed ones blue and the polygon yellow."""
+def write_picture(path, image, polygon, mask, truth, margin=20):
+    """Side by side, cropped to the polygon's box (plus ``margin`` pixels): the image, and the
+    image with false object pixels red, missed ones blue and the polygon yellow."""
     out = image.copy()
     out[mask & (truth == 0)] = (255, 0, 0)
     out[~mask & (truth == 255)] = (0, 0, 255)
     pts = np.rint(np.asarray(polygon)).astype(np.int32).reshape(-1, 1, 2)
     cv2.polylines(out, [pts], True, (255, 220, 0), 2)
-    cv2.imwrite(str(path), cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
+    h, w = image.shape[:2]
+    x0, y0 = np.maximum(pts.min(axis=(0, 1)) - margin, 0)
+    x1, y1 = np.minimum(pts.max(axis=(0, 1)) + margin, (w, h))
+    both = np.hstack([image[y0:y1, x0:x1], out[y0:y1, x0:x1]])
+    cv2.imwrite(str(path), cv2.cvtColor(both, cv2.COLOR_RGB2BGR))
 
 
 def k_study(loaded, params, rule_rows):
