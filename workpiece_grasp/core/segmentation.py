@@ -448,12 +448,54 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
     seeds = core_mask & (z <= spread)
     if flat is not None:
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        count, labels, stats = _components(
             (seeds & flat).astype(np.uint8), connectivity=4)
         if count > 1:
             area = stats[1:, cv2.CC_STAT_AREA]
             seeds = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
     return seeds if seeds.sum() >= 10 else core_mask
+
+
+def _components(binary, connectivity):
+    """cv2.connectedComponentsWithStats of an H x W uint8 image without the centroids:
+    (count, labels int32, stats: count x 5 int32, left, top, width, height, area). The labels
+    are cv2.connectedComponents' (the same algorithm, the same labels); the stats come from
+    one pass over them (``_label_stats``): OpenCV's own stats took 3 to 5 times the labelling
+    on the rim check's images (4 to 12 ms against 1.5 to 3.8 for both, 650 x 690 to 950 x
+    990 crops), the same values."""
+    count, labels = cv2.connectedComponents(binary, connectivity=connectivity)
+    return count, labels, _label_stats(labels, count)
+
+
+@numba.njit(cache=True, nogil=True)
+def _label_stats(labels, count):
+    # connectedComponentsWithStats' stats of each label in [0, count): the bounding box
+    # (left, top, width, height) and the pixel count, int32.
+    h, w = labels.shape
+    left = np.full(count, w, np.int32)
+    top = np.full(count, h, np.int32)
+    right = np.full(count, -1, np.int32)
+    bottom = np.full(count, -1, np.int32)
+    area = np.zeros(count, np.int32)
+    for y in range(h):
+        for x in range(w):
+            label = labels[y, x]
+            area[label] += 1
+            if x < left[label]:
+                left[label] = x
+            if x > right[label]:
+                right[label] = x
+            if top[label] == h:
+                top[label] = y
+            bottom[label] = y
+    stats = np.zeros((count, 5), np.int32)
+    for label in range(count):
+        if area[label]:
+            stats[label, 0], stats[label, 1] = left[label], top[label]
+            stats[label, 2] = right[label] - left[label] + 1
+            stats[label, 3] = bottom[label] - top[label] + 1
+            stats[label, 4] = area[label]
+    return stats
 
 
 def _chosen(labels, count, ids) -> np.ndarray:
@@ -476,8 +518,7 @@ def hole_seeds(mu_object, inside, level: float = 0.2, share: float = 0.1,
     """
     inside = np.asarray(inside, dtype=bool)
     weak = inside & (np.asarray(mu_object) <= level)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(weak.astype(np.uint8),
-                                                               connectivity=8)
+    count, labels, stats = _components(weak.astype(np.uint8), connectivity=8)
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < share * np.count_nonzero(inside))
     edge_distance = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2,
                                           5)[1:-1, 1:-1]
@@ -1052,8 +1093,7 @@ def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None) -> RimLines:
         / max(noise, 0.5)
     rim = strength > level
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
-                                                               connectivity=8)
+    count, labels, stats = _components(rim.astype(np.uint8), connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
     kept = np.zeros(count, dtype=bool)
     kept[pieces] = True
@@ -1099,7 +1139,7 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     if hole_cover > 0:
         mask = mask & ~_hull_holes(labels, stats, pieces, rim, mask, hole_cover,
                                    share * mask.sum(), width)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+    count, labels, stats = _components(
         (mask & ~rim).astype(np.uint8), connectivity=4)
     if count <= 2:
         return mask
@@ -1196,8 +1236,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
                                    cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
     free = inside & ~barrier & (filled == 0)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8),
-                                                               connectivity=4)
+    count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
     if big.size == 0:
         return out
@@ -1278,7 +1317,7 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
         > level * noise
     # One pixel wider: a ring's weak spots, where noise drops a step below the level, close.
     steps = cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+    count, labels, stats = _components(
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
     # The mask with its holes filled: a hole next to one dropped before is still inside.
