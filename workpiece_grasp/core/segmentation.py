@@ -445,8 +445,12 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     mad = 1.4826 * np.median(np.abs(samples - median), axis=0)
     span = samples.max(axis=0) - samples.min(axis=0)
     scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
-    z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
-    seeds = core_mask & (z <= spread)
+    if features.dtype == np.float32 and scale.dtype == np.float32:
+        seeds = _within_spread(np.ascontiguousarray(features), core_mask, median, scale,
+                               np.float32(spread))
+    else:
+        z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
+        seeds = core_mask & (z <= spread)
     if flat is not None:
         count, labels, stats = _components(
             (seeds & flat).astype(np.uint8), connectivity=4)
@@ -454,6 +458,27 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
             area = stats[1:, cv2.CC_STAT_AREA]
             seeds = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
     return seeds if seeds.sum() >= 10 else core_mask
+
+
+@numba.njit(cache=True, nogil=True)
+def _within_spread(features, core, median, scale, spread):
+    # core & (z <= spread), z the RMS over the channels of (features - median) / scale: the
+    # float32 operations of np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
+    # (the squares summed in channel order; numpy's mean divides that float32 sum by the
+    # count in double and rounds, the same as the float32 division), in one pass.
+    h, w, channels = features.shape
+    out = np.zeros((h, w), dtype=np.bool_)
+    count = np.float32(channels)
+    for y in range(h):
+        for x in range(w):
+            if not core[y, x]:
+                continue
+            total = np.float32(0.0)
+            for c in range(channels):
+                d = (features[y, x, c] - median[c]) / scale[c]
+                total += d * d
+            out[y, x] = np.sqrt(total / count) <= spread
+    return out
 
 
 def _components(binary, connectivity):
@@ -551,28 +576,15 @@ class _CutSolver:
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
         count = int(self.free.sum())
-        node = np.full((h, w), -1, dtype=np.int64)
-        node[self.free] = np.arange(count)
-        starts, ends, weights = [], [], []
-        to_sink = np.zeros((h, w))
-        for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:d]):
-            xs = slice(max(0, -dx), w - max(0, dx))
-            xq = slice(max(0, dx), w + min(0, dx))
-            here, there = self.free[:h - dy, xs], self.free[dy:, xq]
-            both, weight = here & there, pair_weights[k, :h - dy, xs].astype(float)
-            starts.append(node[:h - dy, xs][both])
-            ends.append(node[dy:, xq][both])
-            weights.append(weight[both])
-            to_sink[:h - dy, xs] += np.where(here & ~there, weight, 0.0)
-            to_sink[dy:, xq] += np.where(there & ~here, weight, 0.0)
-        weights = np.concatenate(weights)
+        starts, ends, weights, to_sink = _grid_edges(np.ascontiguousarray(pair_weights),
+                                                     np.ascontiguousarray(self.free),
+                                                     FORWARD_OFFSETS[:d])
         self.graph = maxflow.GraphFloat(count, weights.size)
         self.graph.add_nodes(count)
         self.ids = np.arange(count)
         if count:   # (PyMaxflow refuses empty arrays)
-            self.graph.add_edges(np.concatenate(starts), np.concatenate(ends), weights,
-                                 weights)
-            self.graph.add_grid_tedges(self.ids, 0.0, to_sink[self.free])
+            self.graph.add_edges(starts, ends, weights, weights)
+            self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
         self.scale = 0.0
 
     def solve(self, unary_object, unary_background, scale):
@@ -595,6 +607,50 @@ class _CutSolver:
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_edges(pair_weights, free, offsets):
+    # ``_CutSolver``'s graph: node ids of the free pixels in row-major order, the n-links
+    # between two free pixels (direction by direction, each in row-major order of its first
+    # pixel: start and end ids, float64 weights) and each free pixel's sink capacity (its
+    # node order), the sum of its n-links to pixels that are not free, added direction by
+    # direction, for each direction the links forward from the pixel, then those back to it.
+    d, h, w = pair_weights.shape
+    node = np.full((h, w), -1, dtype=np.int64)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if free[y, x]:
+                node[y, x] = count
+                count += 1
+    starts = np.empty(d * count, dtype=np.int64)
+    ends = np.empty(d * count, dtype=np.int64)
+    weights = np.empty(d * count)
+    to_sink = np.zeros((h, w))
+    m = 0
+    for k in range(d):
+        dy, dx = offsets[k, 0], offsets[k, 1]
+        x_start, x_stop = max(0, -dx), w - max(0, dx)
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                here, there = free[y, x], free[y + dy, x + dx]
+                if here and there:
+                    starts[m], ends[m] = node[y, x], node[y + dy, x + dx]
+                    weights[m] = pair_weights[k, y, x]
+                    m += 1
+                elif here:
+                    to_sink[y, x] += pair_weights[k, y, x]
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                if free[y + dy, x + dx] and not free[y, x]:
+                    to_sink[y + dy, x + dx] += pair_weights[k, y, x]
+    sink = np.empty(count)
+    for y in range(h):
+        for x in range(w):
+            if free[y, x]:
+                sink[node[y, x]] = to_sink[y, x]
+    return starts[:m], ends[:m], weights[:m], sink
 
 
 class _FlowSolver(_CutSolver):
