@@ -186,7 +186,7 @@ __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
            'polygon_mask', 'object_seeds', 'hole_seeds', 'image_features',
            'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'rim_check', 'error_rate',
-           'mask_boundary']
+           'mask_boundary', 'load_kernels']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
 FEATURES = ('intensity', 'lab')
@@ -879,11 +879,12 @@ def _noise_unit(feats, valid=None) -> float:
     # ``valid`` (H x W bool), only pairs of valid pixels count: saturated glare and black
     # shadow have no noise, and their zero differences would shrink the unit.
     step = 2 if feats.shape[0] > 64 else 1
-    sub = feats[::step, ::step]
-    every = np.ones(sub.shape[:2], dtype=bool)
-    d2 = _pair_sq_differences(sub, every if valid is None else np.asarray(valid)[::step, ::step])
+    feats = np.ascontiguousarray(feats)
+    every = np.ones(feats.shape[:2], dtype=bool)
+    d2 = _pair_sq_differences(feats, every if valid is None
+                              else np.ascontiguousarray(valid, dtype=bool), step)
     if d2.size == 0:
-        d2 = _pair_sq_differences(sub, every)
+        d2 = _pair_sq_differences(feats, every, step)
     if d2.size:
         # The middle one or two squared distances (their square roots are the middle
         # distances: the root keeps the order), then np.median's own arithmetic on them.
@@ -894,18 +895,19 @@ def _noise_unit(feats, valid=None) -> float:
 
 
 @numba.njit(cache=True)
-def _pair_sq_differences(feats, valid):
+def _pair_sq_differences(feats, valid, step):
     # Squared feature distance (float32, summed channel by channel from 0, as
-    # ``neighbour_sq_differences``) of each pair of horizontal and vertical neighbours that
-    # are both valid: a 1-D array in no particular order.
+    # ``neighbour_sq_differences``) of each pair of pixels ``step`` apart in a row or a
+    # column, on every ``step``-th row and column (the neighbours of feats[::step, ::step],
+    # without the strided copy), that are both valid: a 1-D array in no particular order.
     h, w, channels = feats.shape
-    out = np.empty(2 * h * w, dtype=np.float32)
+    out = np.empty(2 * (h // step + 1) * (w // step + 1), dtype=np.float32)
     m = 0
-    for y in range(h):
-        for x in range(w):
+    for y in range(0, h, step):
+        for x in range(0, w, step):
             if not valid[y, x]:
                 continue
-            for dy, dx in ((0, 1), (1, 0)):
+            for dy, dx in ((0, step), (step, 0)):
                 qy, qx = y + dy, x + dx
                 if qy >= h or qx >= w or not valid[qy, qx]:
                     continue
@@ -1784,6 +1786,24 @@ def _grabcut(img, inside, params, t_start):
     return SegmentationResult(mask=mask, method='grabcut', roi=(0, img.shape[0], 0, img.shape[1]),
                               timings={'grabcut': time.perf_counter() - t,
                                        'total': time.perf_counter() - t_start})
+
+
+def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
+    """Load (or, on a fresh install, compile) the stage's compiled kernels before the first
+    real image: segment a small synthetic image and cut a tiny grid by push-relabel, which
+    that image's coarse cut does not choose. The first ``segment`` call of a process took
+    0.76 s against 0.15 s for the next (numba's start-up and cache loads), and a node's
+    first push-relabel image after a warm-up by ``segment`` alone another 60 ms."""
+    rng = np.random.default_rng(0)
+    image = np.clip(rng.normal(90, 3, (120, 120, 3)), 0, 255).astype(np.uint8)
+    image[40:80, 40:80] = 160
+    segment(image, np.array([[30.0, 30.0], [90.0, 30.0], [90.0, 90.0], [30.0, 90.0]]),
+            params)
+    free = np.zeros((8, 8), dtype=bool)
+    free[2:6, 2:6] = True
+    flow = GridFlow(np.ones((4, 8, 8)), ~free)
+    flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
+    flow.min_cut()
 
 
 def error_rate(mask, truth) -> float:

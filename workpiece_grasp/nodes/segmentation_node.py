@@ -23,7 +23,8 @@ from sensor_msgs.msg import Image
 
 from workpiece_grasp.conversions import ConversionError, image_to_numpy, numpy_to_image
 from workpiece_grasp.core.segmentation import (FEATURES, METHODS, SegmentationParams,
-                                               check_polygon, mask_boundary, segment)
+                                               check_polygon, load_kernels, mask_boundary,
+                                               segment)
 from workpiece_grasp.nodes.common import (RELIABLE_QOS, ThrottledLog, declare, run_node,
                                           since_stamp_ms, warm_up)
 
@@ -127,11 +128,7 @@ class SegmentationNode(Node):
                                  RELIABLE_QOS)
 
     def _warm_up(self):
-        rng = np.random.default_rng(0)
-        image = np.clip(rng.normal(90, 3, (120, 120, 3)), 0, 255).astype(np.uint8)
-        image[40:80, 40:80] = 160
-        segment(image, np.array([[30.0, 30.0], [90.0, 30.0], [90.0, 90.0], [30.0, 90.0]]),
-                self.params)
+        load_kernels(self.params)
 
     def _on_parameters(self, params):
         changes = {p.name: p.value for p in params if p.name in PARAMETERS}
