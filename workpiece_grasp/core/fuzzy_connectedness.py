@@ -20,12 +20,15 @@ outside it get connectedness 0. Several seed sets on one graph (``connectedness_
 are flooded two at a time, on the calling thread and a second one (the kernel runs without
 the GIL; each flood is the one it would be alone).
 """
+from concurrent.futures import Future
+
 import numba
 import numpy as np
 
 from workpiece_grasp.core.workers import Worker
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
+           'flood_later', 'connectedness_with_floor',
            'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
            'LEVELS']
 
@@ -91,7 +94,7 @@ def affinity_levels(sq_differences, sigma_psi: float, threshold: float = 0.0) ->
     return np.rint(kappa * np.float32(LEVELS)).astype(np.uint16)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _flood(levels, seeds, allowed):
     directions, h, w = levels.shape
     n = h * w
@@ -177,6 +180,88 @@ def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
     strength = _flood(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
                       np.ascontiguousarray(allowed))
     return (strength * (1.0 / LEVELS)).astype(np.float32)
+
+
+def flood_later(levels, seeds) -> Future:
+    """The flood of ``connectedness_from_levels(levels, seeds)`` (no ``allowed``) started on
+    the second thread: the Future of its integer strengths (H x W int64, LEVELS means 1),
+    the ``floor`` of ``connectedness_with_floor``."""
+    return _SECOND.submit(_flood, np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
+                          np.ones(np.shape(seeds), dtype=bool))
+
+
+def connectedness_with_floor(levels, seeds, floor) -> np.ndarray:
+    """``connectedness_from_levels(levels, seeds | other)`` (no ``allowed``) from ``floor``,
+    the integer strengths of the flood from ``other`` (``flood_later``): the connectedness
+    to a union of seed sets is the larger of those to each, and the flood from ``seeds``
+    need only go where it beats ``floor`` (``floor`` itself never falls by more than an
+    edge's affinity from pixel to pixel, so a path that lost to it somewhere cannot win
+    further on): the same values, at the cost of the pixels where it does. Returns H x W
+    float32."""
+    strength = _flood_over(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
+                           np.array(floor, dtype=np.int64))
+    return (strength * (1.0 / LEVELS)).astype(np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_over(levels, seeds, strength):
+    # _flood without ``allowed`` from the strengths already reached (H x W int64, changed in
+    # place): only the seeds are queued, and a pixel only when it rises above them.
+    directions, h, w = levels.shape
+    n = h * w
+    flat = strength.reshape(n)
+    done = np.zeros(n, dtype=np.bool_)
+    head = np.full(LEVELS + 1, -1, dtype=np.int64)
+    cap = n * (2 * directions + 1)
+    nxt = np.empty(cap, dtype=np.int64)
+    pix = np.empty(cap, dtype=np.int64)
+    used = 0
+    for p in range(n):
+        if seeds.flat[p]:
+            flat[p] = LEVELS
+            pix[used] = p
+            nxt[used] = head[LEVELS]
+            head[LEVELS] = used
+            used += 1
+    level = LEVELS
+    while level > 0:
+        e = head[level]
+        if e < 0:
+            level -= 1
+            continue
+        head[level] = nxt[e]
+        p = pix[e]
+        if done[p]:
+            continue
+        done[p] = True
+        py = p // w
+        px = p - py * w
+        for k in range(2 * directions):
+            if k < directions:
+                dy = FORWARD_OFFSETS[k, 0]
+                dx = FORWARD_OFFSETS[k, 1]
+            else:
+                dy = -FORWARD_OFFSETS[k - directions, 0]
+                dx = -FORWARD_OFFSETS[k - directions, 1]
+            qy = py + dy
+            qx = px + dx
+            if qy < 0 or qy >= h or qx < 0 or qx >= w:
+                continue
+            q = qy * w + qx
+            if done[q]:
+                continue
+            if k < directions:
+                a = np.int64(levels[k, py, px])
+            else:
+                a = np.int64(levels[k - directions, qy, qx])
+            cand = min(level, a)
+            if cand > flat[q]:
+                flat[q] = cand
+                pix[used] = q
+                nxt[used] = head[cand]
+                head[cand] = used
+                used += 1
+    return strength
 
 
 @numba.njit(cache=True)

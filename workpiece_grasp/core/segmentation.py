@@ -178,6 +178,7 @@ import numpy as np
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
+                                                      connectedness_with_floor, flood_later,
                                                       neighbour_sq_differences, region_edges)
 from workpiece_grasp.core.grid_flow import GridFlow
 from workpiece_grasp.core.workers import Worker
@@ -968,6 +969,10 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
                          share=params.seed_share, exclude=exclude)
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
+    # The background's flood from outside the polygon runs on the second thread meanwhile;
+    # the one from the holes inside, which need the object's, then goes only where it beats
+    # it (``connectedness_with_floor``: the values of the flood from both at once).
+    outside = flood_later(levels, ~inside)
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
     # Holes: however well the target's pixels connect to the object seeds, a hole connects
     # only weakly (every path crosses the target's edge), and no background seed lies on its
@@ -976,7 +981,7 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
                        params.hole_margin / params.scale)
     if surround is not None:
         holes |= _surround_seeds(image, inside, seeds, surround, params.surround_overlap)
-    mu_background = connectedness_from_levels(levels, ~inside | holes)
+    mu_background = connectedness_with_floor(levels, holes, outside.result())
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
     unary_background = mu_object
