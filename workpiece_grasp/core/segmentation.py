@@ -1515,10 +1515,11 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
     core_area = np.count_nonzero(core_mask)
     for i in pieces[np.minimum(stats[pieces, 2], stats[pieces, 3]) >= 2 * width]:
         x0, y0, w, h = stats[i, :4]
+        if np.median(_piece_values(labels, i, x0, y0, w, h, dist, factor)) < \
+                depth * dist.max():
+            continue   # (the part's own outline, mostly: its window is the whole mask's)
         piece = labels[y0:y0 + h, x0:x0 + w] == i
         ys, xs = np.nonzero(piece)
-        if np.median(dist[(ys + y0) // factor, (xs + x0) // factor]) < depth * dist.max():
-            continue
         hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
         near = cv2.dilate(np.pad(piece, 2).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         if _turn_sectors(hull[:, 0, :] + 2, near) < turn_sectors:
@@ -1530,6 +1531,21 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
         if np.count_nonzero(core_mask & (disc > 0)) < 0.5 * core_area:
             out |= disc
     return out > 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _piece_values(labels, piece, x0, y0, w, h, values, factor):
+    # values[y // factor, x // factor] at the pixels (x, y) of the window (x0, y0, w, h)
+    # labelled ``piece``, in row-major order: what indexing with np.nonzero of the piece's
+    # window gives, without its mask and index arrays.
+    out = np.empty(w * h, dtype=values.dtype)
+    m = 0
+    for y in range(y0, y0 + h):
+        for x in range(x0, x0 + w):
+            if labels[y, x] == piece:
+                out[m] = values[y // factor, x // factor]
+                m += 1
+    return out[:m]
 
 
 def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_sectors=7):
