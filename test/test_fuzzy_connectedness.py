@@ -7,6 +7,7 @@ import pytest
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
+                                                      connectedness_with_floor, flood_later,
                                                       fuzzy_connectedness,
                                                       neighbour_sq_differences, region_edges)
 
@@ -185,3 +186,23 @@ def test_edge_list_flood_of_several_seed_sets_is_each_ones():
         assert np.array_equal(both[s], connectedness_on_edges(50, first, second, levels,
                                                               seeds[s]))
     assert not np.array_equal(both[0], both[1])
+
+
+@pytest.mark.parametrize('connectivity', [4, 8])
+@pytest.mark.parametrize('case', range(4))
+def test_flood_with_a_floor_equals_the_flood_from_both_seed_sets(connectivity, case):
+    # The holes' flood from the outside flood's strengths gives the values of one flood
+    # from both seed sets, pixel for pixel, with few or many seeds of either kind.
+    rng = np.random.default_rng(20 + case)
+    f = rng.normal(size=(40, 50, 3)).astype(np.float32)
+    f[10:30, 12:40] += 4.0
+    levels = affinity_levels(neighbour_sq_differences(f, connectivity), 1.0,
+                             [0.0, 0.0, 0.2, 0.5][case])
+    outside = np.zeros((40, 50), bool)
+    outside[:, :2] = outside[:3, :] = True
+    holes = rng.random((40, 50)) < [0.0, 1e-3, 0.02, 0.3][case]
+    floor = flood_later(levels, outside).result()
+    np.testing.assert_array_equal((floor * (1.0 / LEVELS)).astype(np.float32),
+                                  connectedness_from_levels(levels, outside))
+    np.testing.assert_array_equal(connectedness_with_floor(levels, holes, floor),
+                                  connectedness_from_levels(levels, outside | holes))

@@ -928,3 +928,78 @@ def test_rfc_terms_take_the_seeds_exclusion_late_as_a_function():
     for a, b in zip(now[:4], late[:4]):
         np.testing.assert_array_equal(a, b)
     assert not now[3][exclude].any() and now[3].any()
+
+
+@pytest.mark.parametrize('connectivity', [4, 8])
+def test_components_are_opencvs_with_stats(connectivity):
+    # Labels and stats (left, top, width, height, area) as cv2.connectedComponentsWithStats
+    # gives them, on specks, lines and an empty image.
+    rng = np.random.default_rng(3)
+    for image in (rng.random((60, 80)) < 0.3, rng.random((61, 79)) < 0.02,
+                  np.zeros((5, 7), bool), np.ones((4, 4), bool)):
+        image = image.astype(np.uint8)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(image,
+                                                                   connectivity=connectivity)
+        mine = seg._components(image, connectivity)
+        assert mine[0] == count
+        np.testing.assert_array_equal(mine[1], labels)
+        # (A label without pixels, the background of an image all foreground: zeros here,
+        # OpenCV's sentinels there.)
+        some = stats[:, cv2.CC_STAT_AREA] > 0
+        np.testing.assert_array_equal(mine[2][some], stats[some])
+        assert not mine[2][~some].any()
+
+
+def test_object_seed_spread_test_is_numpys():
+    # The compiled robust-distance test gives numpy's float32 result, spreads that float32
+    # cannot hold exactly included; float64 features take numpy's own path.
+    rng = np.random.default_rng(4)
+    feats = rng.normal(size=(50, 60, 3)).astype(np.float32) * [1.0, 3.0, 0.5]
+    core = rng.random((50, 60)) < 0.6
+    median = np.median(feats[core], axis=0)
+    scale = (1.4826 * np.median(np.abs(feats[core] - median), axis=0)).astype(np.float32)
+    for spread in (2.5, 2.3, 0.7, 1.1):
+        z = np.sqrt(np.mean(((feats - median) / scale) ** 2, axis=2))
+        np.testing.assert_array_equal(
+            seg._within_spread(feats, core, median, scale, np.float32(spread)),
+            core & (z <= spread))
+    inside = np.zeros((50, 60), bool)
+    inside[5:45, 5:55] = True
+    assert np.array_equal(seg.object_seeds(feats, inside),
+                          seg.object_seeds(feats.astype(np.float64), inside))
+
+
+def test_cut_solver_edges_are_the_masked_grid_edges():
+    # The compiled edge lists: both-free n-links direction by direction in row-major order,
+    # and each free pixel's n-links to the hard background as its sink capacity.
+    from workpiece_grasp.core.fuzzy_connectedness import FORWARD_OFFSETS
+    rng = np.random.default_rng(5)
+    h, w = 20, 30
+    pw = rng.random((4, h, w)).astype(np.float32)
+    free = rng.random((h, w)) < 0.7
+    node = np.full((h, w), -1)
+    node[free] = np.arange(free.sum())
+    starts, ends, weights, sink = seg._grid_edges(pw, free, FORWARD_OFFSETS)
+    want_starts, want_ends, want_weights, to_sink = [], [], [], np.zeros((h, w))
+    for k, (dy, dx) in enumerate(FORWARD_OFFSETS):
+        for y, x in itertools.product(range(h), range(w)):
+            qy, qx = y + dy, x + dx
+            if not (0 <= qy < h and 0 <= qx < w) or not (free[y, x] or free[qy, qx]):
+                continue
+            if free[y, x] and free[qy, qx]:
+                want_starts.append(node[y, x])
+                want_ends.append(node[qy, qx])
+                want_weights.append(float(pw[k, y, x]))
+            else:
+                to_sink[(y, x) if free[y, x] else (qy, qx)] += float(pw[k, y, x])
+    # Row-major within each direction: the loop above visits them in that order.
+    np.testing.assert_array_equal(starts, want_starts)
+    np.testing.assert_array_equal(ends, want_ends)
+    np.testing.assert_array_equal(weights, want_weights)
+    np.testing.assert_allclose(sink, to_sink[free], rtol=1e-12)
+
+
+def test_load_kernels_loads_both_coarse_solvers():
+    from workpiece_grasp.core import grid_flow
+    seg.load_kernels()
+    assert grid_flow._push_relabel.signatures and seg._grid_edges.signatures

@@ -488,7 +488,8 @@ def _components(binary, connectivity):
     are cv2.connectedComponents' (the same algorithm, the same labels); the stats come from
     one pass over them (``_label_stats``): OpenCV's own stats took 3 to 5 times the labelling
     on the rim check's images (4 to 12 ms against 1.5 to 3.8 for both, 650 x 690 to 950 x
-    990 crops), the same values."""
+    990 crops), the same values (but for a label without pixels, the background of an image
+    all foreground: zeros, where OpenCV puts sentinels; no caller reads that row)."""
     count, labels = cv2.connectedComponents(binary, connectivity=connectivity)
     return count, labels, _label_stats(labels, count)
 
