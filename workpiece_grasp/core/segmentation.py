@@ -166,6 +166,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
@@ -1064,8 +1065,8 @@ def _rfc(crop, inside, params, surround=None, lab=None):
     t = time.perf_counter()
     small_mask, ks, changes = _k_sequence(
         solver, unary_object, unary_background, params,
-        (lambda later: early.append(_LOOK_AHEAD.submit(
-            _early_box_features, crop, inside, later, factor, params, crop_lab)))
+        (lambda later: early.append(_EarlyBox(_LOOK_AHEAD, crop, inside, later, factor,
+                                              params, crop_lab)))
         if refining else None)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
@@ -1627,14 +1628,39 @@ def _box_features(crop, box, params, lab=None):
     return box, feats, unit, _sampled_mean_sq(feats)
 
 
-def _early_box_features(crop, inside, later, factor, params, lab):
-    # ``_box_features`` on the box of the band round the coarse mask of the look-ahead cut
-    # (``later``, the future of its mask, done: this runs on its thread after it), or None
-    # when it was cancelled or its band is empty. A guess at the final box.
-    small_mask = later.result()
-    box = None if small_mask is None else _band(
-        _upscaled(small_mask, factor, inside), inside, params.band_radius)[2]
-    return None if box is None else _box_features(crop, box, params, lab)
+class _EarlyBox:
+    """``_box_features`` on the box of the band round the coarse mask of the look-ahead cut
+    (``later``, the future of its mask), on ``worker`` after that cut: a guess at the final
+    box. The box is told (``box``, once ``known`` is set) before the features are computed,
+    so that ``_refine`` waits for them only when the final box is that one (when the
+    sequence stopped at the second K, the third's box may not be the second's: the features
+    would be waited for in vain), and the worker leaves them out when ``_refine`` has told
+    it another box (``final``) by then."""
+
+    def __init__(self, worker, crop, inside, later, factor, params, lab):
+        self.box, self.final = None, None
+        self.known = threading.Event()
+        self.future = worker.submit(self._run, crop, inside, later, factor, params, lab)
+
+    def _run(self, crop, inside, later, factor, params, lab):
+        # None when the look-ahead cut was cancelled, its band is empty or the final box is
+        # another.
+        try:
+            small_mask = later.result()
+            self.box = None if small_mask is None else _band(
+                _upscaled(small_mask, factor, inside), inside, params.band_radius)[2]
+        finally:
+            self.known.set()
+        if self.box is None or (self.final is not None and self.final != self.box):
+            return None
+        return _box_features(crop, self.box, params, lab)
+
+    def features_for(self, box):
+        """The features of ``box`` (``_box_features``' tuple) if they are the guess's, else
+        None without waiting for them."""
+        self.final = box
+        self.known.wait()
+        return self.future.result() if self.box == box else None
 
 
 def _refine(crop, inside, coarse, params, k, lab=None, early=None):
@@ -1645,10 +1671,10 @@ def _refine(crop, inside, coarse, params, k, lab=None, early=None):
     object's side, background seeds on the other) and its paths stay in the band; the Potts
     terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
     lab: optional, the crop's 8-bit CIELAB (cv2) when converted already. early: optional
-    future of ``_early_box_features``, used when its box is this band's (the same values).
+    ``_EarlyBox``, its features used when its box is this band's (the same values).
     """
     band, ring, box = _band(coarse, inside, params.band_radius)
-    guess = None if early is None else early.result()
+    guess = None if early is None else early.features_for(box)
     if box is None:
         return coarse, 0
     # Everything on the box around the band and its ring: the features (their noise unit and
