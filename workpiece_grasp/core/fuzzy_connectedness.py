@@ -18,7 +18,10 @@ No relaxation sweeps, no approximation beyond the stated rounding.
 The flood may be confined to an ``allowed`` region: paths then never leave it, and pixels
 outside it get connectedness 0. Several seed sets on one graph (``connectedness_on_edges``)
 are flooded two at a time, on the calling thread and a second one (the kernel runs without
-the GIL; each flood is the one it would be alone).
+the GIL; each flood is the one it would be alone). The connectedness to a union of seed sets
+is the larger of those to each: a flood from one set started on the second thread
+(``flood_later``) is the floor from which the other's goes on (``connectedness_with_floor``)
+only where it beats it, with the values of one flood from both.
 """
 from concurrent.futures import Future
 
@@ -67,13 +70,25 @@ def neighbour_sq_differences(features, connectivity: int = 4) -> np.ndarray:
     """
     f = _check_features(features)
     directions = _check_connectivity(connectivity)
-    h, w = f.shape[:2]
+    return _sq_differences(np.ascontiguousarray(f), directions)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sq_differences(features, directions):
+    # ``neighbour_sq_differences`` in one pass: the float32 squared differences summed
+    # channel by channel from 0 (what np.einsum('ijc,ijc->ij') of the differences gives).
+    h, w, channels = features.shape
     out = np.full((directions, h, w), np.inf, dtype=np.float32)
-    for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:directions]):
-        xs = slice(max(0, -dx), w - max(0, dx))
-        xq = slice(max(0, dx), w + min(0, dx))
-        diff = f[:h - dy, xs] - f[dy:, xq]
-        out[k, :h - dy, xs] = np.einsum('ijc,ijc->ij', diff, diff)
+    for k in range(directions):
+        dy = FORWARD_OFFSETS[k, 0]
+        dx = FORWARD_OFFSETS[k, 1]
+        for y in range(h - dy):
+            for x in range(max(0, -dx), w - max(0, dx)):
+                s = np.float32(0.0)
+                for c in range(channels):
+                    t = features[y, x, c] - features[y + dy, x + dx, c]
+                    s += t * t
+                out[k, y, x] = s
     return out
 
 
