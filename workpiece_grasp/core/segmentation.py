@@ -1598,10 +1598,15 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
     return out
 
 
+@numba.njit(cache=True, nogil=True)
 def _upscaled(small_mask, factor, inside):
     # The coarse mask at full resolution (each block's label on its pixels), inside only.
     h, w = inside.shape
-    return np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
+    out = np.empty((h, w), dtype=np.bool_)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = small_mask[y // factor, x // factor] and inside[y, x]
+    return out
 
 
 def _band(coarse, inside, band_radius):
