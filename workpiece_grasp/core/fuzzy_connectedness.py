@@ -111,9 +111,18 @@ def affinity_levels(sq_differences, sigma_psi: float, threshold: float = 0.0) ->
 
 @numba.njit(cache=True, nogil=True)
 def _flood(levels, seeds, allowed):
+    h, w = levels.shape[1:]
+    return _flood_from(levels, seeds, allowed, np.zeros((h, w), dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_from(levels, seeds, allowed, start):
+    # The flood from the strengths already reached (``start``, H x W int64, changed in place
+    # and returned; zeros for a flood from the seeds alone): only the seeds are queued, and
+    # a pixel only when it rises above them.
     directions, h, w = levels.shape
     n = h * w
-    strength = np.zeros(n, dtype=np.int64)
+    strength = start.reshape(n)
     done = np.zeros(n, dtype=np.bool_)
     # Bucket queue as singly linked stacks, one per level; an entry per push (lazy deletion:
     # a pixel is pushed again whenever its strength rises).
@@ -168,7 +177,7 @@ def _flood(levels, seeds, allowed):
                 nxt[used] = head[cand]
                 head[cand] = used
                 used += 1
-    return strength.reshape(h, w)
+    return start
 
 
 def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
@@ -213,70 +222,9 @@ def connectedness_with_floor(levels, seeds, floor) -> np.ndarray:
     edge's affinity from pixel to pixel, so a path that lost to it somewhere cannot win
     further on): the same values, at the cost of the pixels where it does. Returns H x W
     float32."""
-    strength = _flood_over(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
-                           np.array(floor, dtype=np.int64))
+    strength = _flood_from(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
+                           np.ones(np.shape(seeds), dtype=bool), np.array(floor, dtype=np.int64))
     return (strength * (1.0 / LEVELS)).astype(np.float32)
-
-
-@numba.njit(cache=True, nogil=True)
-def _flood_over(levels, seeds, strength):
-    # _flood without ``allowed`` from the strengths already reached (H x W int64, changed in
-    # place): only the seeds are queued, and a pixel only when it rises above them.
-    directions, h, w = levels.shape
-    n = h * w
-    flat = strength.reshape(n)
-    done = np.zeros(n, dtype=np.bool_)
-    head = np.full(LEVELS + 1, -1, dtype=np.int64)
-    cap = n * (2 * directions + 1)
-    nxt = np.empty(cap, dtype=np.int64)
-    pix = np.empty(cap, dtype=np.int64)
-    used = 0
-    for p in range(n):
-        if seeds.flat[p]:
-            flat[p] = LEVELS
-            pix[used] = p
-            nxt[used] = head[LEVELS]
-            head[LEVELS] = used
-            used += 1
-    level = LEVELS
-    while level > 0:
-        e = head[level]
-        if e < 0:
-            level -= 1
-            continue
-        head[level] = nxt[e]
-        p = pix[e]
-        if done[p]:
-            continue
-        done[p] = True
-        py = p // w
-        px = p - py * w
-        for k in range(2 * directions):
-            if k < directions:
-                dy = FORWARD_OFFSETS[k, 0]
-                dx = FORWARD_OFFSETS[k, 1]
-            else:
-                dy = -FORWARD_OFFSETS[k - directions, 0]
-                dx = -FORWARD_OFFSETS[k - directions, 1]
-            qy = py + dy
-            qx = px + dx
-            if qy < 0 or qy >= h or qx < 0 or qx >= w:
-                continue
-            q = qy * w + qx
-            if done[q]:
-                continue
-            if k < directions:
-                a = np.int64(levels[k, py, px])
-            else:
-                a = np.int64(levels[k - directions, qy, qx])
-            cand = min(level, a)
-            if cand > flat[q]:
-                flat[q] = cand
-                pix[used] = q
-                nxt[used] = head[cand]
-                head[cand] = used
-                used += 1
-    return strength
 
 
 @numba.njit(cache=True)

@@ -162,6 +162,23 @@ Choices of ours (METHOD.md marks them **(ours)**):
   94, 10 more 113 -> 107. BK holds the GIL (PyMaxflow), so nothing else runs meanwhile;
   the whole refine and rim check on the second thread after the look-ahead cut was no
   faster (sums 1.003: that thread then became the longer one).
+  A fourth round, the same masks on the 80 scenes, nothing but the work's cost changed:
+  connected components by cv2.connectedComponents, their stats from one pass over the
+  labels (``_components``; OpenCV's stats took 3 to 5 times the labelling, six calls an
+  image); the seeds' spread test, the BK coarse graph's edge lists, the neighbour
+  differences, the noise unit's pairs, the upscaling and the curl hulls' depth test by
+  compiled passes with the same float operations in the same order; the coarse background
+  flood from outside the polygon on the second thread while the object's runs, then from
+  the holes only where it beats it (``connectedness_with_floor``: the same values); the
+  look-ahead's box features waited for only when their box is the final one (``_EarlyBox``:
+  a sequence that stopped at the second K waited for the third's in vain). Interleaved with
+  45c5013, best of 5 per image, load FIGURES. ``load_kernels`` loads every kernel before
+  a node's first image (push-relabel's too, which the warm-up image's cut does not choose:
+  that first image paid about 60 ms). Tried and dropped: push-relabel on the refine's band
+  graph (a general-graph version of ``grid_flow``: the same masks on the 80, 1.04 of BK's
+  time; its global relabelling every n / 20, n, 4 n relabels: 2.26, 1.20, 2.33); 32-bit
+  labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
+  between the two threads (bit-identical, no faster on the shared machine).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
