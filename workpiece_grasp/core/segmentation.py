@@ -172,7 +172,12 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the holes only where it beats it (``connectedness_with_floor``: the same values); the
   look-ahead's box features waited for only when their box is the final one (``_EarlyBox``:
   a sequence that stopped at the second K waited for the third's in vain). Interleaved with
-  45c5013, best of 5 per image, load FIGURES. ``load_kernels`` loads every kernel before
+  45c5013 on this 2-core machine, which other jobs shared (the load moves the ratio): at
+  7d7fe18, best of 3 per image, load 1.8 to 2.2, the 50 tuning scenes median 126 -> 100 ms,
+  mean 139 -> 112, max 279 -> 231 (over 150 ms: 18 -> 10; scene 25 244 -> 200, 2 265 ->
+  228, 4 211 -> 176, 14 197 -> 153, 29 202 -> 198, 32 153 -> 120), 20 held out mean 151
+  -> 119, 10 more 156 -> 131, processor time 0.80 of 45c5013's; at 789e511, best of 5, load
+  4.0 to 5.8, sums 0.84, 0.90 and 0.98 of 45c5013's. ``load_kernels`` loads every kernel before
   a node's first image (push-relabel's too, which the warm-up image's cut does not choose:
   that first image paid about 60 ms). Tried and dropped: push-relabel on the refine's band
   graph (a general-graph version of ``grid_flow``: the same masks on the 80, 1.04 of BK's
