@@ -18,14 +18,20 @@ No relaxation sweeps, no approximation beyond the stated rounding.
 The flood may be confined to an ``allowed`` region: paths then never leave it, and pixels
 outside it get connectedness 0. Several seed sets on one graph (``connectedness_on_edges``)
 are flooded two at a time, on the calling thread and a second one (the kernel runs without
-the GIL; each flood is the one it would be alone).
+the GIL; each flood is the one it would be alone). The connectedness to a union of seed sets
+is the larger of those to each: a flood from one set started on the second thread
+(``flood_later``) is the floor from which the other's goes on (``connectedness_with_floor``)
+only where it beats it, with the values of one flood from both.
 """
+from concurrent.futures import Future
+
 import numba
 import numpy as np
 
 from workpiece_grasp.core.workers import Worker
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
+           'flood_later', 'connectedness_with_floor',
            'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
            'LEVELS']
 
@@ -64,13 +70,25 @@ def neighbour_sq_differences(features, connectivity: int = 4) -> np.ndarray:
     """
     f = _check_features(features)
     directions = _check_connectivity(connectivity)
-    h, w = f.shape[:2]
+    return _sq_differences(np.ascontiguousarray(f), directions)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sq_differences(features, directions):
+    # ``neighbour_sq_differences`` in one pass: the float32 squared differences summed
+    # channel by channel from 0 (what np.einsum('ijc,ijc->ij') of the differences gives).
+    h, w, channels = features.shape
     out = np.full((directions, h, w), np.inf, dtype=np.float32)
-    for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:directions]):
-        xs = slice(max(0, -dx), w - max(0, dx))
-        xq = slice(max(0, dx), w + min(0, dx))
-        diff = f[:h - dy, xs] - f[dy:, xq]
-        out[k, :h - dy, xs] = np.einsum('ijc,ijc->ij', diff, diff)
+    for k in range(directions):
+        dy = FORWARD_OFFSETS[k, 0]
+        dx = FORWARD_OFFSETS[k, 1]
+        for y in range(h - dy):
+            for x in range(max(0, -dx), w - max(0, dx)):
+                s = np.float32(0.0)
+                for c in range(channels):
+                    t = features[y, x, c] - features[y + dy, x + dx, c]
+                    s += t * t
+                out[k, y, x] = s
     return out
 
 
@@ -91,11 +109,20 @@ def affinity_levels(sq_differences, sigma_psi: float, threshold: float = 0.0) ->
     return np.rint(kappa * np.float32(LEVELS)).astype(np.uint16)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _flood(levels, seeds, allowed):
+    h, w = levels.shape[1:]
+    return _flood_from(levels, seeds, allowed, np.zeros((h, w), dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_from(levels, seeds, allowed, start):
+    # The flood from the strengths already reached (``start``, H x W int64, changed in place
+    # and returned; zeros for a flood from the seeds alone): only the seeds are queued, and
+    # a pixel only when it rises above them.
     directions, h, w = levels.shape
     n = h * w
-    strength = np.zeros(n, dtype=np.int64)
+    strength = start.reshape(n)
     done = np.zeros(n, dtype=np.bool_)
     # Bucket queue as singly linked stacks, one per level; an entry per push (lazy deletion:
     # a pixel is pushed again whenever its strength rises).
@@ -150,7 +177,7 @@ def _flood(levels, seeds, allowed):
                 nxt[used] = head[cand]
                 head[cand] = used
                 used += 1
-    return strength.reshape(h, w)
+    return start
 
 
 def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
@@ -176,6 +203,27 @@ def connectedness_from_levels(levels, seeds, allowed=None) -> np.ndarray:
         raise ValueError(f'allowed must be a bool array of shape {shape}')
     strength = _flood(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
                       np.ascontiguousarray(allowed))
+    return (strength * (1.0 / LEVELS)).astype(np.float32)
+
+
+def flood_later(levels, seeds) -> Future:
+    """The flood of ``connectedness_from_levels(levels, seeds)`` (no ``allowed``) started on
+    the second thread: the Future of its integer strengths (H x W int64, LEVELS means 1),
+    the ``floor`` of ``connectedness_with_floor``."""
+    return _SECOND.submit(_flood, np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
+                          np.ones(np.shape(seeds), dtype=bool))
+
+
+def connectedness_with_floor(levels, seeds, floor) -> np.ndarray:
+    """``connectedness_from_levels(levels, seeds | other)`` (no ``allowed``) from ``floor``,
+    the integer strengths of the flood from ``other`` (``flood_later``): the connectedness
+    to a union of seed sets is the larger of those to each, and the flood from ``seeds``
+    need only go where it beats ``floor`` (``floor`` itself never falls by more than an
+    edge's affinity from pixel to pixel, so a path that lost to it somewhere cannot win
+    further on): the same values, at the cost of the pixels where it does. Returns H x W
+    float32."""
+    strength = _flood_from(np.ascontiguousarray(levels), np.ascontiguousarray(seeds),
+                           np.ones(np.shape(seeds), dtype=bool), np.array(floor, dtype=np.int64))
     return (strength * (1.0 / LEVELS)).astype(np.float32)
 
 

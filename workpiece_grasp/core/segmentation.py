@@ -247,10 +247,33 @@ Choices of ours (METHOD.md marks them **(ours)**):
   94, 10 more 113 -> 107. BK holds the GIL (PyMaxflow), so nothing else runs meanwhile;
   the whole refine and rim check on the second thread after the look-ahead cut was no
   faster (sums 1.003: that thread then became the longer one).
+  A fourth round, the same masks on the 80 scenes, nothing but the work's cost changed:
+  connected components by cv2.connectedComponents, their stats from one pass over the
+  labels (``_components``; OpenCV's stats took 3 to 5 times the labelling, six calls an
+  image); the seeds' spread test, the BK coarse graph's edge lists, the neighbour
+  differences, the noise unit's pairs, the upscaling and the curl hulls' depth test by
+  compiled passes with the same float operations in the same order; the coarse background
+  flood from outside the polygon on the second thread while the object's runs, then from
+  the holes only where it beats it (``connectedness_with_floor``: the same values); the
+  look-ahead's box features waited for only when their box is the final one (``_EarlyBox``:
+  a sequence that stopped at the second K waited for the third's in vain). Interleaved with
+  45c5013 on this 2-core machine, which other jobs shared (the load moves the ratio): at
+  7d7fe18, best of 3 per image, load 1.8 to 2.2, the 50 tuning scenes median 126 -> 100 ms,
+  mean 139 -> 112, max 279 -> 231 (over 150 ms: 18 -> 10; scene 25 244 -> 200, 2 265 ->
+  228, 4 211 -> 176, 14 197 -> 153, 29 202 -> 198, 32 153 -> 120), 20 held out mean 151
+  -> 119, 10 more 156 -> 131, processor time 0.80 of 45c5013's; at 789e511, best of 5, load
+  4.0 to 5.8, sums 0.84, 0.90 and 0.98 of 45c5013's. ``load_kernels`` loads every kernel before
+  a node's first image (push-relabel's too, which the warm-up image's cut does not choose:
+  that first image paid about 60 ms). Tried and dropped: push-relabel on the refine's band
+  graph (a general-graph version of ``grid_flow``: the same masks on the 80, 1.04 of BK's
+  time; its global relabelling every n / 20, n, 4 n relabels: 2.26, 1.20, 2.33); 32-bit
+  labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
+  between the two threads (bit-identical, no faster on the shared machine).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
@@ -263,6 +286,7 @@ import numpy as np
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
+                                                      connectedness_with_floor, flood_later,
                                                       neighbour_sq_differences, region_edges)
 from workpiece_grasp.core.grid_flow import GridFlow
 from workpiece_grasp.core.workers import Worker
@@ -271,7 +295,7 @@ __all__ = ['SegmentationParams', 'SegmentationResult', 'METHODS', 'FEATURES',
            'MAX_IMAGE_PIXELS', 'segment', 'check_polygon',
            'polygon_mask', 'object_seeds', 'hole_seeds', 'image_features',
            'potts_weights', 'min_cut', 'cut_energy', 'rfc_energy', 'rim_check', 'error_rate',
-           'mask_boundary']
+           'mask_boundary', 'load_kernels']
 
 METHODS = ('rfc', 'graphcut', 'grabcut')
 FEATURES = ('intensity', 'lab')
@@ -555,15 +579,83 @@ def object_seeds(features, inside, core: float = 0.5, spread: float = 2.5,
     mad = 1.4826 * np.median(np.abs(deviating - median), axis=0)
     span = samples.max(axis=0) - samples.min(axis=0)
     scale = np.maximum(mad, np.maximum(0.02 * span, 1e-3))
-    z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
-    seeds = core_mask & (z <= spread)
+    if features.dtype == np.float32 and scale.dtype == np.float32:
+        seeds = _within_spread(np.ascontiguousarray(features), core_mask, median, scale,
+                               np.float32(spread))
+    else:
+        z = np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
+        seeds = core_mask & (z <= spread)
     if flat is not None:
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        count, labels, stats = _components(
             (seeds & flat).astype(np.uint8), connectivity=4)
         if count > 1:
             area = stats[1:, cv2.CC_STAT_AREA]
             seeds = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
     return seeds if seeds.sum() >= 10 else core_mask
+
+
+@numba.njit(cache=True, nogil=True)
+def _within_spread(features, core, median, scale, spread):
+    # core & (z <= spread), z the RMS over the channels of (features - median) / scale: the
+    # float32 operations of np.sqrt(np.mean(((features - median) / scale) ** 2, axis=2))
+    # (the squares summed in channel order; numpy's mean divides that float32 sum by the
+    # count in double and rounds, the same as the float32 division), in one pass.
+    h, w, channels = features.shape
+    out = np.zeros((h, w), dtype=np.bool_)
+    count = np.float32(channels)
+    for y in range(h):
+        for x in range(w):
+            if not core[y, x]:
+                continue
+            total = np.float32(0.0)
+            for c in range(channels):
+                d = (features[y, x, c] - median[c]) / scale[c]
+                total += d * d
+            out[y, x] = np.sqrt(total / count) <= spread
+    return out
+
+
+def _components(binary, connectivity):
+    """cv2.connectedComponentsWithStats of an H x W uint8 image without the centroids:
+    (count, labels int32, stats: count x 5 int32, left, top, width, height, area). The labels
+    are cv2.connectedComponents' (the same algorithm, the same labels); the stats come from
+    one pass over them (``_label_stats``): OpenCV's own stats took 3 to 5 times the labelling
+    on the rim check's images (4 to 12 ms against 1.5 to 3.8 for both, 650 x 690 to 950 x
+    990 crops), the same values (but for a label without pixels, the background of an image
+    all foreground: zeros, where OpenCV puts sentinels; no caller reads that row)."""
+    count, labels = cv2.connectedComponents(binary, connectivity=connectivity)
+    return count, labels, _label_stats(labels, count)
+
+
+@numba.njit(cache=True, nogil=True)
+def _label_stats(labels, count):
+    # connectedComponentsWithStats' stats of each label in [0, count): the bounding box
+    # (left, top, width, height) and the pixel count, int32.
+    h, w = labels.shape
+    left = np.full(count, w, np.int32)
+    top = np.full(count, h, np.int32)
+    right = np.full(count, -1, np.int32)
+    bottom = np.full(count, -1, np.int32)
+    area = np.zeros(count, np.int32)
+    for y in range(h):
+        for x in range(w):
+            label = labels[y, x]
+            area[label] += 1
+            if x < left[label]:
+                left[label] = x
+            if x > right[label]:
+                right[label] = x
+            if top[label] == h:
+                top[label] = y
+            bottom[label] = y
+    stats = np.zeros((count, 5), np.int32)
+    for label in range(count):
+        if area[label]:
+            stats[label, 0], stats[label, 1] = left[label], top[label]
+            stats[label, 2] = right[label] - left[label] + 1
+            stats[label, 3] = bottom[label] - top[label] + 1
+            stats[label, 4] = area[label]
+    return stats
 
 
 def _chosen(labels, count, ids) -> np.ndarray:
@@ -586,8 +678,7 @@ def hole_seeds(mu_object, inside, level: float = 0.2, share: float = 0.1,
     """
     inside = np.asarray(inside, dtype=bool)
     weak = inside & (np.asarray(mu_object) <= level)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(weak.astype(np.uint8),
-                                                               connectivity=8)
+    count, labels, stats = _components(weak.astype(np.uint8), connectivity=8)
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < share * np.count_nonzero(inside))
     edge_distance = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2,
                                           5)[1:-1, 1:-1]
@@ -620,28 +711,15 @@ class _CutSolver:
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
         count = int(self.free.sum())
-        node = np.full((h, w), -1, dtype=np.int64)
-        node[self.free] = np.arange(count)
-        starts, ends, weights = [], [], []
-        to_sink = np.zeros((h, w))
-        for k, (dy, dx) in enumerate(FORWARD_OFFSETS[:d]):
-            xs = slice(max(0, -dx), w - max(0, dx))
-            xq = slice(max(0, dx), w + min(0, dx))
-            here, there = self.free[:h - dy, xs], self.free[dy:, xq]
-            both, weight = here & there, pair_weights[k, :h - dy, xs].astype(float)
-            starts.append(node[:h - dy, xs][both])
-            ends.append(node[dy:, xq][both])
-            weights.append(weight[both])
-            to_sink[:h - dy, xs] += np.where(here & ~there, weight, 0.0)
-            to_sink[dy:, xq] += np.where(there & ~here, weight, 0.0)
-        weights = np.concatenate(weights)
+        starts, ends, weights, to_sink = _grid_edges(np.ascontiguousarray(pair_weights),
+                                                     np.ascontiguousarray(self.free),
+                                                     FORWARD_OFFSETS[:d])
         self.graph = maxflow.GraphFloat(count, weights.size)
         self.graph.add_nodes(count)
         self.ids = np.arange(count)
         if count:   # (PyMaxflow refuses empty arrays)
-            self.graph.add_edges(np.concatenate(starts), np.concatenate(ends), weights,
-                                 weights)
-            self.graph.add_grid_tedges(self.ids, 0.0, to_sink[self.free])
+            self.graph.add_edges(starts, ends, weights, weights)
+            self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
         self.scale = 0.0
 
     def solve(self, unary_object, unary_background, scale):
@@ -664,6 +742,50 @@ class _CutSolver:
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_edges(pair_weights, free, offsets):
+    # ``_CutSolver``'s graph: node ids of the free pixels in row-major order, the n-links
+    # between two free pixels (direction by direction, each in row-major order of its first
+    # pixel: start and end ids, float64 weights) and each free pixel's sink capacity (its
+    # node order), the sum of its n-links to pixels that are not free, added direction by
+    # direction, for each direction the links forward from the pixel, then those back to it.
+    d, h, w = pair_weights.shape
+    node = np.full((h, w), -1, dtype=np.int64)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if free[y, x]:
+                node[y, x] = count
+                count += 1
+    starts = np.empty(d * count, dtype=np.int64)
+    ends = np.empty(d * count, dtype=np.int64)
+    weights = np.empty(d * count)
+    to_sink = np.zeros((h, w))
+    m = 0
+    for k in range(d):
+        dy, dx = offsets[k, 0], offsets[k, 1]
+        x_start, x_stop = max(0, -dx), w - max(0, dx)
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                here, there = free[y, x], free[y + dy, x + dx]
+                if here and there:
+                    starts[m], ends[m] = node[y, x], node[y + dy, x + dx]
+                    weights[m] = pair_weights[k, y, x]
+                    m += 1
+                elif here:
+                    to_sink[y, x] += pair_weights[k, y, x]
+        for y in range(h - dy):
+            for x in range(x_start, x_stop):
+                if free[y + dy, x + dx] and not free[y, x]:
+                    to_sink[y + dy, x + dx] += pair_weights[k, y, x]
+    sink = np.empty(count)
+    for y in range(h):
+        for x in range(w):
+            if free[y, x]:
+                sink[node[y, x]] = to_sink[y, x]
+    return starts[:m], ends[:m], weights[:m], sink
 
 
 class _FlowSolver(_CutSolver):
@@ -895,11 +1017,12 @@ def _noise_unit(feats, valid=None) -> float:
     # ``valid`` (H x W bool), only pairs of valid pixels count: saturated glare and black
     # shadow have no noise, and their zero differences would shrink the unit.
     step = 2 if feats.shape[0] > 64 else 1
-    sub = feats[::step, ::step]
-    every = np.ones(sub.shape[:2], dtype=bool)
-    d2 = _pair_sq_differences(sub, every if valid is None else np.asarray(valid)[::step, ::step])
+    feats = np.ascontiguousarray(feats)
+    every = np.ones(feats.shape[:2], dtype=bool)
+    d2 = _pair_sq_differences(feats, every if valid is None
+                              else np.ascontiguousarray(valid, dtype=bool), step)
     if d2.size == 0:
-        d2 = _pair_sq_differences(sub, every)
+        d2 = _pair_sq_differences(feats, every, step)
     if d2.size:
         # The middle one or two squared distances (their square roots are the middle
         # distances: the root keeps the order), then np.median's own arithmetic on them.
@@ -910,18 +1033,19 @@ def _noise_unit(feats, valid=None) -> float:
 
 
 @numba.njit(cache=True)
-def _pair_sq_differences(feats, valid):
+def _pair_sq_differences(feats, valid, step):
     # Squared feature distance (float32, summed channel by channel from 0, as
-    # ``neighbour_sq_differences``) of each pair of horizontal and vertical neighbours that
-    # are both valid: a 1-D array in no particular order.
+    # ``neighbour_sq_differences``) of each pair of pixels ``step`` apart in a row or a
+    # column, on every ``step``-th row and column (the neighbours of feats[::step, ::step],
+    # without the strided copy), that are both valid: a 1-D array in no particular order.
     h, w, channels = feats.shape
-    out = np.empty(2 * h * w, dtype=np.float32)
+    out = np.empty(2 * (h // step + 1) * (w // step + 1), dtype=np.float32)
     m = 0
-    for y in range(h):
-        for x in range(w):
+    for y in range(0, h, step):
+        for x in range(0, w, step):
             if not valid[y, x]:
                 continue
-            for dy, dx in ((0, 1), (1, 0)):
+            for dy, dx in ((0, step), (step, 0)):
                 qy, qx = y + dy, x + dx
                 if qy >= h or qx >= w or not valid[qy, qx]:
                     continue
@@ -986,6 +1110,10 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
                                                        cv2.COLOR_RGB2GRAY)))
     timings['features'] = time.perf_counter() - t
     t = time.perf_counter()
+    # The background's flood from outside the polygon runs on the second thread meanwhile;
+    # the one from the holes inside, which need the object's, then goes only where it beats
+    # it (``connectedness_with_floor``: the values of the flood from both at once).
+    outside = flood_later(levels, ~inside)
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
     # Holes: however well the target's pixels connect to the object seeds, a hole connects
     # only weakly (every path crosses the target's edge), and no background seed lies on its
@@ -1000,7 +1128,7 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
         separable = _surround_seeds(image, inside, own, surround, params.surround_overlap)
         if separable is not None:
             holes |= separable
-    mu_background = connectedness_from_levels(levels, ~inside | holes)
+    mu_background = connectedness_with_floor(levels, holes, outside.result())
     timings['connectedness'] = time.perf_counter() - t
     # eq. 2: labelling p object costs its connectedness to the background, and back.
     unary_background = mu_object
@@ -1084,8 +1212,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     t = time.perf_counter()
     small_mask, ks, changes = _k_sequence(
         solver, unary_object, unary_background, params,
-        (lambda later: early.append(_LOOK_AHEAD.submit(
-            _early_box_features, crop, inside, later, factor, params, crop_lab)))
+        (lambda later: early.append(_EarlyBox(_LOOK_AHEAD, crop, inside, later, factor,
+                                              params, crop_lab)))
         if refining else None)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
@@ -1211,8 +1339,7 @@ def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None) -> RimLines:
         / max(noise, 0.5)
     rim = strength > level
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(rim.astype(np.uint8),
-                                                               connectivity=8)
+    count, labels, stats = _components(rim.astype(np.uint8), connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
     kept = np.zeros(count, dtype=bool)
     kept[pieces] = True
@@ -1258,7 +1385,7 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover):
     if hole_cover > 0:
         mask = mask & ~_hull_holes(labels, stats, pieces, rim, mask, hole_cover,
                                    share * mask.sum(), width)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+    count, labels, stats = _components(
         (mask & ~rim).astype(np.uint8), connectivity=4)
     if count <= 2:
         return mask
@@ -1365,8 +1492,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
                                    cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
     free = inside & ~barrier & (filled == 0)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8),
-                                                               connectivity=4)
+    count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
     if big.size == 0:
         return out
@@ -1477,8 +1603,7 @@ def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
     closed = (cv2.distanceTransform(near.astype(np.uint8), cv2.DIST_L2, 5) > radius) | (box > 0)
     cand = closed & (box == 0) & small_inside
     grown = np.zeros(box.shape, np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8),
-                                                               connectivity=8)
+    count, labels, stats = _components(cand.astype(np.uint8), 8)
     one = np.ones((3, 3), np.uint8)
     for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= across * across) + 1:
         c, r, cw, ch = stats[i, :4]
@@ -1571,7 +1696,7 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
         > level * noise
     # One pixel wider: a ring's weak spots, where noise drops a step below the level, close.
     steps = cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+    count, labels, stats = _components(
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
     # The mask with its holes filled: a hole next to one dropped before is still inside.
@@ -1824,10 +1949,11 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
     core_area = np.count_nonzero(core_mask)
     for i in pieces[np.minimum(stats[pieces, 2], stats[pieces, 3]) >= 2 * width]:
         x0, y0, w, h = stats[i, :4]
+        if np.median(_piece_values(labels, i, x0, y0, w, h, dist, factor)) < \
+                depth * dist.max():
+            continue   # (the part's own outline, mostly: its window is the whole mask's)
         piece = labels[y0:y0 + h, x0:x0 + w] == i
         ys, xs = np.nonzero(piece)
-        if np.median(dist[(ys + y0) // factor, (xs + x0) // factor]) < depth * dist.max():
-            continue
         hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
         near = cv2.dilate(np.pad(piece, 2).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         if _turn_sectors(hull[:, 0, :] + 2, near) < turn_sectors:
@@ -1839,6 +1965,21 @@ def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sect
         if np.count_nonzero(core_mask & (disc > 0)) < 0.5 * core_area:
             out |= disc
     return out > 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _piece_values(labels, piece, x0, y0, w, h, values, factor):
+    # values[y // factor, x // factor] at the pixels (x, y) of the window (x0, y0, w, h)
+    # labelled ``piece``, in row-major order: what indexing with np.nonzero of the piece's
+    # window gives, without its mask and index arrays.
+    out = np.empty(w * h, dtype=values.dtype)
+    m = 0
+    for y in range(y0, y0 + h):
+        for x in range(x0, x0 + w):
+            if labels[y, x] == piece:
+                out[m] = values[y // factor, x // factor]
+                m += 1
+    return out[:m]
 
 
 def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_sectors=7):
@@ -1889,10 +2030,15 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
     return out
 
 
+@numba.njit(cache=True, nogil=True)
 def _upscaled(small_mask, factor, inside):
     # The coarse mask at full resolution (each block's label on its pixels), inside only.
     h, w = inside.shape
-    return np.repeat(np.repeat(small_mask, factor, axis=0), factor, axis=1)[:h, :w] & inside
+    out = np.empty((h, w), dtype=np.bool_)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = small_mask[y // factor, x // factor] and inside[y, x]
+    return out
 
 
 def _band(coarse, inside, band_radius):
@@ -1919,14 +2065,39 @@ def _box_features(crop, box, params, lab=None):
     return box, feats, unit, _sampled_mean_sq(feats)
 
 
-def _early_box_features(crop, inside, later, factor, params, lab):
-    # ``_box_features`` on the box of the band round the coarse mask of the look-ahead cut
-    # (``later``, the future of its mask, done: this runs on its thread after it), or None
-    # when it was cancelled or its band is empty. A guess at the final box.
-    small_mask = later.result()
-    box = None if small_mask is None else _band(
-        _upscaled(small_mask, factor, inside), inside, params.band_radius)[2]
-    return None if box is None else _box_features(crop, box, params, lab)
+class _EarlyBox:
+    """``_box_features`` on the box of the band round the coarse mask of the look-ahead cut
+    (``later``, the future of its mask), on ``worker`` after that cut: a guess at the final
+    box. The box is told (``box``, once ``known`` is set) before the features are computed,
+    so that ``_refine`` waits for them only when the final box is that one (when the
+    sequence stopped at the second K, the third's box may not be the second's: the features
+    would be waited for in vain), and the worker leaves them out when ``_refine`` has told
+    it another box (``final``) by then."""
+
+    def __init__(self, worker, crop, inside, later, factor, params, lab):
+        self.box, self.final = None, None
+        self.known = threading.Event()
+        self.future = worker.submit(self._run, crop, inside, later, factor, params, lab)
+
+    def _run(self, crop, inside, later, factor, params, lab):
+        # None when the look-ahead cut was cancelled, its band is empty or the final box is
+        # another.
+        try:
+            small_mask = later.result()
+            self.box = None if small_mask is None else _band(
+                _upscaled(small_mask, factor, inside), inside, params.band_radius)[2]
+        finally:
+            self.known.set()
+        if self.box is None or (self.final is not None and self.final != self.box):
+            return None
+        return _box_features(crop, self.box, params, lab)
+
+    def features_for(self, box):
+        """The features of ``box`` (``_box_features``' tuple) if they are the guess's, else
+        None without waiting for them."""
+        self.final = box
+        self.known.wait()
+        return self.future.result() if self.box == box else None
 
 
 def _refine(crop, inside, coarse, params, k, lab=None, early=None):
@@ -1937,10 +2108,10 @@ def _refine(crop, inside, coarse, params, k, lab=None, early=None):
     object's side, background seeds on the other) and its paths stay in the band; the Potts
     terms to fixed neighbours become t-links. Returns (H x W bool mask, band pixel count).
     lab: optional, the crop's 8-bit CIELAB (cv2) when converted already. early: optional
-    future of ``_early_box_features``, used when its box is this band's (the same values).
+    ``_EarlyBox``, its features used when its box is this band's (the same values).
     """
     band, ring, box = _band(coarse, inside, params.band_radius)
-    guess = None if early is None else early.result()
+    guess = None if early is None else early.features_for(box)
     if box is None:
         return coarse, 0
     # Everything on the box around the band and its ring: the features (their noise unit and
@@ -2102,6 +2273,24 @@ def _grabcut(img, inside, params, t_start):
     return SegmentationResult(mask=mask, method='grabcut', roi=(0, img.shape[0], 0, img.shape[1]),
                               timings={'grabcut': time.perf_counter() - t,
                                        'total': time.perf_counter() - t_start})
+
+
+def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
+    """Load (or, on a fresh install, compile) the stage's compiled kernels before the first
+    real image: segment a small synthetic image and cut a tiny grid by push-relabel, which
+    that image's coarse cut does not choose. The first ``segment`` call of a process took
+    0.76 s against 0.15 s for the next (numba's start-up and cache loads), and a node's
+    first push-relabel image after a warm-up by ``segment`` alone another 60 ms."""
+    rng = np.random.default_rng(0)
+    image = np.clip(rng.normal(90, 3, (120, 120, 3)), 0, 255).astype(np.uint8)
+    image[40:80, 40:80] = 160
+    segment(image, np.array([[30.0, 30.0], [90.0, 30.0], [90.0, 90.0], [30.0, 90.0]]),
+            params)
+    free = np.zeros((8, 8), dtype=bool)
+    free[2:6, 2:6] = True
+    flow = GridFlow(np.ones((4, 8, 8)), ~free)
+    flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
+    flow.min_cut()
 
 
 def error_rate(mask, truth) -> float:
