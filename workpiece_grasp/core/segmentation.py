@@ -286,7 +286,8 @@ _INTERVALS = {
     'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
     'hole_soft_arc': (0, 360, True, True),
-    'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
+    'face_hull': (0, 1, True, True), 'bay_share': (0, 1, True, True),
+    'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
@@ -353,6 +354,9 @@ class SegmentationParams:
     #   convex hull (a bay lies in it)
     face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    bay_share: float = 0.35          # rfc: a rim line or soft edge curving through 150 deg
+    #   with the part on its convex side and its mouth no line: the mask from it to the
+    #   mouth is a bay, dropped if at most this share of the mask (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many
     #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
@@ -1120,6 +1124,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
+        if params.bay_share > 0:
+            mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
+                                 params.face_level if params.face_level > 0 else 8.0,
+                                 params.bay_share)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part.
         mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
@@ -1703,6 +1711,135 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
                                               rest, arc_deg, largest, arc_width,
                                               min_area=min_area)
     return out & mask
+
+
+def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int = 5,
+          min_size: int = 60, arm: int = 25, side_share: float = 0.5) -> np.ndarray:
+    """H x W bool: the bays (notches open to the part's side) that the cut gave to the part.
+    mask: H x W bool; lines: ``_rim_lines``; edges: H x W, nonzero on the soft edges
+    (``_soft_edges``) or None. A bay's curved wall shows as a rim line or a soft edge with
+    the part on its convex side, and the bay (the table) on its concave side and out to its
+    mouth, which is no line. Each 8-connected piece of rim or edge of at least ``min_size``
+    pixels, 30 across, at least 0.8 in the mask, turning through ``turn_sectors`` of 12
+    directions (150 degrees), is a bay's wall when: its convex hull is at least half mask;
+    a ring 3 to 8 pixels round it outside the hull is at least 0.8 mask (the part); its
+    arms (the pixels within ``arm`` of its two ends, the ends of the hull's longest edge
+    off the piece: the chord) point, summed, away from the hull (at least 0.5 along the
+    chord's normal); the rays from the chord along that direction leave the mask (0.8 of
+    them) within the chord's length; the mask's outline where they leave it shows no rim
+    line (75th percentile of the line strength within 2 pixels below ``level`` noise units:
+    a part's side is a dark line, a bay's mouth the table); the part lies beside the mouth
+    (at least ``side_share`` of the pixels beside the rays' strip, 2 to 8 pixels out, on one
+    side, mask); and the hull with the rays' pixels is at most ``max_share`` of the mask.
+    Then those pixels (less the rim) are the bay."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    sources = [lines.rim] + ([] if edges is None else [edges > 0])
+    # The rays leave the mask through its outer outline (a hole's rim opens into the hole).
+    filled = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    for source in sources:
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(
+            (source & mask).astype(np.uint8), connectivity=8)
+        for i in np.flatnonzero((stats[1:, cv2.CC_STAT_AREA] >= min_size)
+                                & (np.maximum(stats[1:, 2], stats[1:, 3]) >= 30)) + 1:
+            x0, y0, bw, bh = stats[i, :4]
+            ys, xs = np.nonzero(labels[y0:y0 + bh, x0:x0 + bw] == i)
+            region = _bay(xs + x0, ys + y0, mask, filled, lines.strength, level,
+                          turn_sectors, arm, side_share)
+            if region is not None and np.count_nonzero(region[1]) <= max_share * area:
+                (r0, r1, c0, c1), pixels = region
+                out[r0:r1, c0:c1] |= pixels
+    return out & ~lines.rim
+
+
+def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
+    # ``_bays``' tests on one piece (pixel columns xs, rows ys): ((r0, r1, c0, c1), the bay's
+    # pixels in that window) or None.
+    h, w = mask.shape
+    x0, y0 = int(xs.min()), int(ys.min())
+    piece = np.zeros((int(ys.max()) - y0 + 5, int(xs.max()) - x0 + 5), np.uint8)
+    piece[ys - y0 + 2, xs - x0 + 2] = 1
+    near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
+    hull = cv2.convexHull(np.column_stack([xs - x0 + 2, ys - y0 + 2]).astype(np.int32))[:, 0]
+    if len(hull) < 3 or _turn_sectors(hull, near) < turn_sectors:
+        return None
+    # The chord: the hull's longest edge whose middle is off the piece.
+    p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
+    mid = np.rint(0.5 * (p + q)).astype(int)
+    off = ~near[mid[:, 1], mid[:, 0]]
+    if not off.any():
+        return None
+    lengths = np.where(off, np.hypot(*(q - p).T), -1.0)
+    k = int(np.argmax(lengths))
+    chord = lengths[k]
+    if chord < 30:
+        return None
+    a, b = p[k] + [x0 - 2, y0 - 2], q[k] + [x0 - 2, y0 - 2]
+    t = (b - a) / chord
+    normal = np.array([t[1], -t[0]])
+    if np.dot(hull.mean(0) + [x0 - 2, y0 - 2] - a, normal) > 0:
+        normal = -normal
+    direction = np.zeros(2)
+    for end in (a, b):
+        close = np.hypot(xs - end[0], ys - end[1]) <= arm
+        g = end - np.array([xs[close].mean(), ys[close].mean()])
+        direction += g / max(np.hypot(*g), 1e-6)
+    direction /= max(np.hypot(*direction), 1e-6)
+    if np.dot(direction, normal) < 0.5:
+        return None
+    reach = int(np.ceil(chord))
+    corners = np.vstack([hull + [x0 - 2, y0 - 2], a + direction * reach, b + direction * reach])
+    c0, r0 = np.maximum(np.floor(corners.min(0)).astype(int) - 9, 0)
+    c1, r1 = np.minimum(np.ceil(corners.max(0)).astype(int) + 10, [w, h])
+    m = mask[r0:r1, c0:c1]
+    cup = np.zeros(m.shape, np.uint8)
+    cv2.fillConvexPoly(cup, (hull + [x0 - 2 - c0, y0 - 2 - r0]).astype(np.int32), 1)
+    if np.count_nonzero(m & (cup > 0)) < 0.5 * np.count_nonzero(cup):
+        return None
+    mine = np.zeros(m.shape, np.uint8)
+    mine[ys - r0, xs - c0] = 1
+    ring = (cv2.dilate(mine, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))) > 0) & \
+        ~(cv2.dilate(cup, np.ones((5, 5), np.uint8)) > 0)
+    if np.count_nonzero(ring & m) < 0.8 * max(np.count_nonzero(ring), 1):
+        return None
+    # The rays: the window in (u along the chord, v along the direction) coordinates.
+    frame = cv2.warpAffine(filled[r0:r1, c0:c1], np.float32(
+        [[t[0], direction[0], a[0] - c0], [t[1], direction[1], a[1] - r0]]),
+        (int(chord) + 1, reach + 1), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+    run = np.logical_and.accumulate(frame, axis=0)
+    exits = run.sum(axis=0)
+    ended = np.flatnonzero(exits <= reach)
+    if ended.size < 0.8 * exits.size:
+        return None
+    ex = np.rint(a[0] + t[0] * ended + direction[0] * exits[ended]).astype(int) - c0
+    ey = np.rint(a[1] + t[1] * ended + direction[1] * exits[ended]).astype(int) - r0
+    inner = (ex >= 0) & (ex < m.shape[1]) & (ey >= 0) & (ey < m.shape[0])
+    if not inner.any():
+        return None
+    lines_near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
+    if np.percentile(lines_near[ey[inner], ex[inner]], 75) >= level:
+        return None
+    gy, gx = np.mgrid[r0:r1, c0:c1]
+    inverse = np.linalg.inv(np.array([[t[0], direction[0]], [t[1], direction[1]]]))
+    u = inverse[0, 0] * (gx - a[0]) + inverse[0, 1] * (gy - a[1])
+    v = inverse[1, 0] * (gx - a[0]) + inverse[1, 1] * (gy - a[1])
+    depth = max(int(np.median(exits)), 3)
+    beside = 0.0
+    for low, high in ((-8, -2), (chord + 2, chord + 8)):
+        side = (u >= low) & (u <= high) & (v >= 0) & (v <= depth)
+        beside = max(beside, np.count_nonzero(side & m) / max(np.count_nonzero(side), 1))
+    if beside < side_share:
+        return None
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    on = (ui >= 0) & (ui < run.shape[1]) & (vi >= 0) & (vi < run.shape[0])
+    strip = np.zeros(m.shape, bool)
+    strip[on] = run[vi[on], ui[on]]
+    return (r0, r1, c0, c1), (strip | (cup > 0)) & m
 
 
 def _lightness(image) -> np.ndarray:
