@@ -1742,15 +1742,33 @@ def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int 
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    y0, x0 = rows[0], cols[0]
+    box = (slice(y0, rows[-1] + 1), slice(x0, cols[-1] + 1))
     for source in sources:
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(
-            (source & mask).astype(np.uint8), connectivity=8)
-        for i in np.flatnonzero((stats[1:, cv2.CC_STAT_AREA] >= min_size)
-                                & (np.maximum(stats[1:, 2], stats[1:, 3]) >= 30)) + 1:
-            x0, y0, bw, bh = stats[i, :4]
-            ys, xs = np.nonzero(labels[y0:y0 + bh, x0:x0 + bw] == i)
-            region = _bay(xs + x0, ys + y0, mask, filled, lines.strength, level,
-                          turn_sectors, arm, side_share)
+        # The pieces by their outlines (thin curves, or lines a few pixels wide: the
+        # outline's points stand for the piece), far cheaper than labelling the box.
+        pieces, hierarchy = cv2.findContours((source[box] & mask[box]).astype(np.uint8),
+                                             cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        for k, piece in enumerate(pieces):
+            if hierarchy[0, k, 3] >= 0 or len(piece) < min_size:
+                continue
+            _, _, bw, bh = cv2.boundingRect(piece)
+            if max(bw, bh) < 40 or min(bw, bh) < 12:
+                continue
+            # A closed ring (a hole's whole rim: its inner outline a quarter of its box or
+            # more) is no bay's wall; nor a streak whose hull is under 0.03 of its extent
+            # squared (a curve through 150 degrees spans at least 0.1).
+            child = hierarchy[0, k, 2]
+            while child >= 0:
+                _, _, cw, ch = cv2.boundingRect(pieces[child])
+                if cw * ch >= 0.25 * bw * bh:
+                    break
+                child = hierarchy[0, child, 0]
+            if child >= 0 or cv2.contourArea(cv2.convexHull(piece)) < 0.03 * max(bw, bh) ** 2:
+                continue
+            region = _bay(piece[:, 0, 0] + x0, piece[:, 0, 1] + y0, mask, filled,
+                          lines.strength, level, turn_sectors, arm, side_share)
             if region is not None and np.count_nonzero(region[1]) <= max_share * area:
                 (r0, r1, c0, c1), pixels = region
                 out[r0:r1, c0:c1] |= pixels
@@ -1759,30 +1777,37 @@ def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int 
 
 def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     # ``_bays``' tests on one piece (pixel columns xs, rows ys): ((r0, r1, c0, c1), the bay's
-    # pixels in that window) or None.
+    # pixels in that window) or None. The cheap tests first, on a window 9 pixels round it.
     h, w = mask.shape
-    x0, y0 = int(xs.min()), int(ys.min())
-    piece = np.zeros((int(ys.max()) - y0 + 5, int(xs.max()) - x0 + 5), np.uint8)
-    piece[ys - y0 + 2, xs - x0 + 2] = 1
+    wx, wy = max(int(xs.min()) - 9, 0), max(int(ys.min()) - 9, 0)
+    window = (slice(wy, min(int(ys.max()) + 10, h)), slice(wx, min(int(xs.max()) + 10, w)))
+    piece = np.zeros(mask[window].shape, np.uint8)
+    piece[ys - wy, xs - wx] = 1
     near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
-    hull = cv2.convexHull(np.column_stack([xs - x0 + 2, ys - y0 + 2]).astype(np.int32))[:, 0]
-    if len(hull) < 3 or _turn_sectors(hull, near) < turn_sectors:
+    hull = cv2.convexHull(np.column_stack([xs - wx, ys - wy]).astype(np.int32))[:, 0]
+    if len(hull) < 3:
         return None
     # The chord: the hull's longest edge whose middle is off the piece.
     p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
     mid = np.rint(0.5 * (p + q)).astype(int)
     off = ~near[mid[:, 1], mid[:, 0]]
-    if not off.any():
-        return None
     lengths = np.where(off, np.hypot(*(q - p).T), -1.0)
     k = int(np.argmax(lengths))
     chord = lengths[k]
-    if chord < 30:
+    if chord < 40 or _turn_sectors(hull, near) < turn_sectors:
         return None
-    a, b = p[k] + [x0 - 2, y0 - 2], q[k] + [x0 - 2, y0 - 2]
+    cup = np.zeros(piece.shape, np.uint8)
+    cv2.fillConvexPoly(cup, hull.astype(np.int32), 1)
+    if np.count_nonzero(mask[window] & (cup > 0)) < 0.5 * np.count_nonzero(cup):
+        return None
+    ring = (cv2.dilate(piece, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))) > 0) & \
+        ~(cv2.dilate(cup, np.ones((5, 5), np.uint8)) > 0)
+    if np.count_nonzero(ring & mask[window]) < 0.8 * max(np.count_nonzero(ring), 1):
+        return None
+    a, b = p[k] + [wx, wy], q[k] + [wx, wy]
     t = (b - a) / chord
     normal = np.array([t[1], -t[0]])
-    if np.dot(hull.mean(0) + [x0 - 2, y0 - 2] - a, normal) > 0:
+    if np.dot(hull.mean(0) + [wx, wy] - a, normal) > 0:
         normal = -normal
     direction = np.zeros(2)
     for end in (a, b):
@@ -1793,20 +1818,12 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     if np.dot(direction, normal) < 0.5:
         return None
     reach = int(np.ceil(chord))
-    corners = np.vstack([hull + [x0 - 2, y0 - 2], a + direction * reach, b + direction * reach])
+    corners = np.vstack([hull + [wx, wy], a + direction * reach, b + direction * reach])
     c0, r0 = np.maximum(np.floor(corners.min(0)).astype(int) - 9, 0)
     c1, r1 = np.minimum(np.ceil(corners.max(0)).astype(int) + 10, [w, h])
     m = mask[r0:r1, c0:c1]
     cup = np.zeros(m.shape, np.uint8)
-    cv2.fillConvexPoly(cup, (hull + [x0 - 2 - c0, y0 - 2 - r0]).astype(np.int32), 1)
-    if np.count_nonzero(m & (cup > 0)) < 0.5 * np.count_nonzero(cup):
-        return None
-    mine = np.zeros(m.shape, np.uint8)
-    mine[ys - r0, xs - c0] = 1
-    ring = (cv2.dilate(mine, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))) > 0) & \
-        ~(cv2.dilate(cup, np.ones((5, 5), np.uint8)) > 0)
-    if np.count_nonzero(ring & m) < 0.8 * max(np.count_nonzero(ring), 1):
-        return None
+    cv2.fillConvexPoly(cup, (hull + [wx - c0, wy - r0]).astype(np.int32), 1)
     # The rays: the window in (u along the chord, v along the direction) coordinates.
     frame = cv2.warpAffine(filled[r0:r1, c0:c1], np.float32(
         [[t[0], direction[0], a[0] - c0], [t[1], direction[1], a[1] - r0]]),
@@ -1816,13 +1833,13 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     ended = np.flatnonzero(exits <= reach)
     if ended.size < 0.8 * exits.size:
         return None
-    ex = np.rint(a[0] + t[0] * ended + direction[0] * exits[ended]).astype(int) - c0
-    ey = np.rint(a[1] + t[1] * ended + direction[1] * exits[ended]).astype(int) - r0
-    inner = (ex >= 0) & (ex < m.shape[1]) & (ey >= 0) & (ey < m.shape[0])
-    if not inner.any():
-        return None
-    lines_near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
-    if np.percentile(lines_near[ey[inner], ex[inner]], 75) >= level:
+    # The strongest line within 2 pixels of each exit (the mouth).
+    ex = np.rint(a[0] + t[0] * ended + direction[0] * exits[ended]).astype(int)
+    ey = np.rint(a[1] + t[1] * ended + direction[1] * exits[ended]).astype(int)
+    around = np.arange(-2, 3)
+    mouth = strength[np.clip(ey[:, None, None] + around[None, :, None], 0, h - 1),
+                     np.clip(ex[:, None, None] + around[None, None, :], 0, w - 1)]
+    if np.percentile(mouth.reshape(len(ex), -1).max(axis=1), 75) >= level:
         return None
     gy, gx = np.mgrid[r0:r1, c0:c1]
     inverse = np.linalg.inv(np.array([[t[0], direction[0]], [t[1], direction[1]]]))
