@@ -49,6 +49,13 @@
 # out, 1.64 -> 1.44 % on 10 more (35 37.3 -> 28.6, 1018 22.4 -> 19.8, 1026 2.7 -> 0.8; none
 # worse); the rings alone 1.81 / 7.73 / 1.64; hole_soft 4 the same, 6: 1.82 / 7.81;
 # hole_soft_arc 150: 1.72 / 7.62 / 1.44 (1014 3.9 -> 4.1), 120 takes small glare patches too.
+# bay_share 0.25 (a rim line or soft edge curving through 150 deg, the part on its convex
+# side, rays from its chord along its arms leaving the mask within the chord's length through
+# an outline with no line: the mask from it to that mouth is a bay, dropped if at most 25 % of
+# the mask): 1.586 -> 1.299 % on the 50 (35 28.6 -> 15.8, 6 1.9 -> 0.3), 4.845 -> 2.725 % held
+# out (1010 47.4 -> 5.6, 1014 3.9 -> 3.3), 1.437 % on 10 more the same; 0.35 the same, 0.5
+# takes 1015's shadow patch (2.2 -> 41.9 %): bays 0.004 to 0.17 of their masks, false ones 0.40
+# and 0.51.
 # fallback_fill 0.95 and surround_overlap 0.3 are for ordinary photographs (a strongly
 # textured table of another colour: workpiece_grasp_sim.photos, benchmarks/bench_photos.py);
 # the sim's masks fill at most 0.87 of the polygon. surround_overlap 0.3 (the object's colours:
@@ -94,6 +101,7 @@ segmentation_node:
     face_level: 8.0
     face_hull: 0.9
     face_contrast: 0.0
+    bay_share: 0.25
     bend_width: 25
     fallback_fill: 0.95
     surround_overlap: 0.3

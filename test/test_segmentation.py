@@ -826,6 +826,50 @@ def test_no_face_in_a_bay_that_the_carried_on_outline_closes():
     assert seg._enclosed_faces(lines, inside, mask, 1e9, 1.0)[bay].any()   # no hull test
 
 
+def _bay_plate(mouth_line):
+    # A 180 x 120 plate with a bay in its right side (a half disc of radius 30 centred at x
+    # 175, y 100, and its channel out to the side at x 220), the whole of it in the cut's
+    # mask: the plate's outline and the bay's wall dark lines, the wall stopping 12 pixels
+    # short of the side, the side's line showing across the mouth only with ``mouth_line``.
+    # Returns (lines, mask, bay).
+    rng = np.random.default_rng(4)
+    h, w = 200, 260
+    img = np.full((h, w, 3), 150.0)
+    cv2.polylines(img, [np.array([[220, 50], [220, 40], [40, 40], [40, 160], [220, 160],
+                                  [220, 150]])], False, (70, 70, 70), 2)
+    if mouth_line:
+        cv2.line(img, (220, 50), (220, 150), (70, 70, 70), 2)
+    cv2.ellipse(img, (175, 100), (30, 30), 0, 90, 270, (70, 70, 70), 2)
+    cv2.line(img, (175, 70), (208, 70), (70, 70, 70), 2)
+    cv2.line(img, (175, 130), (208, 130), (70, 70, 70), 2)
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    mask = np.zeros((h, w), np.uint8)
+    cv2.rectangle(mask, (40, 40), (220, 160), 1, -1)
+    bay = np.zeros((h, w), np.uint8)
+    cv2.circle(bay, (175, 100), 30, 1, -1)
+    cv2.rectangle(bay, (175, 70), (220, 130), 1, -1)
+    return seg._rim_lines(img, 4.0, 7), mask > 0, bay > 0
+
+
+def test_a_bay_that_the_cut_gave_to_the_part_is_dropped_to_its_mouth():
+    lines, mask, bay = _bay_plate(mouth_line=False)
+    out = seg._bays(mask, lines, None, 8.0, 0.35)
+    inner = cv2.erode(bay.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert out[inner & mask].mean() > 0.95
+    near = cv2.dilate(bay.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert not (out & ~near).any()                   # nothing of the plate round it
+    # A bay larger than the share asked for stays.
+    assert not seg._bays(mask, lines, None, 8.0, 0.05).any()
+
+
+def test_no_bay_where_a_line_runs_across_its_mouth():
+    # The same U-shaped rim opening onto the plate's outline (a line): a hole's rim seen on
+    # one side, not a bay; the plate between it and the side stays.
+    lines, mask, bay = _bay_plate(mouth_line=True)
+    assert not seg._bays(mask, lines, None, 8.0, 0.35).any()
+    assert seg._bays(mask, lines, None, 1e9, 0.35)[bay].any()   # the line is what keeps it
+
+
 def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
     # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
     # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.

@@ -168,10 +168,42 @@ Choices of ours (METHOD.md marks them **(ours)**):
   contrast across their carried-on mouth (true bays 3 to 6 noise units, the part's
   regions cut off the same way 0 to 45: no margin); the rule on 2 x 2 blocks (1.86 % on
   the 50 against 1.69, and little faster). Holes in deep shadow with no visible edge (34,
-  2) and bays open to the side (35, 1010, 1018) stay. Time, interleaved with the rule off
-  on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
-  median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
-  box with cv2's statistics instead of tracing the outlines took 4 ms more).
+  2) stay, and so did bays open to the side (35, 1010, 1018: the next rule). Time,
+  interleaved with the rule off on the 50, best of 5 per image, on this 2-core machine
+  under a load of 4.5 to 5.8 (off: median 168 ms, 1.75 times a quiet machine's): median
+  +10.7 ms, mean +9.2 (labelling the box with cv2's statistics instead of tracing the
+  outlines took 4 ms more).
+- Bays, after the soft holes: a notch open to the part's side shows the table, which the
+  cut often takes for the part (lit alike once shading is flattened), up to the bay's wall,
+  a rim line or a soft edge (35: 28.6 % of the part false, 1010: 47.4). That wall curves
+  round the bay with the part on its convex side, and the bay runs from it to its mouth, the
+  mask's outline where no line shows (a part's side is a dark line; the table meets the
+  table). A piece of rim or soft edge in the mask (by its outline: at least 60 points, 40 by
+  12 pixels, not a closed ring, its hull at least 0.03 of its extent squared) is a bay's
+  wall when its hull's longest edge off it (the chord) is at least 40 pixels, it turns
+  through 150 degrees (5 of 12 directions), the hull is at least half mask, a ring 3 to 8
+  pixels round it outside the hull 0.8 mask, its two arms (within 25 pixels of the chord's
+  ends) point, summed, at least 0.5 along the chord's outward normal, 0.8 of the rays from
+  the chord along them leave the mask with its holes filled within the chord's length, the
+  75th percentile of the line strength within 2 pixels of where they leave is below
+  ``face_level`` (8 noise units; 8 when that rule is off), the mask lies beside the rays'
+  strip (2 to 8 pixels out, at least half of it, on one side or both), and the hull with the
+  rays' pixels is at most ``bay_share`` of the mask; those pixels, less the rim, are dropped.
+  Measured: 1.586 -> 1.299 % mean error on the 50 tuning scenes, 4.845 -> 2.725 % on 20 held
+  out, 1.437 % on 10 more (the same masks); better 35 (28.6 -> 15.8 %: the bay's arc, traced
+  on part of its width, leaves the corners by its walls), 6 (1.9 -> 0.3: a glare's bleed
+  over the top edge), 1010 (47.4 -> 5.6), 1014 (3.9 -> 3.3); none worse; the photo-like
+  scenes the same (0.72 / 4.53 / 4.55 %). The bays taken are 0.004 to 0.17 of their masks,
+  the false candidates that pass every other test 0.40 (1015, a rectangular shadow's soft
+  edge: 2.2 -> 41.9 % at bay_share 0.5) and 0.51 (2, a shadow's curved edge across the
+  plate); 0.25 and 0.35 give the same. In a first version (no share cap), without the side
+  test shadow edges came in (2: 7.7 -> 55 %, 1015: 2.2 -> 13.8) and without the mouth test
+  the part beside a rim (48: 0.3 -> 1.0 %, its mouth's lines 27 noise units against the bays'
+  3.6 to 4.7); with the rays stopped by a hole (a slot's rim, a U opening into it), the part
+  beside a slot went (1022: 10.0 -> 10.2 %). 1018's bay,
+  whose wall shows on a quarter of its arc, stays. Time, the function alone on the 50 under
+  a load of 5 to 6 on this 2-core machine: 2.4 ms a scene called apart, median 6.1 (mean
+  6.7, max 24) timed inside ``segment`` (best of 3).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -354,7 +386,7 @@ class SegmentationParams:
     #   convex hull (a bay lies in it)
     face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
-    bay_share: float = 0.35          # rfc: a rim line or soft edge curving through 150 deg
+    bay_share: float = 0.25          # rfc: a rim line or soft edge curving through 150 deg
     #   with the part on its convex side and its mouth no line: the mask from it to the
     #   mouth is a bay, dropped if at most this share of the mask (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many

@@ -99,6 +99,9 @@ PARAMETERS = {
     'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
                       'from what lies across its carried-on outline (a bay: the table either '
                       'side)', 0.0, 100.0),
+    'bay_share': ('rfc: a rim line or soft edge curving through 150 deg with the part on its '
+                  'convex side and its mouth no line: the mask from it to the mouth is a bay, '
+                  'dropped if at most this share of the mask (0: off)', 0.0, 1.0),
     'bend_width': ('rfc: a straight channel off the mask at most this many pixels wide that '
                    "crosses it from side to side is a bend's glare strip and is added (0: off)",
                    0, 200),
