@@ -52,8 +52,8 @@
 # bay_share 0.25 (a rim line or soft edge curving through 150 deg, the part on its convex
 # side, rays from its chord along its arms leaving the mask within the chord's length through
 # an outline with no line: the mask from it to that mouth is a bay, dropped if at most 25 % of
-# the mask): 1.586 -> 1.299 % on the 50 (35 28.6 -> 15.8, 6 1.9 -> 0.3), 4.845 -> 2.725 % held
-# out (1010 47.4 -> 5.6, 1014 3.9 -> 3.3), 1.437 % on 10 more the same; 0.35 the same, 0.5
+# the mask): 1.586 -> 1.298 % on the 50 (35 28.6 -> 15.8, 6 1.9 -> 0.3), 4.845 -> 2.705 % held
+# out (1010 47.4 -> 5.2, 1014 3.9 -> 3.3), 1.437 % on 10 more the same; 0.35 the same, 0.5
 # takes 1015's shadow patch (2.2 -> 41.9 %): bays 0.004 to 0.17 of their masks, false ones 0.40
 # and 0.51.
 # fallback_fill 0.95 and surround_overlap 0.3 are for ordinary photographs (a strongly
