@@ -205,9 +205,10 @@ Choices of ours (METHOD.md marks them **(ours)**):
   beside a slot went (1022: 10.0 -> 10.2 %); the plain directions (25 pixels, no
   extrapolation) fanned the rays into the tab between 1010's two bays (5.6 %, 2.725 % held
   out); weighting the straighter arm more lost 6's gain (1.329 % on the 50). 1018's bay,
-  whose wall shows on a quarter of its arc, stays. Time, the function alone on the 50 under
-  a load of 5 to 6 on this 2-core machine: 2.4 ms a scene called apart, median 6.1 (mean
-  6.7, max 24) timed inside ``segment`` (best of 3).
+  whose wall shows on a quarter of its arc, stays. Time on the 50, interleaved with the
+  rule off, best of 3 per image, on this 2-core machine under a load of 2.7 to 3.4 (off:
+  median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7 ms a scene called
+  apart, median 4.7 (max 14) inside ``segment``.
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -1854,8 +1855,8 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     for end in (a, b):
         distance = np.hypot(xs - end[0], ys - end[1])
         angles = []
-        for reach_ in (arm, 2 * arm):
-            close = distance <= reach_
+        for radius in (arm, 2 * arm):
+            close = distance <= radius
             angles.append(np.arctan2(end[1] - ys[close].mean(), end[0] - xs[close].mean()))
         turn = np.angle(np.exp(1j * (angles[0] - angles[1])))
         angle = angles[0] + turn
