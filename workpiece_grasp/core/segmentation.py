@@ -168,10 +168,47 @@ Choices of ours (METHOD.md marks them **(ours)**):
   contrast across their carried-on mouth (true bays 3 to 6 noise units, the part's
   regions cut off the same way 0 to 45: no margin); the rule on 2 x 2 blocks (1.86 % on
   the 50 against 1.69, and little faster). Holes in deep shadow with no visible edge (34,
-  2) and bays open to the side (35, 1010, 1018) stay. Time, interleaved with the rule off
-  on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
-  median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
-  box with cv2's statistics instead of tracing the outlines took 4 ms more).
+  2) stay, and so did bays open to the side (35, 1010, 1018: the next rule). Time,
+  interleaved with the rule off on the 50, best of 5 per image, on this 2-core machine
+  under a load of 4.5 to 5.8 (off: median 168 ms, 1.75 times a quiet machine's): median
+  +10.7 ms, mean +9.2 (labelling the box with cv2's statistics instead of tracing the
+  outlines took 4 ms more).
+- Bays, after the soft holes: a notch open to the part's side shows the table, which the
+  cut often takes for the part (lit alike once shading is flattened), up to the bay's wall,
+  a rim line or a soft edge (35: 28.6 % of the part false, 1010: 47.4). That wall curves
+  round the bay with the part on its convex side, and the bay runs from it to its mouth, the
+  mask's outline where no line shows (a part's side is a dark line; the table meets the
+  table). A piece of rim or soft edge in the mask (by its outline: at least 60 points, 40 by
+  12 pixels, not a closed ring, its hull at least 0.03 of its extent squared) is a bay's
+  wall when its hull's longest edge off it (the chord) is at least 40 pixels, it turns
+  through 150 degrees (5 of 12 directions), the hull is at least half mask, a ring 3 to 8
+  pixels round it outside the hull 0.8 mask, its two arms (their tangents at the chord's
+  ends: the directions from the mean of the pixels within 25 pixels of an end and within
+  50, extrapolated, since on a curve each lags the tangent by about half its turn) point,
+  summed, at least 0.5 along the chord's outward normal, 0.8 of the rays from
+  the chord along them leave the mask with its holes filled within the chord's length, the
+  75th percentile of the line strength within 2 pixels of where they leave is below
+  ``face_level`` (8 noise units; 8 when that rule is off), the mask lies beside the rays'
+  strip (2 to 8 pixels out, at least half of it, on one side or both), and the hull with the
+  rays' pixels is at most ``bay_share`` of the mask; those pixels, less the rim, are dropped.
+  Measured: 1.586 -> 1.298 % mean error on the 50 tuning scenes, 4.845 -> 2.705 % on 20 held
+  out, 1.437 % on 10 more (the same masks); better 35 (28.6 -> 15.8 %: the bay's arc, traced
+  on part of its width, leaves the corners by its walls), 6 (1.9 -> 0.3: a glare's bleed
+  over the top edge), 1010 (47.4 -> 5.2), 1014 (3.9 -> 3.3); none worse; the photo-like
+  scenes the same (0.72 / 4.53 / 4.55 %). The bays taken are 0.004 to 0.17 of their masks,
+  the false candidates that pass every other test 0.40 (1015, a rectangular shadow's soft
+  edge: 2.2 -> 41.9 % at bay_share 0.5) and 0.51 (2, a shadow's curved edge across the
+  plate); 0.25 and 0.35 give the same. In a first version (no share cap), without the side
+  test shadow edges came in (2: 7.7 -> 55 %, 1015: 2.2 -> 13.8) and without the mouth test
+  the part beside a rim (48: 0.3 -> 1.0 %, its mouth's lines 27 noise units against the bays'
+  3.6 to 4.7); with the rays stopped by a hole (a slot's rim, a U opening into it), the part
+  beside a slot went (1022: 10.0 -> 10.2 %); the plain directions (25 pixels, no
+  extrapolation) fanned the rays into the tab between 1010's two bays (5.6 %, 2.725 % held
+  out); weighting the straighter arm more lost 6's gain (1.329 % on the 50). 1018's bay,
+  whose wall shows on a quarter of its arc, stays. Time on the 50, interleaved with the
+  rule off, best of 3 per image, on this 2-core machine under a load of 2.7 to 3.4 (off:
+  median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7 ms a scene called
+  apart, median 4.7 (max 14) inside ``segment``.
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -313,7 +350,8 @@ _INTERVALS = {
     'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
     'hole_soft_arc': (0, 360, True, True),
-    'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
+    'face_hull': (0, 1, True, True), 'bay_share': (0, 1, True, True),
+    'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
@@ -380,6 +418,9 @@ class SegmentationParams:
     #   convex hull (a bay lies in it)
     face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    bay_share: float = 0.25          # rfc: a rim line or soft edge curving through 150 deg
+    #   with the part on its convex side and its mouth no line: the mask from it to the
+    #   mouth is a bay, dropped if at most this share of the mask (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many
     #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
@@ -1251,6 +1292,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
+        if params.bay_share > 0:
+            mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
+                                 params.face_level if params.face_level > 0 else 8.0,
+                                 params.bay_share)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -1834,6 +1879,163 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
                                               rest, arc_deg, largest, arc_width,
                                               min_area=min_area)
     return out & mask
+
+
+def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int = 5,
+          min_size: int = 60, arm: int = 25, side_share: float = 0.5) -> np.ndarray:
+    """H x W bool: the bays (notches open to the part's side) that the cut gave to the part.
+    mask: H x W bool; lines: ``_rim_lines``; edges: H x W, nonzero on the soft edges
+    (``_soft_edges``) or None. A bay's curved wall shows as a rim line or a soft edge with
+    the part on its convex side, and the bay (the table) on its concave side and out to its
+    mouth, which is no line. Each 8-connected piece of rim or edge of at least ``min_size``
+    pixels, 30 across, at least 0.8 in the mask, turning through ``turn_sectors`` of 12
+    directions (150 degrees), is a bay's wall when: its convex hull is at least half mask;
+    a ring 3 to 8 pixels round it outside the hull is at least 0.8 mask (the part); its
+    arms (their tangents at its two ends, the ends of the hull's longest edge off the piece:
+    the chord, from the pixels within ``arm`` and 2 ``arm`` of them) point, summed, away
+    from the hull (at least 0.5 along the
+    chord's normal); the rays from the chord along that direction leave the mask (0.8 of
+    them) within the chord's length; the mask's outline where they leave it shows no rim
+    line (75th percentile of the line strength within 2 pixels below ``level`` noise units:
+    a part's side is a dark line, a bay's mouth the table); the part lies beside the mouth
+    (at least ``side_share`` of the pixels beside the rays' strip, 2 to 8 pixels out, on one
+    side, mask); and the hull with the rays' pixels is at most ``max_share`` of the mask.
+    Then those pixels (less the rim) are the bay."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    sources = [lines.rim] + ([] if edges is None else [edges > 0])
+    # The rays leave the mask through its outer outline (a hole's rim opens into the hole).
+    filled = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    y0, x0 = rows[0], cols[0]
+    box = (slice(y0, rows[-1] + 1), slice(x0, cols[-1] + 1))
+    for source in sources:
+        # The pieces by their outlines (thin curves, or lines a few pixels wide: the
+        # outline's points stand for the piece), far cheaper than labelling the box.
+        pieces, hierarchy = cv2.findContours((source[box] & mask[box]).astype(np.uint8),
+                                             cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        for k, piece in enumerate(pieces):
+            if hierarchy[0, k, 3] >= 0 or len(piece) < min_size:
+                continue
+            _, _, bw, bh = cv2.boundingRect(piece)
+            if max(bw, bh) < 40 or min(bw, bh) < 12:
+                continue
+            # A closed ring (a hole's whole rim: its inner outline a quarter of its box or
+            # more) is no bay's wall; nor a streak whose hull is under 0.03 of its extent
+            # squared (a curve through 150 degrees spans at least 0.1).
+            child = hierarchy[0, k, 2]
+            while child >= 0:
+                _, _, cw, ch = cv2.boundingRect(pieces[child])
+                if cw * ch >= 0.25 * bw * bh:
+                    break
+                child = hierarchy[0, child, 0]
+            if child >= 0 or cv2.contourArea(cv2.convexHull(piece)) < 0.03 * max(bw, bh) ** 2:
+                continue
+            region = _bay(piece[:, 0, 0] + x0, piece[:, 0, 1] + y0, mask, filled,
+                          lines.strength, level, turn_sectors, arm, side_share)
+            if region is not None and np.count_nonzero(region[1]) <= max_share * area:
+                (r0, r1, c0, c1), pixels = region
+                out[r0:r1, c0:c1] |= pixels
+    return out & ~lines.rim
+
+
+def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
+    # ``_bays``' tests on one piece (pixel columns xs, rows ys): ((r0, r1, c0, c1), the bay's
+    # pixels in that window) or None. The cheap tests first, on a window 9 pixels round it.
+    h, w = mask.shape
+    wx, wy = max(int(xs.min()) - 9, 0), max(int(ys.min()) - 9, 0)
+    window = (slice(wy, min(int(ys.max()) + 10, h)), slice(wx, min(int(xs.max()) + 10, w)))
+    piece = np.zeros(mask[window].shape, np.uint8)
+    piece[ys - wy, xs - wx] = 1
+    near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
+    hull = cv2.convexHull(np.column_stack([xs - wx, ys - wy]).astype(np.int32))[:, 0]
+    if len(hull) < 3:
+        return None
+    # The chord: the hull's longest edge whose middle is off the piece.
+    p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
+    mid = np.rint(0.5 * (p + q)).astype(int)
+    off = ~near[mid[:, 1], mid[:, 0]]
+    lengths = np.where(off, np.hypot(*(q - p).T), -1.0)
+    k = int(np.argmax(lengths))
+    chord = lengths[k]
+    if chord < 40 or _turn_sectors(hull, near) < turn_sectors:
+        return None
+    cup = np.zeros(piece.shape, np.uint8)
+    cv2.fillConvexPoly(cup, hull.astype(np.int32), 1)
+    if np.count_nonzero(mask[window] & (cup > 0)) < 0.5 * np.count_nonzero(cup):
+        return None
+    ring = (cv2.dilate(piece, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))) > 0) & \
+        ~(cv2.dilate(cup, np.ones((5, 5), np.uint8)) > 0)
+    if np.count_nonzero(ring & mask[window]) < 0.8 * max(np.count_nonzero(ring), 1):
+        return None
+    a, b = p[k] + [wx, wy], q[k] + [wx, wy]
+    t = (b - a) / chord
+    normal = np.array([t[1], -t[0]])
+    if np.dot(hull.mean(0) + [wx, wy] - a, normal) > 0:
+        normal = -normal
+    # Each arm's direction at its end: from the mean of the piece's pixels within ``arm``
+    # of the end, and within 2 ``arm``; on a curve the first lags the tangent by about half
+    # the turn over the arm, the second by the whole: the tangent is twice the one less the
+    # other (in angle).
+    direction = np.zeros(2)
+    for end in (a, b):
+        distance = np.hypot(xs - end[0], ys - end[1])
+        angles = []
+        for radius in (arm, 2 * arm):
+            close = distance <= radius
+            angles.append(np.arctan2(end[1] - ys[close].mean(), end[0] - xs[close].mean()))
+        turn = np.angle(np.exp(1j * (angles[0] - angles[1])))
+        angle = angles[0] + turn
+        # A straight arm (a bay's wall) counts for more than one still curving round.
+        direction += np.array([np.cos(angle), np.sin(angle)])
+    direction /= max(np.hypot(*direction), 1e-6)
+    if np.dot(direction, normal) < 0.5:
+        return None
+    reach = int(np.ceil(chord))
+    corners = np.vstack([hull + [wx, wy], a + direction * reach, b + direction * reach])
+    c0, r0 = np.maximum(np.floor(corners.min(0)).astype(int) - 9, 0)
+    c1, r1 = np.minimum(np.ceil(corners.max(0)).astype(int) + 10, [w, h])
+    m = mask[r0:r1, c0:c1]
+    cup = np.zeros(m.shape, np.uint8)
+    cv2.fillConvexPoly(cup, (hull + [wx - c0, wy - r0]).astype(np.int32), 1)
+    # The rays: the window in (u along the chord, v along the direction) coordinates.
+    frame = cv2.warpAffine(filled[r0:r1, c0:c1], np.float32(
+        [[t[0], direction[0], a[0] - c0], [t[1], direction[1], a[1] - r0]]),
+        (int(chord) + 1, reach + 1), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+    run = np.logical_and.accumulate(frame, axis=0)
+    exits = run.sum(axis=0)
+    ended = np.flatnonzero(exits <= reach)
+    if ended.size < 0.8 * exits.size:
+        return None
+    # The strongest line within 2 pixels of each exit (the mouth).
+    ex = np.rint(a[0] + t[0] * ended + direction[0] * exits[ended]).astype(int)
+    ey = np.rint(a[1] + t[1] * ended + direction[1] * exits[ended]).astype(int)
+    around = np.arange(-2, 3)
+    mouth = strength[np.clip(ey[:, None, None] + around[None, :, None], 0, h - 1),
+                     np.clip(ex[:, None, None] + around[None, None, :], 0, w - 1)]
+    if np.percentile(mouth.reshape(len(ex), -1).max(axis=1), 75) >= level:
+        return None
+    gy, gx = np.mgrid[r0:r1, c0:c1]
+    inverse = np.linalg.inv(np.array([[t[0], direction[0]], [t[1], direction[1]]]))
+    u = inverse[0, 0] * (gx - a[0]) + inverse[0, 1] * (gy - a[1])
+    v = inverse[1, 0] * (gx - a[0]) + inverse[1, 1] * (gy - a[1])
+    depth = max(int(np.median(exits)), 3)
+    beside = 0.0
+    for low, high in ((-8, -2), (chord + 2, chord + 8)):
+        side = (u >= low) & (u <= high) & (v >= 0) & (v <= depth)
+        beside = max(beside, np.count_nonzero(side & m) / max(np.count_nonzero(side), 1))
+    if beside < side_share:
+        return None
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    on = (ui >= 0) & (ui < run.shape[1]) & (vi >= 0) & (vi < run.shape[0])
+    strip = np.zeros(m.shape, bool)
+    strip[on] = run[vi[on], ui[on]]
+    return (r0, r1, c0, c1), (strip | (cup > 0)) & m
 
 
 def _lightness(image) -> np.ndarray:
