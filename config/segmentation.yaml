@@ -36,6 +36,11 @@
 # Later rules took 16's patch before this one; the contrast then took only 1012's bay
 # (0.13 -> 11.15 %): face_contrast 0.0 gives the 50 the same, 7.834 -> 7.283 % held out, 10
 # more the same.
+# patch_straight 0.8 with patch_thin 8 (a hole of the mask that no rim line borders is a patch
+# of light or shadow on the part when straight pieces make its outline, or a sliver at most
+# 16 px wide and under 0.75 of its hull): 1.590 -> 1.538 % on the 50 (36: 3.26 -> 0.62 %), held
+# out 4.848 -> 4.708 % (1014 3.86 -> 1.84, 1016 1.04 -> 0.27), 10 more the same; patch_thin 10
+# the same; straight pieces 0.89 of 36's patch, at most 0.58 of the rimless holes'.
 # bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
 # side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
 # 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.
@@ -94,6 +99,8 @@ segmentation_node:
     face_level: 8.0
     face_hull: 0.9
     face_contrast: 0.0
+    patch_straight: 0.8
+    patch_thin: 8.0
     bend_width: 25
     fallback_fill: 0.95
     surround_overlap: 0.3

@@ -492,6 +492,7 @@ def test_image_far_too_large(monkeypatch):
     dict(rim_share=0.0), dict(hole_arc=-1.0), dict(hole_arc=400.0), dict(hole_cover=1.5),
     dict(hole_share=0.0), dict(hole_share=1.5), dict(hole_margin=-1.0),
     dict(face_level=-1.0), dict(face_hull=1.5), dict(face_contrast=np.nan),
+    dict(patch_straight=1.5), dict(patch_thin=-1.0),
     dict(fallback_fill=0.0), dict(surround_overlap=1.5),
 ])
 def test_bad_parameters(changes):
@@ -810,6 +811,33 @@ def test_a_patch_in_shadow_inside_the_hull_is_taken_back_by_its_contrast_across_
     assert faces[inner].all()
     near = cv2.dilate(plate.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     assert not (faces & ~near).any()
+
+
+def test_a_patch_of_light_with_straight_edges_is_taken_back_a_hole_is_not():
+    # Inside the plate: a lit triangle (straight steps, no dark line round it), a hole whose
+    # wall shows as a dark arc, a round patch in shadow (no line either, but round: a hole in
+    # shadow looks the same), and a thin curved sliver along a shadow's edge. The cut gave all four
+    # to the table.
+    img, inside, plate, triangle = _outlined_plate(
+        11, [[40, 40], [220, 40], [220, 160], [40, 160], [40, 40]],
+        lambda yy, xx: (xx >= 60) & (yy >= 60) & (yy <= 140) & (xx - 60 <= 0.75 * (yy - 60)))
+    img = img.copy()
+    img[triangle] = np.clip(img[triangle].astype(int) * 4, 0, 255)   # lit, not shadowed
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    disc = (yy - 75) ** 2 + (xx - 180) ** 2 <= 14 ** 2
+    cv2.ellipse(img, (180, 75), (15, 15), 0, 0, 180, (40, 40, 40), 2)
+    dark = (yy - 130) ** 2 + (xx - 180) ** 2 <= 14 ** 2
+    img[dark] = img[dark] // 2
+    sliver = np.zeros(disc.shape, np.uint8)
+    cv2.ellipse(sliver, (110, 100), (40, 40), 0, -60, 60, 1, 5)   # curved: thin, not straight
+    sliver = sliver > 0
+    mask = plate & ~triangle & ~disc & ~dark & ~sliver
+    lines = seg._rim_lines(img, 4.0, 7)
+    patches = seg._rimless_patches(lines, mask, 0.8, 8.0)
+    assert patches[triangle].all() and patches[sliver].all()
+    assert not patches[disc | dark].any()
+    assert not seg._rimless_patches(lines, mask, 0.8, 0.0)[sliver].any()
+    assert not seg._rimless_patches(lines, mask, 0.0, 8.0)[triangle].any()
 
 
 def test_no_face_in_a_bay_that_the_carried_on_outline_closes():

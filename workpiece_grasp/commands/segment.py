@@ -36,6 +36,8 @@ TUNE_GRID = {
     'face_level': [0.0, 6.0, 8.0, 12.0],
     'face_hull': [0.5, 0.9, 1.0],
     'face_contrast': [0.0, 2.0, 4.0],
+    'patch_straight': [0.0, 0.7, 0.8, 0.9],
+    'patch_thin': [0.0, 6.0, 8.0, 10.0],
     'bend_width': [0, 15, 25, 41],
     'surround_overlap': [0.0, 0.1, 0.3],
     'rim_level': [0.0, 3.0, 4.0, 6.0],

@@ -172,6 +172,24 @@ Choices of ours (METHOD.md marks them **(ours)**):
   on the 50, best of 5 per image, on this 2-core machine under a load of 4.5 to 5.8 (off:
   median 168 ms, 1.75 times a quiet machine's): median +10.7 ms, mean +9.2 (labelling the
   box with cv2's statistics instead of tracing the outlines took 4 ms more).
+- Patches of light or shadow that the cut left as holes, after the soft holes: a patch of
+  the part lit through a gap, or a sliver between a shadow's edge and the cut, is enclosed
+  by the mask like a hole, and the lost-face rule, which looks off the mask with its holes
+  filled, never sees it. A hole's wall images as a dark line on its shaded side; a hole of
+  the mask that no rim line (grown by 2 pixels) borders on more than 0.1 of its surrounding
+  pixels, of at least 0.3 % of the mask, is taken back when at least ``patch_straight`` of
+  its outline lies on straight pieces of 30 pixels or more (``approxPolyDP`` at 2.5 px: a
+  patch that straight edges cast; the sheet's holes are round or slotted) or when it is at
+  most ``patch_thin`` pixels from its outline everywhere and under 0.75 of its convex hull
+  (a thin, bent sliver along a shadow's edge). Measured on the rimless holes of the 80
+  scenes: straight pieces 0.89 of 36's lit triangle, at most 0.58 of the holes' (slots);
+  the slivers 5.8 to 8.0 px thick and 0.25 to 0.70 of their hulls, the thinnest hole 8.8 px
+  and 0.84. 1.590 -> 1.538 % on the 50 (36: 3.26 -> 0.62 %), held out 4.848 -> 4.708 %
+  (1014: 3.86 -> 1.84, 1016: 1.04 -> 0.27), 10 more the same (1.437 %), photo-like scenes
+  the same (0.58 / 4.39 / 4.44 %); no scene worse; ``patch_thin`` 10 the same. Before the
+  soft holes the triangle was taken and then dropped by them with a ring (36: 3.41 %).
+  A square hole in deep shadow, its wall unseen, would be taken for such a patch. About 2
+  ms (median, on this 2-core machine at a load of 4 to 5).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -313,11 +331,12 @@ _INTERVALS = {
     'rim_share': (0, 1, False, True), 'hole_arc': (0, 360, True, True),
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
     'hole_soft_arc': (0, 360, True, True),
-    'face_hull': (0, 1, True, True), 'fallback_fill': (0, 1, False, True),
+    'face_hull': (0, 1, True, True), 'patch_straight': (0, 1, True, True),
+    'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
-        'face_contrast', 'rim_gap')},
+        'face_contrast', 'rim_gap', 'patch_thin')},
 }
 
 
@@ -380,6 +399,11 @@ class SegmentationParams:
     #   convex hull (a bay lies in it)
     face_contrast: float = 0.0       # rfc: or its lightness differs by this many noise units
     #   from what lies across its carried-on outline (a bay's mouth: the table either side)
+    patch_straight: float = 0.8      # rfc: a hole of the mask that no rim line borders, at
+    #   least this share of its outline on straight pieces, is a patch of light or shadow
+    #   cast by straight edges, taken back (0: off)
+    patch_thin: float = 8.0          # rfc: and so is one no wider than twice this (pixels)
+    #   and less than 0.75 of its convex hull, a sliver along a shadow's edge (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many
     #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
@@ -1251,6 +1275,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # Last: a face added above can close the mask round a hole near its outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
+        if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
+            # After the soft holes: a patch taken back here is no hole of theirs.
+            mask = mask | _rimless_patches(lines, mask, params.patch_straight,
+                                           params.patch_thin)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -1524,6 +1552,53 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
             continue
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
         out[window] |= grown & inside[window] & ~rim[window]
+    return out
+
+
+def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
+                     min_share: float = 0.003, rim_share: float = 0.1,
+                     min_length: int = 30) -> np.ndarray:
+    """H x W bool: the holes of ``mask`` (H x W bool) that are patches of light or shadow on
+    the part, not holes: no rim line (``lines.rim``, grown by 2 pixels) on more than
+    ``rim_share`` of the pixels round it (a hole's wall images as a dark line on its shaded
+    side), at least ``min_share`` of the mask, and either at least ``straight`` of its
+    outline on straight pieces of ``min_length`` pixels or more (a patch that straight edges
+    cast; holes of sheet parts are round or slotted, and a punched square hole shows its
+    wall) or, with ``thin`` > 0, at most ``thin`` pixels from its outline everywhere and
+    less than 0.75 of its convex hull (a sliver along a shadow's edge)."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    one = np.ones((3, 3), np.uint8)
+    filled = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    holes = (filled > 0) & ~mask
+    count, labels, stats = _components(holes.astype(np.uint8), connectivity=8)
+    h, w = mask.shape
+    for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1:
+        x0, y0, bw, bh = stats[i, :4]
+        r0, c0 = max(y0 - 3, 0), max(x0 - 3, 0)
+        r1, c1 = min(y0 + bh + 3, h), min(x0 + bw + 3, w)
+        window = (slice(r0, r1), slice(c0, c1))
+        patch = (labels[window] == i).astype(np.uint8)
+        ring = (cv2.dilate(patch, one) > 0) & (patch == 0)
+        near = cv2.dilate(lines.rim[window].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if np.count_nonzero(near & ring) > rim_share * np.count_nonzero(ring):
+            continue
+        outline, _ = cv2.findContours(patch, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        outline = max(outline, key=len)
+        perimeter = cv2.arcLength(outline, True)
+        corners = cv2.approxPolyDP(outline, 2.5, True).reshape(-1, 2)
+        sides = np.hypot(*(np.roll(corners, -1, axis=0) - corners).T)
+        taken = straight > 0 and sides[sides >= min_length].sum() >= straight * perimeter
+        if not taken and thin > 0:
+            taken = cv2.distanceTransform(patch, cv2.DIST_L2, 5).max() <= thin and \
+                stats[i, 4] < 0.75 * cv2.contourArea(cv2.convexHull(outline))
+        if taken:
+            out[window] |= patch > 0
     return out
 
 

@@ -100,6 +100,12 @@ PARAMETERS = {
     'face_contrast': ('rfc: or if its lightness differs by at least this many noise units '
                       'from what lies across its carried-on outline (a bay: the table either '
                       'side)', 0.0, 100.0),
+    'patch_straight': ('rfc: a hole of the mask that no rim line borders, with at least this '
+                       'share of its outline on straight pieces, is a patch of light or shadow '
+                       'cast by straight edges and is added (0: off)', 0.0, 1.0),
+    'patch_thin': ('rfc: and so is one at most this many pixels from its outline everywhere '
+                   "and under 0.75 of its convex hull, a sliver along a shadow's edge (0: off)",
+                   0.0, 100.0),
     'bend_width': ('rfc: a straight channel off the mask at most this many pixels wide that '
                    "crosses it from side to side is a bend's glare strip and is added (0: off)",
                    0, 200),
