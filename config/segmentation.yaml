@@ -40,7 +40,7 @@
 # of light or shadow on the part when straight pieces make its outline, or a sliver at most
 # 16 px wide and under 0.75 of its hull): 1.590 -> 1.538 % on the 50 (36: 3.26 -> 0.62 %), held
 # out 4.848 -> 4.708 % (1014 3.86 -> 1.84, 1016 1.04 -> 0.27), 10 more the same; patch_thin 10
-# the same; straight pieces 0.89 of 36's patch, at most 0.58 of the rimless holes'.
+# and patch_straight 0.6, 0.7 the same; straight pieces 0.89 of 36's patch, at most 0.58 of the rimless holes'.
 # bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
 # side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
 # 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.

@@ -186,7 +186,8 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the slivers 5.8 to 8.0 px thick and 0.25 to 0.70 of their hulls, the thinnest hole 8.8 px
   and 0.84. 1.590 -> 1.538 % on the 50 (36: 3.26 -> 0.62 %), held out 4.848 -> 4.708 %
   (1014: 3.86 -> 1.84, 1016: 1.04 -> 0.27), 10 more the same (1.437 %), photo-like scenes
-  the same (0.58 / 4.39 / 4.44 %); no scene worse; ``patch_thin`` 10 the same. Before the
+  the same (0.58 / 4.39 / 4.44 %); no scene worse; ``patch_thin`` 10 the same,
+  ``patch_straight`` 0.6 and 0.7 the same. Before the
   soft holes the triangle was taken and then dropped by them with a ring (36: 3.41 %).
   A square hole in deep shadow, its wall unseen, would be taken for such a patch. About 2
   ms (median, on this 2-core machine at a load of 4 to 5).
