@@ -936,11 +936,19 @@ def cut_energy(mask, unary_object, unary_background, pair_weights) -> float:
 
 
 def _roi(inside):
-    rows = np.flatnonzero(inside.any(axis=1))
-    cols = np.flatnonzero(inside.any(axis=0))
-    h, w = inside.shape
-    return (max(rows[0] - 1, 0), min(rows[-1] + 2, h), max(cols[0] - 1, 0),
-            min(cols[-1] + 2, w))
+    return _box(inside, 1)
+
+
+def _box(mask, pad: int):
+    """(y0, y1, x0, x1): the bounding box of an H x W bool mask's pixels grown by ``pad``
+    pixels on every side, within the image; None for an empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    h, w = mask.shape
+    return (max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h), max(cols[0] - pad, 0),
+            min(cols[-1] + pad + 1, w))
 
 
 def _histogram_costs(features, samples_a, samples_b, bins):
@@ -1707,13 +1715,10 @@ def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
     part; a slot, open or not, has the part beyond its end). Returned grown by a pixel (of
     the half resolution) and cut to the polygon."""
     out = np.zeros(mask.shape, bool)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
+    box = _box(mask, width + 2)
+    if box is None:
         return out
-    h, w = mask.shape
-    pad = width + 2
-    y0, y1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h)
-    x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)
+    y0, y1, x0, x1 = box
     full = mask[y0:y1, x0:x1]
     bh, bw = full.shape
     box = full[::2, ::2].astype(np.uint8)
@@ -1797,12 +1802,10 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
     shadow's edge cuts off reaches the mask's outline and is kept)."""
     out = np.zeros(mask.shape, bool)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
+    box = _box(mask, 7)
+    if box is None:
         return out
-    h, w = mask.shape
-    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
-    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
+    y0, y1, x0, x1 = box
     if lightness is None:
         lightness = _lightness(image[y0:y1, x0:x1])
     else:
@@ -1877,12 +1880,10 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
     a hole draws a few)."""
     out = np.zeros(mask.shape, bool)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
+    box = _box(mask, 7)
+    if box is None:
         return out
-    h, w = mask.shape
-    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
-    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
+    y0, y1, x0, x1 = box
     box = mask[y0:y1, x0:x1]
     if edges is None:
         lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
