@@ -932,7 +932,7 @@ def test_lines_across_a_table_of_another_hue_enclose_no_face():
     seeds[:, :30] = True
     faces = np.zeros((40, 90), bool)
     faces[5:35, 35:55] = faces[5:35, 65:85] = True
-    band = seg._chroma_histogram(seg._chroma_bins(lab[:, 60:]), np.ones((40, 30), bool))
+    band = seg._chroma_histogram(lab[:, 60:], np.ones((40, 30), bool))
     kept = seg._unlike_surroundings(faces, lab, seeds, band)
     assert kept[5:35, 35:55].all() and not kept[:, 60:].any()
 

@@ -922,7 +922,7 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
             band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
             band = ~inside_full[b0:b1, c0:c1]
             surround = _lab_histogram(band_lab, band)
-            surround_chroma = _chroma_histogram(_chroma_bins(band_lab), band)
+            surround_chroma = _chroma_histogram(band_lab, band)
             # The region of interest lies in the band's box: its CIELAB is converted already.
             lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
@@ -1550,10 +1550,7 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
     if count <= 1:
         return faces
-    bins = _chroma_bins(lab)
-    own = _chroma_histogram(bins, seeds)
-    there = surround_chroma[bins]
-    theirs = (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * own[bins])
+    theirs = _chroma_theirs(lab, surround_chroma, _chroma_histogram(lab, seeds))
     share = np.bincount(labels[theirs], minlength=count) / np.maximum(
         np.bincount(labels.ravel(), minlength=count), 1)
     keep = share <= 0.5
@@ -1561,16 +1558,38 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     return keep[labels]
 
 
-def _chroma_bins(lab) -> np.ndarray:
-    # H x W int: the joint a*, b* bin (CHROMA_BINS levels each) of 8-bit CIELAB pixels.
-    step = 256 // CHROMA_BINS
-    return (lab[..., 1] // step).astype(np.int32) * CHROMA_BINS + lab[..., 2] // step
-
-
-def _chroma_histogram(bins, where) -> np.ndarray:
-    # Normalised a*, b* histogram (CHROMA_BINS ** 2) of the pixels ``where`` (0 if none).
-    counts = np.bincount(bins[where], minlength=CHROMA_BINS ** 2)
+def _chroma_histogram(lab, where) -> np.ndarray:
+    # Normalised joint a*, b* histogram (CHROMA_BINS levels each, CHROMA_BINS ** 2 bins, 0
+    # if none) of the 8-bit CIELAB pixels (H x W x 3 uint8) ``where`` (H x W bool).
+    counts = _chroma_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
     return counts / max(int(counts.sum()), 1)
+
+
+@numba.njit(cache=True)
+def _chroma_bin_counts(lab, where):
+    # How many of the ``where`` pixels fall in each joint a*, b* bin, int64 (one pass: no
+    # bin image, no gathered copy).
+    step = 256 // CHROMA_BINS
+    counts = np.zeros(CHROMA_BINS ** 2, dtype=np.int64)
+    for y in range(lab.shape[0]):
+        for x in range(lab.shape[1]):
+            if where[y, x]:
+                counts[(lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step] += 1
+    return counts
+
+
+@numba.njit(cache=True)
+def _chroma_theirs(lab, there, own):
+    # H x W bool: the pixels whose a*, b* bin is at least SURROUND_LEAST of the histogram
+    # ``there`` and over SURROUND_RATIO times its share in ``own`` (the same float64
+    # comparisons as on the gathered bin values).
+    step = 256 // CHROMA_BINS
+    out = np.empty(lab.shape[:2], dtype=np.bool_)
+    for y in range(lab.shape[0]):
+        for x in range(lab.shape[1]):
+            b = (lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step
+            out[y, x] = there[b] >= SURROUND_LEAST and there[b] > SURROUND_RATIO * own[b]
+    return out
 
 
 def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
@@ -2291,6 +2310,9 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     flow = GridFlow(np.ones((4, 8, 8)), ~free)
     flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
     flow.min_cut()
+    # The faces' hue test, which that image does not reach.
+    _chroma_theirs(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
+                   np.zeros(CHROMA_BINS ** 2))
 
 
 def error_rate(mask, truth) -> float:
