@@ -2052,11 +2052,15 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
 @numba.njit(cache=True, nogil=True)
 def _upscaled(small_mask, factor, inside):
     # The coarse mask at full resolution (each block's label on its pixels), inside only.
+    # Block by block along each row: no division a pixel.
     h, w = inside.shape
     out = np.empty((h, w), dtype=np.bool_)
     for y in range(h):
-        for x in range(w):
-            out[y, x] = small_mask[y // factor, x // factor] and inside[y, x]
+        row = small_mask[y // factor]
+        for bx in range((w + factor - 1) // factor):
+            label = row[bx]
+            for x in range(bx * factor, min(bx * factor + factor, w)):
+                out[y, x] = label and inside[y, x]
     return out
 
 
