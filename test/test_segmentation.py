@@ -1190,3 +1190,28 @@ def test_load_kernels_loads_both_coarse_solvers():
     from workpiece_grasp.core import grid_flow
     seg.load_kernels()
     assert grid_flow._push_relabel.signatures and seg._grid_edges.signatures
+
+
+def test_chroma_kernels_are_numpys():
+    # The compiled a*, b* histogram and hue test against the numpy formulas they replaced.
+    rng = np.random.default_rng(5)
+    lab = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    where = rng.random((37, 53)) < 0.4
+    step = 256 // seg.CHROMA_BINS
+    bins = (lab[..., 1] // step).astype(np.int32) * seg.CHROMA_BINS + lab[..., 2] // step
+    counts = np.bincount(bins[where], minlength=seg.CHROMA_BINS ** 2)
+    own = seg._chroma_histogram(lab, where)
+    assert np.array_equal(own, counts / counts.sum())
+    assert not seg._chroma_histogram(lab, np.zeros((37, 53), bool)).any()
+    there = seg._chroma_histogram(lab, ~where)
+    theirs = (there[bins] >= seg.SURROUND_LEAST) & (there[bins] > seg.SURROUND_RATIO * own[bins])
+    assert theirs.any() and np.array_equal(seg._chroma_theirs(lab, there, own), theirs)
+
+
+def test_upscaled_is_each_blocks_label_inside():
+    rng = np.random.default_rng(6)
+    for h, w, factor in ((31, 47, 3), (30, 45, 3), (9, 8, 2), (5, 7, 1)):
+        small = rng.random((-(-h // factor), -(-w // factor))) < 0.5
+        inside = rng.random((h, w)) < 0.8
+        want = np.repeat(np.repeat(small, factor, 0), factor, 1)[:h, :w] & inside
+        assert np.array_equal(seg._upscaled(small, factor, inside), want)
