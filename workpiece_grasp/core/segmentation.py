@@ -1231,6 +1231,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # as it is here, before the rim check).
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft)
+        # And the steps of lightness on this mask's box, which the step holes use when the
+        # rim cut leaves the box as it is (``_early_steps``).
+        steps = None if params.hole_step <= 0 else _early_steps(lines.lightness, mask,
+                                                                  params.hole_step)
         cutting = lines
         if params.rim_gap > 0:
             # The outline's straight pieces close their own short gaps before the cut.
@@ -1238,7 +1242,7 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
-                                       lines.lightness)
+                                       lines.lightness, early=steps)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
                                     params.face_contrast, carried=outline.result()[0])
@@ -1262,6 +1266,16 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
+
+
+def _early_steps(lightness, mask, level):
+    # ``_step_holes``' steps on the box of ``mask`` (``_mask_box``), on the second thread:
+    # (the box, the future of its steps), or None for an empty mask.
+    where = _mask_box(mask)
+    if where is None:
+        return None
+    y0, y1, x0, x1 = where
+    return where, _LOOK_AHEAD.submit(_lightness_steps, lightness[y0:y1, x0:x1], level)
 
 
 def _rim_side(crop, small_inside, params, factor, lab):
@@ -1683,29 +1697,19 @@ def _mouth_contrast(face, virtual, beyond, lightness) -> float:
     return abs(float(np.median(inner)) - float(np.median(outer)))
 
 
-def _step_holes(image, mask, level: float, max_share: float, lightness=None,
-                min_area: int = 150):
-    """H x W bool: the regions of ``mask`` (H x W bool) that steps of lightness ring all
-    round, each with its ring, when smaller than ``max_share`` of the mask and at least
-    ``min_area`` pixels (smaller ones are noise between edges). image: H x W x 3 uint8 RGB
-    (or ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Steps: the
-    morphological gradient (3 x 3) of L* after a 1-pixel Gaussian above ``level`` noise
-    units (the median difference of horizontal neighbours of every fourth row on the same
-    image, saturated and black pixels left out), grown by a pixel. Ringed all round: the
-    region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
-    shadow's edge cuts off reaches the mask's outline and is kept)."""
-    out = np.zeros(mask.shape, bool)
+def _mask_box(mask):
+    # The box (y0, y1, x0, x1) of ``mask``'s pixels grown by 7 on every side (within the
+    # image): where ``_step_holes`` and ``_soft_holes`` work. None for an empty mask.
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
-        return out
+        return None
     h, w = mask.shape
-    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
-    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
-    if lightness is None:
-        lightness = _lightness(image[y0:y1, x0:x1])
-    else:
-        lightness = lightness[y0:y1, x0:x1]
-    box = mask[y0:y1, x0:x1]
+    return (max(rows[0] - 7, 0), min(rows[-1] + 8, h), max(cols[0] - 7, 0),
+            min(cols[-1] + 8, w))
+
+
+def _lightness_steps(lightness, level: float) -> np.ndarray:
+    # ``_step_holes``' steps of lightness on its box (H x W float32 L*): H x W bool.
     valid = _has_noise(lightness[::4])
     blurred = cv2.GaussianBlur(lightness, (0, 0), 1.0)
     ok = valid[:, 1:] & valid[:, :-1]
@@ -1714,7 +1718,32 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     steps = cv2.morphologyEx(blurred, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) \
         > level * noise
     # One pixel wider: a ring's weak spots, where noise drops a step below the level, close.
-    steps = cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+
+def _step_holes(image, mask, level: float, max_share: float, lightness=None,
+                min_area: int = 150, early=None):
+    """H x W bool: the regions of ``mask`` (H x W bool) that steps of lightness ring all
+    round, each with its ring, when smaller than ``max_share`` of the mask and at least
+    ``min_area`` pixels (smaller ones are noise between edges). image: H x W x 3 uint8 RGB
+    (or ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Steps: the
+    morphological gradient (3 x 3) of L* after a 1-pixel Gaussian above ``level`` noise
+    units (the median difference of horizontal neighbours of every fourth row on the same
+    image, saturated and black pixels left out), grown by a pixel. Ringed all round: the
+    region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
+    shadow's edge cuts off reaches the mask's outline and is kept). early: optional (box,
+    future of its steps) from ``_early_steps``, used when the box is this mask's."""
+    out = np.zeros(mask.shape, bool)
+    where = _mask_box(mask)
+    if where is None:
+        return out
+    y0, y1, x0, x1 = where
+    box = mask[y0:y1, x0:x1]
+    if early is not None and early[0] == where:
+        steps = early[1].result()
+    else:
+        steps = _lightness_steps(_lightness(image[y0:y1, x0:x1]) if lightness is None
+                                 else lightness[y0:y1, x0:x1], level)
     count, labels, stats = _components(
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
@@ -1775,12 +1804,10 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
     a hole draws a few)."""
     out = np.zeros(mask.shape, bool)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
+    where = _mask_box(mask)
+    if where is None:
         return out
-    h, w = mask.shape
-    y0, y1 = max(rows[0] - 7, 0), min(rows[-1] + 8, h)
-    x0, x1 = max(cols[0] - 7, 0), min(cols[-1] + 8, w)
+    y0, y1, x0, x1 = where
     box = mask[y0:y1, x0:x1]
     if edges is None:
         lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
