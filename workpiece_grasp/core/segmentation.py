@@ -1220,6 +1220,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                                 object_seed_count=int(seeds.sum()), timings=timings,
                                 separable=separable is not None)
     mask = _upscaled(small_mask, factor, inside)
+    if params.rim_level > 0 and params.face_level > 0:
+        # The faces' barriers, which do not depend on the mask, on the second thread during
+        # the refine (idle there but for a flood, or the look-ahead's box features).
+        barriers = _LOOK_AHEAD.submit(_face_barriers, lines.rim, outline.result()[0], inside)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1245,7 +1249,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                                        lines.lightness, early=steps)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
-                                    params.face_contrast, carried=outline.result()[0])
+                                    params.face_contrast, carried=outline.result()[0],
+                                    barriers=barriers.result())
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
@@ -1476,7 +1481,8 @@ def _carried_ends(segments, rim, labels, inside):
 
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
-                    contrast: float = 0.0, min_share: float = 0.01, carried=None):
+                    contrast: float = 0.0, min_share: float = 0.01, carried=None,
+                    barriers=None):
     """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
     encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
     (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
@@ -1492,7 +1498,8 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     ``contrast`` noise units from that across them (a bay's mouth is the table on both
     sides; a patch of the part in shadow, inside the hull, is not the table beyond the
     outline). Each region is grown by a pixel up to the lines. carried: optional
-    ``_outline_extensions(lines, inside)``, when computed already."""
+    ``_outline_extensions(lines, inside)``, when computed already; barriers: optional
+    ``_face_barriers(lines.rim, carried, inside)``, when computed already."""
     out = np.zeros(mask.shape, bool)
     area = np.count_nonzero(mask)
     if area == 0:
@@ -1500,7 +1507,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     rim, lightness, strength, noise = lines.rim, lines.lightness, lines.strength, lines.noise
     one = np.ones((3, 3), np.uint8)
     carried = _outline_extensions(lines, inside) if carried is None else carried
-    barrier = cv2.dilate((rim | carried).astype(np.uint8), one) > 0
+    barrier, edge = _face_barriers(rim, carried, inside) if barriers is None else barriers
     filled = np.zeros(mask.shape, np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
@@ -1512,7 +1519,6 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         return out
     hull = np.zeros(mask.shape, np.uint8)   # the outer contours' hull: the mask's own
     cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(contours)), 1)
-    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
     outline = mask & ~(cv2.erode(mask.astype(np.uint8), one) > 0)
     h, w = mask.shape
     for i in big:
@@ -1539,6 +1545,14 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
         out[window] |= grown & inside[window] & ~rim[window]
     return out
+
+
+def _face_barriers(rim, carried, inside):
+    # ``_enclosed_faces``' parts that do not depend on the mask: the lines grown by a pixel
+    # (H x W bool) and the polygon's inner edge (H x W bool).
+    one = np.ones((3, 3), np.uint8)
+    return (cv2.dilate((rim | carried).astype(np.uint8), one) > 0,
+            inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0))
 
 
 def _seamed(mask, faces, carried, inside) -> np.ndarray:
