@@ -269,6 +269,20 @@ Choices of ours (METHOD.md marks them **(ours)**):
   time; its global relabelling every n / 20, n, 4 n relabels: 2.26, 1.20, 2.33); 32-bit
   labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
   between the two threads (bit-identical, no faster on the shared machine).
+  A fifth round, the same masks on the 80 scenes: the a*, b* histograms and the faces' hue
+  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, ``_chroma_theirs``:
+  no bin image or gathered copies, 10 to 17 ms an image less on the slowest scenes); the
+  upscaling block by block (no division a pixel); on the second thread, the enclosed faces'
+  barriers during the refine (``_face_barriers``: no mask in them) and the step holes' steps
+  of lightness during the rim cut, for the refined mask's box (``_early_steps``: used where
+  the rim cut leaves the box as it is, 33 of the 50). Interleaved with 65bf7ea, best of 3
+  per image, the 50 tuning scenes: load 1.2 to 1.7, median 110 -> 105 ms, mean 116 -> 112,
+  max 229 -> 231 (over 150 ms: 12 -> 10); load 1.9 to 2.1, 133 -> 125, 140 -> 131, 235 ->
+  268 (one sample of scene 24, 215 -> 241 best of 5 and as fast as 65bf7ea's in separate
+  runs: the shared machine's noise), over 150 ms 18 -> 14; load 6.2 to 7.9, sums 0.92.
+  Tried and dropped: push-relabel's gap heuristic (the same masks; 0.95 of the cut time
+  with a scan of the reached nodes a gap, mixed: 0.75 to 1.07 a scene); the round holes'
+  counts on the disc's box only (no faster).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -1756,6 +1770,8 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     if early is not None and early[0] == where:
         steps = early[1].result()
     else:
+        if early is not None:
+            early[1].cancel()   # another box: not wanted (if not begun)
         steps = _lightness_steps(_lightness(image[y0:y1, x0:x1]) if lightness is None
                                  else lightness[y0:y1, x0:x1], level)
     count, labels, stats = _components(
