@@ -325,6 +325,20 @@ Choices of ours (METHOD.md marks them **(ours)**):
   time; its global relabelling every n / 20, n, 4 n relabels: 2.26, 1.20, 2.33); 32-bit
   labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
   between the two threads (bit-identical, no faster on the shared machine).
+  A fifth round, the same masks on the 80 scenes: the a*, b* histograms and the faces' hue
+  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, ``_chroma_theirs``:
+  no bin image or gathered copies, 10 to 17 ms an image less on the slowest scenes); the
+  upscaling block by block (no division a pixel); on the second thread, the enclosed faces'
+  barriers during the refine (``_face_barriers``: no mask in them) and the step holes' steps
+  of lightness during the rim cut, for the refined mask's box (``_early_steps``: used where
+  the rim cut leaves the box as it is, 33 of the 50). Interleaved with 65bf7ea, best of 3
+  per image, the 50 tuning scenes: load 1.2 to 1.7, median 110 -> 105 ms, mean 116 -> 112,
+  max 229 -> 231 (over 150 ms: 12 -> 10); load 1.9 to 2.1, 133 -> 125, 140 -> 131, 235 ->
+  268 (one sample of scene 24, 215 -> 241 best of 5 and as fast as 65bf7ea's in separate
+  runs: the shared machine's noise), over 150 ms 18 -> 14; load 6.2 to 7.9, sums 0.92.
+  Tried and dropped: push-relabel's gap heuristic (the same masks; 0.95 of the cut time
+  with a scan of the reached nodes a gap, mixed: 0.75 to 1.07 a scene); the round holes'
+  counts on the disc's box only (no faster).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -996,7 +1010,7 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
             band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
             band = ~inside_full[b0:b1, c0:c1]
             surround = _lab_histogram(band_lab, band)
-            surround_chroma = _chroma_histogram(_chroma_bins(band_lab), band)
+            surround_chroma = _chroma_histogram(band_lab, band)
             # The region of interest lies in the band's box: its CIELAB is converted already.
             lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
@@ -1294,6 +1308,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                                 object_seed_count=int(seeds.sum()), timings=timings,
                                 separable=separable is not None)
     mask = _upscaled(small_mask, factor, inside)
+    if params.rim_level > 0 and params.face_level > 0:
+        # The faces' barriers, which do not depend on the mask, on the second thread during
+        # the refine (idle there but for a flood, or the look-ahead's box features).
+        barriers = _LOOK_AHEAD.submit(_face_barriers, lines.rim, outline.result()[0], inside)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1305,6 +1323,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # as it is here, before the rim check).
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft)
+        # And the steps of lightness on this mask's box, which the step holes use when the
+        # rim cut leaves the box as it is (``_early_steps``).
+        steps = None if params.hole_step <= 0 else \
+            _early_steps(lines.lightness, mask, params.hole_step)
         cutting = lines
         if params.rim_gap > 0:
             # The outline's straight pieces close their own short gaps before the cut.
@@ -1312,17 +1334,19 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover)
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
-                                       lines.lightness)
+                                       lines.lightness, early=steps)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
-                                    params.face_contrast, carried=outline.result()[0])
+                                    params.face_contrast, carried=outline.result()[0],
+                                    barriers=barriers.result())
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
             if faces.any():
                 mask = _seamed(mask, faces, outline.result()[0], inside)
         if params.hole_soft > 0:
-            # Last: a face added above can close the mask round a hole near its outline.
+            # After the faces: a face added above can close the mask round a hole by its
+            # outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
         if params.bay_share > 0:
@@ -1344,6 +1368,16 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
+
+
+def _early_steps(lightness, mask, level):
+    # ``_step_holes``' steps on the box of ``mask`` (``_box(mask, 7)``), on the second thread:
+    # (the box, the future of its steps), or None for an empty mask.
+    where = _box(mask, 7)
+    if where is None:
+        return None
+    y0, y1, x0, x1 = where
+    return where, _LOOK_AHEAD.submit(_lightness_steps, lightness[y0:y1, x0:x1], level)
 
 
 def _rim_side(crop, small_inside, params, factor, lab):
@@ -1544,7 +1578,8 @@ def _carried_ends(segments, rim, labels, inside):
 
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
-                    contrast: float = 0.0, min_share: float = 0.01, carried=None):
+                    contrast: float = 0.0, min_share: float = 0.01, carried=None,
+                    barriers=None):
     """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
     encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
     (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
@@ -1560,7 +1595,8 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     ``contrast`` noise units from that across them (a bay's mouth is the table on both
     sides; a patch of the part in shadow, inside the hull, is not the table beyond the
     outline). Each region is grown by a pixel up to the lines. carried: optional
-    ``_outline_extensions(lines, inside)``, when computed already."""
+    ``_outline_extensions(lines, inside)``, when computed already; barriers: optional
+    ``_face_barriers(lines.rim, carried, inside)``, when computed already."""
     out = np.zeros(mask.shape, bool)
     area = np.count_nonzero(mask)
     if area == 0:
@@ -1568,7 +1604,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     rim, lightness, strength, noise = lines.rim, lines.lightness, lines.strength, lines.noise
     one = np.ones((3, 3), np.uint8)
     carried = _outline_extensions(lines, inside) if carried is None else carried
-    barrier = cv2.dilate((rim | carried).astype(np.uint8), one) > 0
+    barrier, edge = _face_barriers(rim, carried, inside) if barriers is None else barriers
     filled = np.zeros(mask.shape, np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
@@ -1580,7 +1616,6 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         return out
     hull = np.zeros(mask.shape, np.uint8)   # the outer contours' hull: the mask's own
     cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(contours)), 1)
-    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
     outline = mask & ~(cv2.erode(mask.astype(np.uint8), one) > 0)
     h, w = mask.shape
     for i in big:
@@ -1656,6 +1691,14 @@ def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
     return out
 
 
+def _face_barriers(rim, carried, inside):
+    # ``_enclosed_faces``' parts that do not depend on the mask: the lines grown by a pixel
+    # (H x W bool) and the polygon's inner edge (H x W bool).
+    one = np.ones((3, 3), np.uint8)
+    return (cv2.dilate((rim | carried).astype(np.uint8), one) > 0,
+            inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0))
+
+
 def _seamed(mask, faces, carried, inside) -> np.ndarray:
     """``mask | faces`` with the carried-on outline between them filled: a face taken back
     stops a pixel short of the lines that parted it (``_enclosed_faces``), and where it
@@ -1679,10 +1722,7 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
     if count <= 1:
         return faces
-    bins = _chroma_bins(lab)
-    own = _chroma_histogram(bins, seeds)
-    there = surround_chroma[bins]
-    theirs = (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * own[bins])
+    theirs = _chroma_theirs(lab, surround_chroma, _chroma_histogram(lab, seeds))
     share = np.bincount(labels[theirs], minlength=count) / np.maximum(
         np.bincount(labels.ravel(), minlength=count), 1)
     keep = share <= 0.5
@@ -1690,16 +1730,38 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     return keep[labels]
 
 
-def _chroma_bins(lab) -> np.ndarray:
-    # H x W int: the joint a*, b* bin (CHROMA_BINS levels each) of 8-bit CIELAB pixels.
-    step = 256 // CHROMA_BINS
-    return (lab[..., 1] // step).astype(np.int32) * CHROMA_BINS + lab[..., 2] // step
-
-
-def _chroma_histogram(bins, where) -> np.ndarray:
-    # Normalised a*, b* histogram (CHROMA_BINS ** 2) of the pixels ``where`` (0 if none).
-    counts = np.bincount(bins[where], minlength=CHROMA_BINS ** 2)
+def _chroma_histogram(lab, where) -> np.ndarray:
+    # Normalised joint a*, b* histogram (CHROMA_BINS levels each, CHROMA_BINS ** 2 bins, 0
+    # if none) of the 8-bit CIELAB pixels (H x W x 3 uint8) ``where`` (H x W bool).
+    counts = _chroma_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
     return counts / max(int(counts.sum()), 1)
+
+
+@numba.njit(cache=True)
+def _chroma_bin_counts(lab, where):
+    # How many of the ``where`` pixels fall in each joint a*, b* bin, int64 (one pass: no
+    # bin image, no gathered copy).
+    step = 256 // CHROMA_BINS
+    counts = np.zeros(CHROMA_BINS ** 2, dtype=np.int64)
+    for y in range(lab.shape[0]):
+        for x in range(lab.shape[1]):
+            if where[y, x]:
+                counts[(lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step] += 1
+    return counts
+
+
+@numba.njit(cache=True)
+def _chroma_theirs(lab, there, own):
+    # H x W bool: the pixels whose a*, b* bin is at least SURROUND_LEAST of the histogram
+    # ``there`` and over SURROUND_RATIO times its share in ``own`` (the same float64
+    # comparisons as on the gathered bin values).
+    step = 256 // CHROMA_BINS
+    out = np.empty(lab.shape[:2], dtype=np.bool_)
+    for y in range(lab.shape[0]):
+        for x in range(lab.shape[1]):
+            b = (lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step
+            out[y, x] = there[b] >= SURROUND_LEAST and there[b] > SURROUND_RATIO * own[b]
+    return out
 
 
 def _bend_channels(mask, inside, width: int, elongation: float = 4.0,
@@ -1790,27 +1852,8 @@ def _mouth_contrast(face, virtual, beyond, lightness) -> float:
     return abs(float(np.median(inner)) - float(np.median(outer)))
 
 
-def _step_holes(image, mask, level: float, max_share: float, lightness=None,
-                min_area: int = 150):
-    """H x W bool: the regions of ``mask`` (H x W bool) that steps of lightness ring all
-    round, each with its ring, when smaller than ``max_share`` of the mask and at least
-    ``min_area`` pixels (smaller ones are noise between edges). image: H x W x 3 uint8 RGB
-    (or ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Steps: the
-    morphological gradient (3 x 3) of L* after a 1-pixel Gaussian above ``level`` noise
-    units (the median difference of horizontal neighbours of every fourth row on the same
-    image, saturated and black pixels left out), grown by a pixel. Ringed all round: the
-    region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
-    shadow's edge cuts off reaches the mask's outline and is kept)."""
-    out = np.zeros(mask.shape, bool)
-    box = _box(mask, 7)
-    if box is None:
-        return out
-    y0, y1, x0, x1 = box
-    if lightness is None:
-        lightness = _lightness(image[y0:y1, x0:x1])
-    else:
-        lightness = lightness[y0:y1, x0:x1]
-    box = mask[y0:y1, x0:x1]
+def _lightness_steps(lightness, level: float) -> np.ndarray:
+    # ``_step_holes``' steps of lightness on its box (H x W float32 L*): H x W bool.
     valid = _has_noise(lightness[::4])
     blurred = cv2.GaussianBlur(lightness, (0, 0), 1.0)
     ok = valid[:, 1:] & valid[:, :-1]
@@ -1819,7 +1862,34 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     steps = cv2.morphologyEx(blurred, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) \
         > level * noise
     # One pixel wider: a ring's weak spots, where noise drops a step below the level, close.
-    steps = cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return cv2.dilate(steps.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+
+def _step_holes(image, mask, level: float, max_share: float, lightness=None,
+                min_area: int = 150, early=None):
+    """H x W bool: the regions of ``mask`` (H x W bool) that steps of lightness ring all
+    round, each with its ring, when smaller than ``max_share`` of the mask and at least
+    ``min_area`` pixels (smaller ones are noise between edges). image: H x W x 3 uint8 RGB
+    (or ``lightness``, its L* as H x W float32 on OpenCV's 0 to 255 scale). Steps: the
+    morphological gradient (3 x 3) of L* after a 1-pixel Gaussian above ``level`` noise
+    units (the median difference of horizontal neighbours of every fourth row on the same
+    image, saturated and black pixels left out), grown by a pixel. Ringed all round: the
+    region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
+    shadow's edge cuts off reaches the mask's outline and is kept). early: optional (box,
+    future of its steps) from ``_early_steps``, used when the box is this mask's."""
+    out = np.zeros(mask.shape, bool)
+    where = _box(mask, 7)
+    if where is None:
+        return out
+    y0, y1, x0, x1 = where
+    box = mask[y0:y1, x0:x1]
+    if early is not None and early[0] == where:
+        steps = early[1].result()
+    else:
+        if early is not None:
+            early[1].cancel()   # another box: not wanted (if not begun)
+        steps = _lightness_steps(_lightness(image[y0:y1, x0:x1]) if lightness is None
+                                 else lightness[y0:y1, x0:x1], level)
     count, labels, stats = _components(
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
@@ -1880,10 +1950,10 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
     a hole draws a few)."""
     out = np.zeros(mask.shape, bool)
-    box = _box(mask, 7)
-    if box is None:
+    where = _box(mask, 7)
+    if where is None:
         return out
-    y0, y1, x0, x1 = box
+    y0, y1, x0, x1 = where
     box = mask[y0:y1, x0:x1]
     if edges is None:
         lightness = _lightness(image[y0:y1, x0:x1]) if lightness is None \
@@ -2312,11 +2382,15 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
 @numba.njit(cache=True, nogil=True)
 def _upscaled(small_mask, factor, inside):
     # The coarse mask at full resolution (each block's label on its pixels), inside only.
+    # Block by block along each row: no division a pixel.
     h, w = inside.shape
     out = np.empty((h, w), dtype=np.bool_)
     for y in range(h):
-        for x in range(w):
-            out[y, x] = small_mask[y // factor, x // factor] and inside[y, x]
+        row = small_mask[y // factor]
+        for bx in range((w + factor - 1) // factor):
+            label = row[bx]
+            for x in range(bx * factor, min(bx * factor + factor, w)):
+                out[y, x] = label and inside[y, x]
     return out
 
 
@@ -2570,6 +2644,9 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     flow = GridFlow(np.ones((4, 8, 8)), ~free)
     flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
     flow.min_cut()
+    # The faces' hue test, which that image does not reach.
+    _chroma_theirs(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
+                   np.zeros(CHROMA_BINS ** 2))
 
 
 def error_rate(mask, truth) -> float:
