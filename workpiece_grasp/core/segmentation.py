@@ -1733,21 +1733,8 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
 def _chroma_histogram(lab, where) -> np.ndarray:
     # Normalised joint a*, b* histogram (CHROMA_BINS levels each, CHROMA_BINS ** 2 bins, 0
     # if none) of the 8-bit CIELAB pixels (H x W x 3 uint8) ``where`` (H x W bool).
-    counts = _chroma_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
+    counts = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool), CHROMA_BINS, 1)
     return counts / max(int(counts.sum()), 1)
-
-
-@numba.njit(cache=True)
-def _chroma_bin_counts(lab, where):
-    # How many of the ``where`` pixels fall in each joint a*, b* bin, int64 (one pass: no
-    # bin image, no gathered copy).
-    step = 256 // CHROMA_BINS
-    counts = np.zeros(CHROMA_BINS ** 2, dtype=np.int64)
-    for y in range(lab.shape[0]):
-        for x in range(lab.shape[1]):
-            if where[y, x]:
-                counts[(lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step] += 1
-    return counts
 
 
 @numba.njit(cache=True)
@@ -2562,20 +2549,24 @@ def _lab_histogram(lab, where) -> np.ndarray:
     ``where`` is empty) of an image's 8-bit CIELAB colours (H x W x 3 uint8, cv2) at the
     H x W bool ``where``: the counts of the pixels' joint bins (``_colour_bins``) by a
     kernel, over their number."""
-    counts = _lab_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
+    counts = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool), SURROUND_BINS, 0)
     return counts / max(int(counts.sum()), 1)
 
 
 @numba.njit(cache=True)
-def _lab_bin_counts(lab, where):
-    # How many of the ``where`` pixels fall in each joint bin (``_colour_bins``), int64.
-    step = 256 // SURROUND_BINS
-    counts = np.zeros(SURROUND_BINS ** 3, dtype=np.int64)
+def _joint_bin_counts(lab, where, bins, first):
+    # How many of the ``where`` pixels fall in each joint bin of channels ``first`` to 2
+    # (``bins`` levels each: bins ** (3 - first) bins, channel 2 the fastest), int64; one
+    # pass, no bin image and no gathered copy.
+    step = 256 // bins
+    counts = np.zeros(bins ** (3 - first), dtype=np.int64)
     for y in range(lab.shape[0]):
         for x in range(lab.shape[1]):
             if where[y, x]:
-                q0, q1, q2 = lab[y, x, 0] // step, lab[y, x, 1] // step, lab[y, x, 2] // step
-                counts[(q0 * SURROUND_BINS + q1) * SURROUND_BINS + q2] += 1
+                index = 0
+                for c in range(first, 3):
+                    index = index * bins + lab[y, x, c] // step
+                counts[index] += 1
     return counts
 
 
