@@ -65,7 +65,8 @@ class CaptureNode(Node):
                        'calibration YAML (DESIGN.md); its hand_eye places the camera on tool0',
                        read_only=True)
         self.timeout = declare(self, 'image_timeout', 10.0,
-                               'seconds to wait for each frame and service reply', 0.1, 120.0)
+                               'seconds to wait for each frame and service reply (and, with '
+                               "a calibration, for the arm's first joint_states)", 0.1, 120.0)
         self.world_frame = declare(self, 'world_frame', 'world', 'frame of capture/camera_pose',
                                    read_only=True)
         defaults = BracketPolicy()
@@ -100,6 +101,7 @@ class CaptureNode(Node):
         self._lock = threading.Lock()
         self._frame_event = threading.Event()
         self._info_event = threading.Event()
+        self._joints_event = threading.Event()
         self._frame = None
         self._info = None
         self._joints = None
@@ -141,6 +143,7 @@ class CaptureNode(Node):
             return  # another arm's or a partial state: not ours
         with self._lock:
             self._joints = q
+        self._joints_event.set()
 
     # --- the sequence ------------------------------------------------------------------
     def _call(self, client, request, what, check=True):
@@ -211,6 +214,10 @@ class CaptureNode(Node):
             return response
         t0 = time.perf_counter()
         try:
+            if self.T_tool0_camera is not None:
+                # A capture asked for just after start-up may come before the arm's first
+                # joint_states: the camera pose needs it (once here, it stays).
+                self._joints_event.wait(self.timeout)
             ambient = self._grab(False)
             with self._lock:
                 joints = self._joints  # the arm's pose when the first frame was taken
