@@ -953,6 +953,16 @@ def _roi(inside):
     return _box(inside, 1)
 
 
+def _holes_filled(mask):
+    """(H x W uint8, 1 on ``mask`` (H x W bool) with its holes filled; the outer contours
+    that fill it, as cv2.findContours gives them)."""
+    filled = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    return filled, contours
+
+
 def _box(mask, pad: int):
     """(y0, y1, x0, x1): the bounding box of an H x W bool mask's pixels grown by ``pad``
     pixels on every side, within the image; None for an empty mask."""
@@ -1605,10 +1615,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     one = np.ones((3, 3), np.uint8)
     carried = _outline_extensions(lines, inside) if carried is None else carried
     barrier, edge = _face_barriers(rim, carried, inside) if barriers is None else barriers
-    filled = np.zeros(mask.shape, np.uint8)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    filled, contours = _holes_filled(mask)
     free = inside & ~barrier & (filled == 0)
     count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
@@ -1660,10 +1667,7 @@ def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
     if area == 0:
         return out
     one = np.ones((3, 3), np.uint8)
-    filled = np.zeros(mask.shape, np.uint8)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    filled, _ = _holes_filled(mask)
     holes = (filled > 0) & ~mask
     count, labels, stats = _components(holes.astype(np.uint8), connectivity=8)
     h, w = mask.shape
@@ -1881,10 +1885,7 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
     # The mask with its holes filled: a hole next to one dropped before is still inside.
-    filled = np.zeros(box.shape, np.uint8)
-    contours, _ = cv2.findContours(box.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    filled, _ = _holes_filled(box)
     area = stats[1:, cv2.CC_STAT_AREA]
     for i in np.flatnonzero((area >= min_area) & (area < max_share * mask.sum())) + 1:
         c, r, cw, ch = stats[i, :4]
@@ -1952,10 +1953,7 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
     free = (box & ~edges).astype(np.uint8)
     bh, bw = box.shape
-    filled = np.zeros(box.shape, np.uint8)
-    contours, _ = cv2.findContours(box.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+    filled, _ = _holes_filled(box)
     largest = max_share * np.count_nonzero(mask)
     # The regions by their outer outlines (RETR_CCOMP puts every region's at the top level;
     # the grown edges are 3 pixels thick, so that their 8-connectivity and 4-connectivity
@@ -2041,13 +2039,9 @@ def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int 
         return out
     sources = [lines.rim] + ([] if edges is None else [edges > 0])
     # The rays leave the mask through its outer outline (a hole's rim opens into the hole).
-    filled = np.zeros(mask.shape, np.uint8)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(filled, contours, -1, 1, thickness=-1)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    y0, x0 = rows[0], cols[0]
-    box = (slice(y0, rows[-1] + 1), slice(x0, cols[-1] + 1))
+    filled, _ = _holes_filled(mask)
+    y0, y1, x0, x1 = _box(mask, 0)
+    box = (slice(y0, y1), slice(x0, x1))
     for source in sources:
         # The pieces by their outlines (thin curves, or lines a few pixels wide: the
         # outline's points stand for the piece), far cheaper than labelling the box.
@@ -2237,10 +2231,7 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
         if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
             continue
         if filled is None:   # the mask with its holes filled: a hole lies within the part
-            filled = np.zeros(mask.shape, dtype=np.uint8)
-            contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                           cv2.CHAIN_APPROX_SIMPLE)
-            cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+            filled, _ = _holes_filled(mask)
         disc, core = np.zeros(mask.shape, np.uint8), np.zeros(mask.shape, np.uint8)
         cv2.ellipse(disc, ((cx, cy), (2 * a * inner, 2 * b * inner), angle), 1, thickness=-1)
         # No other rim inside (the same rim's other arcs lie on the ellipse, not within it).
