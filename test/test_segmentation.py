@@ -1137,9 +1137,10 @@ def test_colour_histogram_counts_the_joint_bins_of_the_pixels_chosen():
     rng = np.random.default_rng(14)
     img = rng.integers(0, 256, (70, 90, 3)).astype(np.uint8)
     where = rng.random((70, 90)) < 0.3
-    bins = seg._colour_bins(img)[where]
-    expected = np.bincount(bins, minlength=seg.SURROUND_BINS ** 3) / bins.size
     lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab)
+    q = (lab // (256 // seg.SURROUND_BINS)).astype(np.int32)
+    bins = ((q[..., 0] * seg.SURROUND_BINS + q[..., 1]) * seg.SURROUND_BINS + q[..., 2])[where]
+    expected = np.bincount(bins, minlength=seg.SURROUND_BINS ** 3) / bins.size
     assert seg._lab_histogram(lab, where).tobytes() == expected.tobytes()
     assert not seg._lab_histogram(lab, np.zeros((70, 90), bool)).any()
     given, own = seg._rim_lines(img, 4.0, 7, lab), seg._rim_lines(img, 4.0, 7)
@@ -1277,7 +1278,8 @@ def test_chroma_kernels_are_numpys():
     assert not seg._chroma_histogram(lab, np.zeros((37, 53), bool)).any()
     there = seg._chroma_histogram(lab, ~where)
     theirs = (there[bins] >= seg.SURROUND_LEAST) & (there[bins] > seg.SURROUND_RATIO * own[bins])
-    assert theirs.any() and np.array_equal(seg._chroma_theirs(lab, there, own), theirs)
+    assert theirs.any() and np.array_equal(
+        seg._likelier_there(lab, there, own, seg.CHROMA_BINS, 1), theirs)
 
 
 def test_upscaled_is_each_blocks_label_inside():

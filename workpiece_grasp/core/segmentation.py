@@ -326,7 +326,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
   between the two threads (bit-identical, no faster on the shared machine).
   A fifth round, the same masks on the 80 scenes: the a*, b* histograms and the faces' hue
-  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, ``_chroma_theirs``:
+  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, ``_likelier_there``:
   no bin image or gathered copies, 10 to 17 ms an image less on the slowest scenes); the
   upscaling block by block (no division a pixel); on the second thread, the enclosed faces'
   barriers during the refine (``_face_barriers``: no mask in them) and the step holes' steps
@@ -1726,7 +1726,8 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
     if count <= 1:
         return faces
-    theirs = _chroma_theirs(lab, surround_chroma, _chroma_histogram(lab, seeds))
+    theirs = _likelier_there(lab, surround_chroma, _chroma_histogram(lab, seeds), CHROMA_BINS,
+                             1)
     share = np.bincount(labels[theirs], minlength=count) / np.maximum(
         np.bincount(labels.ravel(), minlength=count), 1)
     keep = share <= 0.5
@@ -1742,15 +1743,18 @@ def _chroma_histogram(lab, where) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _chroma_theirs(lab, there, own):
-    # H x W bool: the pixels whose a*, b* bin is at least SURROUND_LEAST of the histogram
-    # ``there`` and over SURROUND_RATIO times its share in ``own`` (the same float64
-    # comparisons as on the gathered bin values).
-    step = 256 // CHROMA_BINS
+def _likelier_there(lab, there, own, bins, first):
+    # H x W bool: the pixels of 8-bit CIELAB ``lab`` whose joint bin of channels ``first``
+    # to 2 (``bins`` levels each, as ``_joint_bin_counts``) is at least SURROUND_LEAST of
+    # the histogram ``there`` and over SURROUND_RATIO times its share in ``own`` (the same
+    # float64 comparisons as on the gathered bin values).
+    step = 256 // bins
     out = np.empty(lab.shape[:2], dtype=np.bool_)
     for y in range(lab.shape[0]):
         for x in range(lab.shape[1]):
-            b = (lab[y, x, 1] // step) * CHROMA_BINS + lab[y, x, 2] // step
+            b = 0
+            for c in range(first, 3):
+                b = b * bins + lab[y, x, c] // step
             out[y, x] = there[b] >= SURROUND_LEAST and there[b] > SURROUND_RATIO * own[b]
     return out
 
@@ -2538,7 +2542,7 @@ CHROMA_BINS = 16          # hue histograms (faces along lines): 16 levels of a*,
 def _lab_histogram(lab, where) -> np.ndarray:
     """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
     ``where`` is empty) of an image's 8-bit CIELAB colours (H x W x 3 uint8, cv2) at the
-    H x W bool ``where``: the counts of the pixels' joint bins (``_colour_bins``) by a
+    H x W bool ``where``: the counts of the pixels' joint bins (``_joint_bin_counts``) by a
     kernel, over their number."""
     counts = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool), SURROUND_BINS, 0)
     return counts / max(int(counts.sum()), 1)
@@ -2561,13 +2565,6 @@ def _joint_bin_counts(lab, where, bins, first):
     return counts
 
 
-def _colour_bins(image) -> np.ndarray:
-    # H x W int: the joint CIELAB bin of each pixel.
-    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
-    q = (lab // (256 // SURROUND_BINS)).astype(np.int32)
-    return (q[..., 0] * SURROUND_BINS + q[..., 1]) * SURROUND_BINS + q[..., 2]
-
-
 def _surround_seeds(image, inside, seeds, surround, overlap: float):
     """H x W bool background seeds inside the polygon where its surroundings show through,
     or None when the colours do not tell object from surroundings: when the colour
@@ -2578,12 +2575,11 @@ def _surround_seeds(image, inside, seeds, surround, overlap: float):
     cut's resolution (H x W x 3 uint8 RGB); inside, seeds: H x W bool."""
     if not seeds.any() or not surround.any():
         return None
-    bins = _colour_bins(image)
-    own = np.bincount(bins[seeds], minlength=SURROUND_BINS ** 3) / np.count_nonzero(seeds)
+    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
+    own = _lab_histogram(lab, seeds)
     if float(np.sum(np.sqrt(own * surround))) >= overlap:
         return None
-    there, here = surround[bins], own[bins]
-    return inside & ~seeds & (there >= SURROUND_LEAST) & (there > SURROUND_RATIO * here)
+    return inside & ~seeds & _likelier_there(lab, surround, own, SURROUND_BINS, 0)
 
 
 def _background_band(inside_full, roi):
@@ -2627,8 +2623,8 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
     flow.min_cut()
     # The faces' hue test, which that image does not reach.
-    _chroma_theirs(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
-                   np.zeros(CHROMA_BINS ** 2))
+    _likelier_there(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
+                    np.zeros(CHROMA_BINS ** 2), CHROMA_BINS, 1)
 
 
 def error_rate(mask, truth) -> float:
