@@ -1318,10 +1318,21 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                                 object_seed_count=int(seeds.sum()), timings=timings,
                                 separable=separable is not None)
     mask = _upscaled(small_mask, factor, inside)
-    if params.rim_level > 0 and params.face_level > 0:
-        # The faces' barriers, which do not depend on the mask, on the second thread during
-        # the refine (idle there but for a flood, or the look-ahead's box features).
-        barriers = _LOOK_AHEAD.submit(_face_barriers, lines.rim, outline.result()[0], inside)
+    if params.rim_level > 0:
+        # The outline's straight pieces close their own short gaps before the rim cut.
+        cutting = lines if params.rim_gap <= 0 else \
+            lines._replace(rim=lines.rim | outline.result()[1])
+        # What does not depend on the mask, on the second thread during the refine (idle
+        # there but for a flood, or the look-ahead's box features): the faces' barriers and
+        # the rim cut's round and hull holes (for any mask inside the polygon).
+        barriers = None if params.face_level <= 0 else _LOOK_AHEAD.submit(
+            _face_barriers, lines.rim, outline.result()[0], inside)
+        holes = _LOOK_AHEAD.submit(_rim_holes, cutting,
+                                   params.rim_share * np.count_nonzero(inside),
+                                   params.hole_arc, params.hole_cover)
+        # And the soft edges' gradients.
+        gradients = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
+            _soft_gradients, lines.lightness)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1329,19 +1340,16 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         timings['refine'] = time.perf_counter() - t
     if params.rim_level > 0:
         t = time.perf_counter()
-        # The soft edges on the second thread meanwhile (their median gradient on the mask
-        # as it is here, before the rim check).
-        soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
-            _soft_edges, lines.lightness, mask, params.hole_soft)
-        # And the steps of lightness on this mask's box, which the step holes use when the
-        # rim cut leaves the box as it is (``_early_steps``).
+        # On the second thread meanwhile: the steps of lightness on this mask's box, which
+        # the step holes use when the rim cut leaves the box as it is (``_early_steps``),
+        # then the soft edges (their median gradient on the mask as it is here, before the
+        # rim check), which are needed later.
         steps = None if params.hole_step <= 0 else \
             _early_steps(lines.lightness, mask, params.hole_step)
-        cutting = lines
-        if params.rim_gap > 0:
-            # The outline's straight pieces close their own short gaps before the cut.
-            cutting = lines._replace(rim=lines.rim | outline.result()[1])
-        mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover)
+        soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
+            _soft_edges, lines.lightness, mask, params.hole_soft, gradients.result())
+        mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover,
+                        holes.result())
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness, early=steps)
@@ -1499,26 +1507,74 @@ def _median_level(hist, empty: float) -> float:
     return (int(np.searchsorted(cumulative, total // 2 - 1, side='right')) + upper) / 2.0
 
 
-def _rim_cut(lines, mask, share, hole_arc, hole_cover):
-    # rim_check on the lines of ``_rim_lines``.
-    rim, labels, stats, pieces, width = (lines.rim, lines.labels, lines.stats, lines.pieces,
-                                         lines.width)
+def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
+    # rim_check on the lines of ``_rim_lines``. holes: optional ``_rim_holes`` of these
+    # lines, drawn already (used when its bound on the area holds).
+    rim = lines.rim
     if not mask.any():
         return mask
+    if holes is None or share * np.count_nonzero(mask) > holes.max_area:
+        holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover)
     if hole_arc > 0:
-        mask = mask & ~_round_holes(labels, stats, pieces, rim, mask, hole_arc,
-                                    share * mask.sum(), width)
+        mask = mask & ~_round_discs(holes.round, mask, share * mask.sum())
     if hole_cover > 0:
-        mask = mask & ~_hull_holes(labels, stats, pieces, rim, mask, hole_cover,
-                                   share * mask.sum(), width)
-    count, labels, stats = _components(
-        (mask & ~rim).astype(np.uint8), connectivity=4)
+        mask = mask & ~_hull_discs(holes.hull, mask, share * mask.sum())
+    box = _box(mask, 2)
+    if box is None:
+        return mask
+    # The regions on the mask's box (2 pixels round it for the dilation below): the same
+    # regions, a tenth to a fifth fewer pixels to label.
+    y0, y1, x0, x1 = box
+    window = (slice(y0, y1), slice(x0, x1))
+    count, labels = cv2.connectedComponents((mask[window] & ~rim[window]).astype(np.uint8),
+                                            connectivity=4)
     if count <= 2:
         return mask
-    area = stats[1:, cv2.CC_STAT_AREA]
-    kept = _chosen(labels, count, np.flatnonzero(area >= share * area.max()) + 1)
+    kept = _largest_labels(labels, count, share)
     near = cv2.dilate(kept.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    return kept | (mask & rim & near)
+    out = np.zeros_like(mask)
+    out[window] = kept | (mask[window] & rim[window] & near)
+    return out
+
+
+class _RimHoles(NamedTuple):
+    """The rim cut's round and hull holes of its lines apart from the mask (``_rim_holes``)."""
+    max_area: float   # the bound on the holes' area they were drawn for, pixels
+    round: list       # ``_RoundRim`` each
+    hull: list        # ``_HullRim`` each
+
+
+def _rim_holes(lines, max_area, hole_arc, hole_cover) -> _RimHoles:
+    """The rim cut's (``_rim_cut``) round holes (``_round_rims``, none when ``hole_arc`` is
+    0) and hull holes (``_hull_rims``, none when ``hole_cover`` is 0) of the rim lines
+    ``lines`` (``_rim_lines``), for masks whose share of rim_share is at most ``max_area``
+    pixels. Their fits and drawings do not look at the mask: the rim cut's are made on the
+    second thread while the refine runs."""
+    return _RimHoles(
+        max_area,
+        [] if hole_arc <= 0 else _round_rims(lines.labels, lines.stats, lines.pieces,
+                                             lines.rim, hole_arc, max_area, lines.width),
+        [] if hole_cover <= 0 else _hull_rims(lines.labels, lines.stats, lines.pieces,
+                                              lines.rim, hole_cover, max_area, lines.width))
+
+
+@numba.njit(cache=True, nogil=True)
+def _largest_labels(labels, count, share):
+    # H x W bool: the pixels of the labels in [1, count) whose pixel count is at least
+    # ``share`` of the largest's (one pass to count, one to look up).
+    area = np.zeros(count, np.int64)
+    for y in range(labels.shape[0]):
+        for x in range(labels.shape[1]):
+            area[labels[y, x]] += 1
+    largest = area[1:].max()
+    keep = np.zeros(count, np.bool_)
+    for label in range(1, count):
+        keep[label] = area[label] >= share * largest
+    out = np.empty(labels.shape, np.bool_)
+    for y in range(labels.shape[0]):
+        for x in range(labels.shape[1]):
+            out[y, x] = keep[labels[y, x]]
+    return out
 
 
 def _outline_extensions(lines, inside, min_length: int = 40):
@@ -1904,13 +1960,12 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     return out & mask
 
 
-def _soft_edges(lightness, mask, level: float) -> np.ndarray:
+def _soft_edges(lightness, mask, level: float, gradients=None) -> np.ndarray:
     """H x W uint8, nonzero on the soft edges of ``_soft_holes``: Canny of ``lightness`` (H x W
     float32) blurred by 2 pixels, thresholds ``level`` and 0.4 ``level`` times the median
-    gradient magnitude on ``mask`` (H x W bool; every other row and column of it)."""
-    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
-    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
-    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    gradient magnitude on ``mask`` (H x W bool; every other row and column of it).
+    gradients: optional ``_soft_gradients(lightness)``, when computed already."""
+    gx, gy = _soft_gradients(lightness) if gradients is None else gradients
     # Canny on the gradients in units of 1/16 of that median (int16, as it wants, saturated).
     every = (slice(None, None, 2), slice(None, None, 2))
     magnitude = cv2.magnitude(gx[every], gy[every])[mask[every]]
@@ -1918,6 +1973,13 @@ def _soft_edges(lightness, mask, level: float) -> np.ndarray:
     return cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
                      cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
                      0.4 * level * 16.0, level * 16.0, L2gradient=True)
+
+
+def _soft_gradients(lightness):
+    # The Sobel x and y gradients (H x W float32 each) of ``lightness`` (H x W float32)
+    # blurred by 2 pixels: ``_soft_edges``' part that does not look at the mask.
+    blurred = cv2.GaussianBlur(lightness, (0, 0), 2.0)
+    return cv2.Sobel(blurred, cv2.CV_32F, 1, 0), cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
 
 
 def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
@@ -2152,22 +2214,42 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
                      np.clip(ex[:, None, None] + around[None, None, :], 0, w - 1)]
     if np.percentile(mouth.reshape(len(ex), -1).max(axis=1), 75) >= level:
         return None
-    gy, gx = np.mgrid[r0:r1, c0:c1]
     inverse = np.linalg.inv(np.array([[t[0], direction[0]], [t[1], direction[1]]]))
-    u = inverse[0, 0] * (gx - a[0]) + inverse[0, 1] * (gy - a[1])
-    v = inverse[1, 0] * (gx - a[0]) + inverse[1, 1] * (gy - a[1])
     depth = max(int(np.median(exits)), 3)
-    beside = 0.0
-    for low, high in ((-8, -2), (chord + 2, chord + 8)):
-        side = (u >= low) & (u <= high) & (v >= 0) & (v <= depth)
-        beside = max(beside, np.count_nonzero(side & m) / max(np.count_nonzero(side), 1))
-    if beside < side_share:
+    sides, strip = _bay_frame(m, r0, c0, a[0], a[1], inverse, float(chord), depth, run)
+    if max(sides[0, 1] / max(sides[0, 0], 1), sides[1, 1] / max(sides[1, 0], 1)) < side_share:
         return None
-    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
-    on = (ui >= 0) & (ui < run.shape[1]) & (vi >= 0) & (vi < run.shape[0])
-    strip = np.zeros(m.shape, bool)
-    strip[on] = run[vi[on], ui[on]]
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+@numba.njit(cache=True, nogil=True)
+def _bay_frame(m, r0, c0, a0, a1, inverse, chord, depth, run):
+    # ``_bay``'s window ``m`` (the mask from row r0, column c0) in the mouth's frame: each
+    # pixel's u along the chord from (a0, a1) and v along the rays (``inverse`` of their 2 x
+    # 2 basis, float64 as numpy's arrays gave them). Returns the pixel counts of the strips
+    # beside the rays (u in [-8, -2], then [chord + 2, chord + 8]; v in [0, depth]): (2, 2)
+    # int64, all of it then on the mask; and the pixels whose rounded (u, v) lies on ``run``
+    # (the rays' pixels until they leave the mask): bool, m's shape. One pass, no
+    # coordinate grids (which took 15 ms on a bay's window of the full crop).
+    sides = np.zeros((2, 2), np.int64)
+    strip = np.zeros(m.shape, np.bool_)
+    for y in range(m.shape[0]):
+        dy = float(r0 + y) - a1
+        for x in range(m.shape[1]):
+            dx = float(c0 + x) - a0
+            u = inverse[0, 0] * dx + inverse[0, 1] * dy
+            v = inverse[1, 0] * dx + inverse[1, 1] * dy
+            if v >= 0 and v <= depth:
+                for k in range(2):
+                    low, high = (-8.0, -2.0) if k == 0 else (chord + 2, chord + 8)
+                    if low <= u <= high:
+                        sides[k, 0] += 1
+                        if m[y, x]:
+                            sides[k, 1] += 1
+            ui, vi = np.rint(u), np.rint(v)
+            if 0 <= ui < run.shape[1] and 0 <= vi < run.shape[0]:
+                strip[y, x] = run[int(vi), int(ui)]
+    return sides, strip
 
 
 def _lightness(image) -> np.ndarray:
@@ -2214,11 +2296,32 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
     area is ``min_area`` to ``max_area`` pixels, that lies within the mask with its holes
     filled and holds, ``width`` pixels inside its edge, fewer than a rim piece's least size
     (3 * ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
-    out, filled = np.zeros(mask.shape, dtype=bool), None
+    return _round_discs(_round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins,
+                                    min_area), mask, max_area, within)
+
+
+class _RoundRim(NamedTuple):
+    """A rim piece of ``_round_holes`` on its circle or ellipse, with what its tests that do
+    not look at the mask measured."""
+    span: float     # pi (max(w, h) / 2) ** 2 of its box (w, h), pixels
+    centre: tuple   # (row, column) of the ellipse's centre, rounded
+    area: float     # the disc's area by the ellipse, pixels
+    window: tuple   # (y0, y1, x0, x1) round the disc's pixels
+    disc: np.ndarray   # its pixels in that window, bool
+    clear: bool     # fewer than 3 * width other rim pixels inside
+
+
+def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, min_area=0.0):
+    # ``_round_holes``' pieces on an ellipse, as far as the mask does not matter: those of
+    # them (``_RoundRim``) that the mask's area of ``max_area`` or less would test further.
+    # Apart from the mask, so that the rim cut's are drawn on the second thread during the
+    # refine (``_rim_holes``).
+    rims = []
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
         x0, y0, w, h = stats[i, :4]
-        if np.pi * (max(w, h) / 2.0) ** 2 >= max_area:
+        span = np.pi * (max(w, h) / 2.0) ** 2
+        if span >= max_area:
             continue
         ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == i)
         fit = _rim_ellipse(xs + float(x0), ys + float(y0))
@@ -2228,25 +2331,42 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
         sector = ((theta + np.pi) / (2 * np.pi) * bins).astype(int)
         if np.unique(np.minimum(sector, bins - 1)).size < need:
             continue
-        r, c = int(round(cy)), int(round(cx))
-        if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
-            continue
         inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
         if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
             continue
-        if filled is None:   # the mask with its holes filled: a hole lies within the part
-            filled, _ = _holes_filled(mask)
-        disc, core = np.zeros(mask.shape, np.uint8), np.zeros(mask.shape, np.uint8)
+        disc, core = np.zeros(rim.shape, np.uint8), np.zeros(rim.shape, np.uint8)
         cv2.ellipse(disc, ((cx, cy), (2 * a * inner, 2 * b * inner), angle), 1, thickness=-1)
         # No other rim inside (the same rim's other arcs lie on the ellipse, not within it).
         shrink = max(1.0 - width / max(min(a, b) * inner, 1e-9), 0.0)
         if shrink > 0:
             cv2.ellipse(core, ((cx, cy), (2 * a * inner * shrink, 2 * b * inner * shrink),
                                angle), 1, thickness=-1)
-        disc, core = disc.astype(bool), core > 0
-        if np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width and \
-                np.count_nonzero(disc & (filled > 0)) >= within * np.count_nonzero(disc):
-            out |= disc
+        window = _box(disc > 0, 0)
+        if window is None:
+            continue   # (an empty disc drops nothing)
+        core = core > 0
+        d0, d1, e0, e1 = window
+        rims.append(_RoundRim(span, (int(round(cy)), int(round(cx))),
+                              np.pi * a * b * inner ** 2, window, disc[d0:d1, e0:e1] > 0,
+                              np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width))
+    return rims
+
+
+def _round_discs(rims, mask, max_area, within=0.97) -> np.ndarray:
+    # ``_round_holes`` of the pieces ``_round_rims`` kept: H x W bool.
+    out, filled = np.zeros(mask.shape, dtype=bool), None
+    for rim in rims:
+        if rim.span >= max_area or rim.area >= max_area or not rim.clear:
+            continue
+        r, c = rim.centre
+        if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]):
+            continue
+        if filled is None:   # the mask with its holes filled: a hole lies within the part
+            filled, _ = _holes_filled(mask)
+        y0, y1, x0, x1 = rim.window
+        if np.count_nonzero(rim.disc & (filled[y0:y1, x0:x1] > 0)) >= \
+                within * np.count_nonzero(rim.disc):
+            out[y0:y1, x0:x1] |= rim.disc
     return out
 
 
@@ -2321,7 +2441,24 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
     hole, not a corner of the outline), turning through ``turn_sectors`` of 12 directions
     (210 degrees: a U's ends, not an L's corner) and no other rim inside; each hull two
     pixels in from its outline and off the piece."""
-    out = np.zeros(mask.shape, dtype=bool)
+    return _hull_discs(_hull_rims(labels, stats, pieces, rim, cover, max_area, width,
+                                  turn_sectors), mask, max_area)
+
+
+class _HullRim(NamedTuple):
+    """A rim piece of ``_hull_holes`` that passed its tests that do not look at the mask."""
+    box_area: int      # w * h of its box, pixels
+    area: float        # its hull's area, pixels
+    window: tuple      # (r0, r1, c0, c1) round the hull and its ring
+    ring: np.ndarray   # the ring round the hull in that window, bool
+    inner: np.ndarray  # the pixels dropped, in that window, bool
+
+
+def _hull_rims(labels, stats, pieces, rim, cover, max_area, width, turn_sectors=7):
+    # ``_hull_holes``' pieces as far as the mask does not matter: those of them
+    # (``_HullRim``) that the mask's area of ``max_area`` or less would test further (apart
+    # from the mask for the same reason as ``_round_rims``).
+    rims = []
     ring_el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * width + 1, 4 * width + 1))
     in_el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * width + 1, 2 * width + 1))
     pad = 2 * width + 2
@@ -2336,7 +2473,7 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
             continue
         # A window around the piece, in which the hull, its outline and the ring are drawn.
         r0, c0 = max(y0 - pad, 0), max(x0 - pad, 0)
-        r1, c1 = min(y0 + h + pad, mask.shape[0]), min(x0 + w + pad, mask.shape[1])
+        r1, c1 = min(y0 + h + pad, rim.shape[0]), min(x0 + w + pad, rim.shape[1])
         shift = np.array([x0 - c0, y0 - r0], np.int32)
         disc = np.zeros((r1 - r0, c1 - c0), np.uint8)
         cv2.drawContours(disc, [hull + shift], -1, 1, thickness=-1)
@@ -2348,16 +2485,26 @@ def _hull_holes(labels, stats, pieces, rim, mask, cover, max_area, width, turn_s
             continue
         if _turn_sectors(hull[:, 0, :] + shift, near) < turn_sectors:
             continue   # straight lines with a corner (an L): a cast shadow's, not a rim
-        ring = (cv2.dilate(disc, ring_el) > 0) & ~(cv2.dilate(disc, in_el) > 0)
-        if np.count_nonzero(mask[r0:r1, c0:c1] & ring) < 0.9 * np.count_nonzero(ring):
-            continue
         core = cv2.erode(disc, in_el) > 0
         other = rim[r0:r1, c0:c1] & ~mine & core
         if np.count_nonzero(other) >= 3 * width:
             continue
+        ring = (cv2.dilate(disc, ring_el) > 0) & ~(cv2.dilate(disc, in_el) > 0)
         # Inside the rim only: two pixels in from the hull and off the rim's ragged edge.
         inner = cv2.erode(disc, np.ones((5, 5), np.uint8)) > 0
-        out[r0:r1, c0:c1] |= inner & ~near
+        rims.append(_HullRim(int(w) * int(h), area, (r0, r1, c0, c1), ring, inner & ~near))
+    return rims
+
+
+def _hull_discs(rims, mask, max_area) -> np.ndarray:
+    # ``_hull_holes`` of the pieces ``_hull_rims`` kept: H x W bool.
+    out = np.zeros(mask.shape, dtype=bool)
+    for rim in rims:
+        if rim.box_area >= 2 * max_area or rim.area >= max_area:
+            continue
+        r0, r1, c0, c1 = rim.window
+        if np.count_nonzero(mask[r0:r1, c0:c1] & rim.ring) >= 0.9 * np.count_nonzero(rim.ring):
+            out[r0:r1, c0:c1] |= rim.inner
     return out
 
 
