@@ -710,7 +710,9 @@ def _components(binary, connectivity):
 @numba.njit(cache=True, nogil=True)
 def _label_stats(labels, count):
     # connectedComponentsWithStats' stats of each label in [0, count): the bounding box
-    # (left, top, width, height) and the pixel count, int32.
+    # (left, top, width, height) and the pixel count, int32. Run by run along each row (a
+    # region's rows are runs of its label): 0.6 ms against 1.5 a pixel at a time on the
+    # rim check's crops.
     h, w = labels.shape
     left = np.full(count, w, np.int32)
     top = np.full(count, h, np.int32)
@@ -718,13 +720,15 @@ def _label_stats(labels, count):
     bottom = np.full(count, -1, np.int32)
     area = np.zeros(count, np.int32)
     for y in range(h):
-        for x in range(w):
-            label = labels[y, x]
-            area[label] += 1
-            if x < left[label]:
-                left[label] = x
-            if x > right[label]:
-                right[label] = x
+        x = 0
+        while x < w:
+            label, start = labels[y, x], x
+            x += 1
+            while x < w and labels[y, x] == label:
+                x += 1
+            area[label] += x - start
+            left[label] = min(left[label], start)
+            right[label] = max(right[label], x - 1)
             if top[label] == h:
                 top[label] = y
             bottom[label] = y
@@ -1514,7 +1518,7 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
     if not mask.any():
         return mask
     if holes is None or share * np.count_nonzero(mask) > holes.max_area:
-        holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover)
+        holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover, mask)
     if hole_arc > 0:
         mask = mask & ~_round_discs(holes.round, mask, share * mask.sum())
     if hole_cover > 0:
@@ -1544,16 +1548,18 @@ class _RimHoles(NamedTuple):
     hull: list        # ``_HullRim`` each
 
 
-def _rim_holes(lines, max_area, hole_arc, hole_cover) -> _RimHoles:
+def _rim_holes(lines, max_area, hole_arc, hole_cover, centred=None) -> _RimHoles:
     """The rim cut's (``_rim_cut``) round holes (``_round_rims``, none when ``hole_arc`` is
     0) and hull holes (``_hull_rims``, none when ``hole_cover`` is 0) of the rim lines
     ``lines`` (``_rim_lines``), for masks whose share of rim_share is at most ``max_area``
     pixels. Their fits and drawings do not look at the mask: the rim cut's are made on the
-    second thread while the refine runs."""
+    second thread while the refine runs. centred: as ``_round_rims``' (the mask, when these
+    serve it alone)."""
     return _RimHoles(
         max_area,
         [] if hole_arc <= 0 else _round_rims(lines.labels, lines.stats, lines.pieces,
-                                             lines.rim, hole_arc, max_area, lines.width),
+                                             lines.rim, hole_arc, max_area, lines.width,
+                                             centred=centred),
         [] if hole_cover <= 0 else _hull_rims(lines.labels, lines.stats, lines.pieces,
                                               lines.rim, hole_cover, max_area, lines.width))
 
@@ -2297,7 +2303,7 @@ def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bin
     filled and holds, ``width`` pixels inside its edge, fewer than a rim piece's least size
     (3 * ``width``) of other rim pixels. The disc stops one pixel inside the rim's inner edge."""
     return _round_discs(_round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins,
-                                    min_area), mask, max_area, within)
+                                    min_area, mask), mask, max_area, within)
 
 
 class _RoundRim(NamedTuple):
@@ -2311,11 +2317,14 @@ class _RoundRim(NamedTuple):
     clear: bool     # fewer than 3 * width other rim pixels inside
 
 
-def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, min_area=0.0):
+def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, min_area=0.0,
+                centred=None):
     # ``_round_holes``' pieces on an ellipse, as far as the mask does not matter: those of
     # them (``_RoundRim``) that the mask's area of ``max_area`` or less would test further.
     # Apart from the mask, so that the rim cut's are drawn on the second thread during the
-    # refine (``_rim_holes``).
+    # refine (``_rim_holes``). centred: optional, the mask when at hand (H x W bool): the
+    # pieces whose centre is off it are left out before their discs are drawn.
+    rows, cols = rim.shape
     rims = []
     need = int(np.ceil(arc_deg / 360.0 * bins))
     for i in pieces:
@@ -2330,6 +2339,10 @@ def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, m
         (cx, cy), (a, b), angle, rho, theta = fit
         sector = ((theta + np.pi) / (2 * np.pi) * bins).astype(int)
         if np.unique(np.minimum(sector, bins - 1)).size < need:
+            continue
+        centre = int(round(cy)), int(round(cx))
+        if centred is not None and not (0 <= centre[0] < rows and 0 <= centre[1] < cols
+                                        and centred[centre]):
             continue
         inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
         if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
@@ -2346,8 +2359,8 @@ def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, m
             continue   # (an empty disc drops nothing)
         core = core > 0
         d0, d1, e0, e1 = window
-        rims.append(_RoundRim(span, (int(round(cy)), int(round(cx))),
-                              np.pi * a * b * inner ** 2, window, disc[d0:d1, e0:e1] > 0,
+        rims.append(_RoundRim(span, centre, np.pi * a * b * inner ** 2, window,
+                              disc[d0:d1, e0:e1] > 0,
                               np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width))
     return rims
 
@@ -2772,6 +2785,10 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     # The faces' hue test, which that image does not reach.
     _likelier_there(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
                     np.zeros(CHROMA_BINS ** 2), CHROMA_BINS, 1)
+    # The rim cut's regions and the bays' mouth frame, which it does not reach either.
+    _largest_labels(np.zeros((2, 2), np.int32), 2, 0.5)
+    _bay_frame(np.zeros((3, 3), bool)[1:, 1:], 0, 0, 0.0, 0.0, np.eye(2), 1.0, 3,
+               np.zeros((2, 2), bool))
 
 
 def error_rate(mask, truth) -> float:
