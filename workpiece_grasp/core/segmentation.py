@@ -345,6 +345,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
 """
 import threading
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
@@ -1352,8 +1353,15 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             _early_steps(lines.lightness, mask, params.hole_step)
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft, gradients.result())
+        refined = mask
         mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover,
                         holes.result())
+        if soft is not None and steps is not None and not steps[1].done() and soft.cancel():
+            # The steps still being drawn (a large box, or a busy machine), the soft edges
+            # here meanwhile rather than after them there.
+            soft = Future()
+            soft.set_result(_soft_edges(lines.lightness, refined, params.hole_soft,
+                                        gradients.result()))
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness, early=steps)
