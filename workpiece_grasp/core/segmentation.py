@@ -1365,6 +1365,13 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness, early=steps)
+        # The bays and the rimless patches of this mask on the second thread while the faces
+        # and the soft holes are found here, used when those leave the mask as it is (they
+        # changed it on 21 of the 80 sim scenes): the same masks.
+        settled, later = mask, None
+        if params.bay_share > 0 or params.patch_straight > 0 or params.patch_thin > 0:
+            later = _LOOK_AHEAD.submit(_bays_and_patches, mask, lines, soft, params,
+                                       separable is None)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
                                     params.face_contrast, carried=outline.result()[0],
@@ -1379,14 +1386,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
-        if params.bay_share > 0:
-            mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
-                                 params.face_level if params.face_level > 0 else 8.0,
-                                 params.bay_share)
-        if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
-            # After the soft holes: a patch taken back here is no hole of theirs.
-            mask = mask | _rimless_patches(lines, mask, params.patch_straight,
-                                           params.patch_thin)
+        if later is not None:
+            if np.array_equal(mask, settled):
+                mask = later.result()
+            else:
+                later.cancel()
+                mask = _bays_and_patches(mask, lines, soft, params, separable is None)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -1398,6 +1403,20 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
+
+
+def _bays_and_patches(mask, lines, soft, params, patches):
+    # ``_rfc``'s mask (H x W bool) less its bays (``_bays``), then with its rimless patches
+    # (``_rimless_patches``; only when ``patches``: not where colours part object and
+    # surroundings). soft: the future of the soft edges, or None.
+    if params.bay_share > 0:
+        mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
+                             params.face_level if params.face_level > 0 else 8.0,
+                             params.bay_share)
+    if (params.patch_straight > 0 or params.patch_thin > 0) and patches:
+        # After the soft holes: a patch taken back here is no hole of theirs.
+        mask = mask | _rimless_patches(lines, mask, params.patch_straight, params.patch_thin)
+    return mask
 
 
 def _early_steps(lightness, mask, level):
