@@ -589,6 +589,41 @@ def test_rim_check_drops_a_slot_whose_rim_shows_on_three_sides():
     assert seg.rim_check(img, plate, hole_arc=120.0, hole_cover=0.0)[inner].all()
 
 
+@pytest.mark.parametrize('scene', ['round', 'slot'])
+def test_rim_cut_with_its_holes_drawn_apart_from_the_mask_is_the_same(scene):
+    # The round and hull holes drawn for any mask up to a bound (as the second thread draws
+    # them during the refine, for the polygon's area) drop what the rim cut drops without
+    # them; a bound below the mask's share is not used (they are drawn again).
+    if scene == 'round':
+        img, plate, hole = _open_ring(240, (26, 13))
+    else:
+        img, plate, _ = _rimmed_plate()
+        img = np.full_like(img, 150)
+        cv2.rectangle(img, (20, 20), (140, 100), (80, 80, 80), 2)
+        cv2.ellipse(img, (60, 60), (10, 10), 0, 90, 270, (80, 80, 80), 2)
+        cv2.ellipse(img, (100, 60), (10, 10), 0, -90, 90, (80, 80, 80), 2)
+        cv2.line(img, (60, 70), (100, 70), (80, 80, 80), 2)
+        img = np.clip(img + np.random.default_rng(7).normal(0.0, 2.0, img.shape), 0, 255)
+        img = img.astype(np.uint8)
+    lines = seg._rim_lines(img, 4.0, 7)
+    alone = seg._rim_cut(lines, plate, 0.5, 200.0, 0.6)
+    assert (alone != plate).sum() > 100              # a hole dropped
+    for bound in (0.5 * plate.size, 0.5 * plate.sum(), 10.0):
+        holes = seg._rim_holes(lines, bound, 200.0, 0.6)
+        np.testing.assert_array_equal(seg._rim_cut(lines, plate, 0.5, 200.0, 0.6, holes),
+                                      alone)
+    assert not seg._rim_holes(lines, 10.0, 200.0, 0.6).round   # (none that small)
+
+
+def test_largest_labels_are_those_of_at_least_a_share_of_the_largest():
+    # Areas 5, 2 and 3 (label 0 is the background, never kept).
+    labels = np.array([[1, 1, 1, 0, 2], [1, 1, 0, 3, 2], [0, 0, 0, 3, 3]], np.int32)
+    np.testing.assert_array_equal(seg._largest_labels(labels, 4, 0.7), labels == 1)
+    np.testing.assert_array_equal(seg._largest_labels(labels, 4, 0.6),   # 3 >= 0.6 * 5
+                                  np.isin(labels, [1, 3]))
+    np.testing.assert_array_equal(seg._largest_labels(labels, 4, 0.4), labels > 0)
+
+
 def test_rim_check_keeps_the_plate_under_a_dark_line_that_is_no_circle():
     # A cast shadow's corner: an L of dark lines inside the plate is not a hole's rim.
     img, plate, _ = _rimmed_plate()

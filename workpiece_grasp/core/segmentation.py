@@ -916,8 +916,9 @@ class _FlowSolver(_CutSolver):
         return self.flow.min_cut()
 
 
-# The coarse cut's look-ahead, the rim lines and the outline's extensions (the rest of the
-# stage runs on the calling thread).
+# The coarse cut's look-ahead, the rim lines and the outline's extensions, and the rim
+# check's work apart from the mask or ahead of it (the rest of the stage runs on the
+# calling thread).
 _LOOK_AHEAD = Worker('rfc-look-ahead')
 
 
