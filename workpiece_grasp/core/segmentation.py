@@ -2375,21 +2375,26 @@ def _round_rims(labels, stats, pieces, rim, arc_deg, max_area, width, bins=36, m
         inner = float(np.percentile(rho, 5)) - 1.0 / float(np.sqrt(a * b))
         if inner <= 0 or not min_area <= np.pi * a * b * inner ** 2 < max_area:
             continue
-        disc, core = np.zeros(rim.shape, np.uint8), np.zeros(rim.shape, np.uint8)
+        # Drawn on the whole image (where OpenCV rasterises them), then read on their boxes.
+        disc = np.zeros(rim.shape, np.uint8)
         cv2.ellipse(disc, ((cx, cy), (2 * a * inner, 2 * b * inner), angle), 1, thickness=-1)
+        e0, d0, ew, dh = cv2.boundingRect(disc)
+        if ew == 0:
+            continue   # (an empty disc drops nothing)
         # No other rim inside (the same rim's other arcs lie on the ellipse, not within it).
+        others = 0
         shrink = max(1.0 - width / max(min(a, b) * inner, 1e-9), 0.0)
         if shrink > 0:
+            core = np.zeros(rim.shape, np.uint8)
             cv2.ellipse(core, ((cx, cy), (2 * a * inner * shrink, 2 * b * inner * shrink),
                                angle), 1, thickness=-1)
-        window = _box(disc > 0, 0)
-        if window is None:
-            continue   # (an empty disc drops nothing)
-        core = core > 0
-        d0, d1, e0, e1 = window
-        rims.append(_RoundRim(span, centre, np.pi * a * b * inner ** 2, window,
-                              disc[d0:d1, e0:e1] > 0,
-                              np.count_nonzero(rim[core] & (labels[core] != i)) < 3 * width))
+            x, y, cw, ch = cv2.boundingRect(core)
+            inner_box = (slice(y, y + ch), slice(x, x + cw))
+            inside = core[inner_box] > 0
+            others = np.count_nonzero(rim[inner_box][inside] & (labels[inner_box][inside] != i))
+        rims.append(_RoundRim(span, centre, np.pi * a * b * inner ** 2,
+                              (d0, d0 + dh, e0, e0 + ew), disc[d0:d0 + dh, e0:e0 + ew] > 0,
+                              others < 3 * width))
     return rims
 
 
