@@ -591,9 +591,10 @@ def test_rim_check_drops_a_slot_whose_rim_shows_on_three_sides():
 
 @pytest.mark.parametrize('scene', ['round', 'slot'])
 def test_rim_cut_with_its_holes_drawn_apart_from_the_mask_is_the_same(scene):
-    # The round and hull holes drawn for any mask up to a bound (as the second thread draws
-    # them during the refine, for the polygon's area) drop what the rim cut drops without
-    # them; a bound below the mask's share is not used (they are drawn again).
+    # The round and hull holes drawn for any mask within a reach and up to a bound (as the
+    # second thread draws them during the refine, for the masks it can give) drop what the
+    # rim cut drops without them; a bound below the mask's share, or a reach that the mask
+    # leaves, is not used (they are drawn again).
     if scene == 'round':
         img, plate, hole = _open_ring(240, (26, 13))
     else:
@@ -608,11 +609,14 @@ def test_rim_cut_with_its_holes_drawn_apart_from_the_mask_is_the_same(scene):
     lines = seg._rim_lines(img, 4.0, 7)
     alone = seg._rim_cut(lines, plate, 0.5, 200.0, 0.6)
     assert (alone != plate).sum() > 100              # a hole dropped
-    for bound in (0.5 * plate.size, 0.5 * plate.sum(), 10.0):
-        holes = seg._rim_holes(lines, bound, 200.0, 0.6)
+    everywhere, off = np.ones(plate.shape, bool), np.zeros(plate.shape, bool)
+    for bound, reach in ((0.5 * plate.size, everywhere), (0.5 * plate.sum(), plate),
+                         (10.0, everywhere), (0.5 * plate.size, off)):
+        holes = seg._rim_holes(lines, bound, 200.0, 0.6, reach)
         np.testing.assert_array_equal(seg._rim_cut(lines, plate, 0.5, 200.0, 0.6, holes),
                                       alone)
-    assert not seg._rim_holes(lines, 10.0, 200.0, 0.6).round   # (none that small)
+    assert not seg._rim_holes(lines, 10.0, 200.0, 0.6, everywhere).round   # (none so small)
+    assert not seg._rim_holes(lines, plate.size, 200.0, 0.6, off).round    # (none centred)
 
 
 def test_largest_labels_are_those_of_at_least_a_share_of_the_largest():

@@ -1328,14 +1328,13 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # The outline's straight pieces close their own short gaps before the rim cut.
         cutting = lines if params.rim_gap <= 0 else \
             lines._replace(rim=lines.rim | outline.result()[1])
-        # What does not depend on the mask, on the second thread during the refine (idle
-        # there but for a flood, or the look-ahead's box features): the faces' barriers and
-        # the rim cut's round and hull holes (for any mask inside the polygon).
+        # What does not depend on the refined mask, on the second thread during the refine
+        # (idle there but for a flood, or the look-ahead's box features): the faces'
+        # barriers and the rim cut's round and hull holes (for the masks it can give).
         barriers = None if params.face_level <= 0 else _LOOK_AHEAD.submit(
             _face_barriers, lines.rim, outline.result()[0], inside)
-        holes = _LOOK_AHEAD.submit(_rim_holes, cutting,
-                                   params.rim_share * np.count_nonzero(inside),
-                                   params.hole_arc, params.hole_cover)
+        holes = _LOOK_AHEAD.submit(_reach_holes, cutting, mask, inside,
+                                   params.band_radius if refining else 0, params)
         # And the soft edges' gradients.
         gradients = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_gradients, lines.lightness)
@@ -1545,7 +1544,8 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
     rim = lines.rim
     if not mask.any():
         return mask
-    if holes is None or share * np.count_nonzero(mask) > holes.max_area:
+    if holes is None or share * np.count_nonzero(mask) > holes.max_area or \
+            (mask & ~holes.reach).any():
         holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover, mask)
     if hole_arc > 0:
         mask = mask & ~_round_discs(holes.round, mask, share * mask.sum())
@@ -1571,25 +1571,36 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
 
 class _RimHoles(NamedTuple):
     """The rim cut's round and hull holes of its lines apart from the mask (``_rim_holes``)."""
-    max_area: float   # the bound on the holes' area they were drawn for, pixels
-    round: list       # ``_RoundRim`` each
-    hull: list        # ``_HullRim`` each
+    max_area: float      # the bound on the holes' area they were drawn for, pixels
+    reach: np.ndarray    # H x W bool: the masks they serve lie within it
+    round: list          # ``_RoundRim`` each
+    hull: list           # ``_HullRim`` each
 
 
-def _rim_holes(lines, max_area, hole_arc, hole_cover, centred=None) -> _RimHoles:
+def _rim_holes(lines, max_area, hole_arc, hole_cover, reach) -> _RimHoles:
     """The rim cut's (``_rim_cut``) round holes (``_round_rims``, none when ``hole_arc`` is
     0) and hull holes (``_hull_rims``, none when ``hole_cover`` is 0) of the rim lines
-    ``lines`` (``_rim_lines``), for masks whose share of rim_share is at most ``max_area``
-    pixels. Their fits and drawings do not look at the mask: the rim cut's are made on the
-    second thread while the refine runs. centred: as ``_round_rims``' (the mask, when these
-    serve it alone)."""
+    ``lines`` (``_rim_lines``), for masks within ``reach`` (H x W bool) whose share of
+    rim_share is at most ``max_area`` pixels. Their fits and drawings do not look at the
+    mask: the rim cut's are made on the second thread while the refine runs."""
     return _RimHoles(
-        max_area,
+        max_area, reach,
         [] if hole_arc <= 0 else _round_rims(lines.labels, lines.stats, lines.pieces,
                                              lines.rim, hole_arc, max_area, lines.width,
-                                             centred=centred),
+                                             centred=reach),
         [] if hole_cover <= 0 else _hull_rims(lines.labels, lines.stats, lines.pieces,
                                               lines.rim, hole_cover, max_area, lines.width))
+
+
+def _reach_holes(lines, coarse, inside, band_radius, params) -> _RimHoles:
+    # ``_rim_holes`` for the masks that the refine can make of the coarse one (H x W bool):
+    # within ``band_radius`` of it, inside the polygon (``_band``). Not the polygon's own
+    # bound: that drew 1.5 to 3 times the fits and discs.
+    size = 2 * int(band_radius) + 1
+    reach = (cv2.dilate(coarse.view(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (size, size))) > 0) & inside
+    return _rim_holes(lines, params.rim_share * np.count_nonzero(reach), params.hole_arc,
+                      params.hole_cover, reach)
 
 
 @numba.njit(cache=True, nogil=True)
