@@ -1363,6 +1363,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
                                  params.face_level if params.face_level > 0 else 8.0,
                                  params.bay_share)
+            # A clipped area's straight dark lines: the outline it hides.
+            mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
         if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
             # After the soft holes: a patch taken back here is no hole of theirs.
             mask = mask | _rimless_patches(lines, mask, params.patch_straight,
@@ -2168,6 +2170,94 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     strip = np.zeros(m.shape, bool)
     strip[on] = run[vi[on], ui[on]]
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: int = 40,
+                      min_share: float = 0.01) -> np.ndarray:
+    """The mask (H x W bool) with the outline that a clipped (saturated) area hides drawn
+    from the straight dark lines seen in it. crop: H x W x 3 uint8; lines: ``_rim_lines``;
+    inside: H x W bool polygon. Where at least ``min_share`` of the mask's area of the
+    polygon, off the mask, is clipped (every channel 254 or more), each rim piece at least
+    half within 3 pixels of that area, straight (RMS distance to its fitted line at most 1.5
+    px) and ``min_length`` pixels long, is the part's outline: carried on both ways to the
+    next rim piece or out of the polygon, it parts the mask; the pieces of the mask beyond
+    it (under 0.1 on the side with more mask), each of at most ``max_share`` of the mask,
+    touching the polygon's edge, are dropped, and the clipped pixels of the convex hull of
+    what is left and of the line's own pixels, on the mask's side, off the mask with its
+    holes filled, in regions that border the line (at least ``min_share`` of the mask), are
+    added."""
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return mask
+    clipped = inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
+        crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
+    if np.count_nonzero(clipped & ~mask) < min_share * area:
+        return mask
+    near = cv2.dilate(clipped.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    one = np.ones((3, 3), np.uint8)
+    h, w = mask.shape
+    for i in lines.pieces:
+        x0, y0, bw, bh = lines.stats[i, :4]
+        if max(bw, bh) < min_length:
+            continue
+        own = lines.labels[y0:y0 + bh, x0:x0 + bw] == i
+        ys, xs = np.nonzero(own)
+        if np.count_nonzero(own & near[y0:y0 + bh, x0:x0 + bw]) < 0.5 * xs.size:
+            continue
+        points = np.c_[xs + x0, ys + y0].astype(np.float32)
+        vx, vy, cx, cy = cv2.fitLine(points, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+        along = (points[:, 0] - cx) * vx + (points[:, 1] - cy) * vy
+        across = (points[:, 1] - cy) * vx - (points[:, 0] - cx) * vy
+        if along.max() - along.min() < min_length or np.sqrt(np.mean(across ** 2)) > 1.5:
+            continue
+        others = lines.rim & (lines.labels != i)
+        ends = []
+        for t, sign in ((along.min(), -1.0), (along.max(), 1.0)):
+            x, y = cx + vx * t, cy + vy * t
+            last = (int(round(x)), int(round(y)))
+            for k in range(1, h + w):
+                px, py = int(round(x + sign * vx * k)), int(round(y + sign * vy * k))
+                if px < 0 or py < 0 or px >= w or py >= h or not inside[py, px]:
+                    break
+                last = (px, py)
+                if k > 3 and others[py, px]:
+                    break
+            ends.append(last)
+        cut = np.zeros(mask.shape, np.uint8)
+        cv2.line(cut, ends[0], ends[1], 1, 2)
+        wall = cv2.dilate(cut, one) > 0
+        (ax, ay), (bx, by) = ends
+        rows, cols = np.mgrid[0:h, 0:w]
+        side = (bx - ax) * (rows - ay) - (by - ay) * (cols - ax) > 0
+        rest = mask & ~wall
+        part = side if np.count_nonzero(rest & side) >= np.count_nonzero(rest & ~side) \
+            else ~side
+        edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
+        count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
+        drop = np.zeros(mask.shape, bool)
+        for j in range(1, count):
+            if stats[j, cv2.CC_STAT_AREA] > max_share * area:
+                continue
+            piece = labels == j
+            if np.count_nonzero(piece & part) > 0.1 * stats[j, cv2.CC_STAT_AREA] or \
+                    not (piece & edge).any() or not (cv2.dilate(piece.astype(np.uint8), one)
+                                                     > 0)[wall].any():
+                continue
+            drop |= piece
+        mask = mask & ~drop
+        filled, contours = _holes_filled(mask)
+        if not contours:
+            continue
+        hull = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(
+            list(contours) + [points.astype(np.int32).reshape(-1, 1, 2)])), 1)
+        free = clipped & (hull > 0) & (filled == 0) & part & ~wall
+        count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
+        for j in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1:
+            grown = cv2.dilate((labels == j).astype(np.uint8), one) > 0
+            if (grown & wall).any():
+                mask = mask | grown & inside & (part | wall)
+    return mask
 
 
 def _lightness(image) -> np.ndarray:
