@@ -898,6 +898,48 @@ def test_no_bay_where_a_line_runs_across_its_mouth():
     assert seg._bays(mask, lines, None, 1e9, 0.35)[bay].any()   # the line is what keeps it
 
 
+def _clipped_corner(line: bool):
+    # A grey table (100) and plate (150), the right third of the view clipped (255, plate and
+    # table alike); the plate's right side (x = 160) shows in the clipped area as a dark line
+    # from y = 40 to 110 when ``line``. The cut's mask: the plate left of the clip, and a
+    # strip of table above the clip right of the side (x 161 to 189, y 30 to 59), which the
+    # cut took as part. Returns (crop, lines, mask, inside, plate, strip).
+    rng = np.random.default_rng(6)
+    h, w = 200, 200
+    img = np.full((h, w, 3), 100.0)
+    cv2.rectangle(img, (20, 30), (160, 170), (150, 150, 150), -1)
+    img = img + rng.normal(0.0, 2.0, img.shape)
+    img[60:, 120:] = 255
+    if line:
+        img[40:111, 160:162] = 190
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    plate = np.zeros((h, w), bool)
+    plate[30:171, 20:161] = True
+    strip = np.zeros((h, w), bool)
+    strip[30:60, 161:190] = True
+    mask = plate.copy()
+    mask[60:, 120:] = False
+    mask |= strip
+    inside = np.zeros((h, w), bool)
+    inside[10:191, 5:190] = True
+    return img, seg._rim_lines(img, 4.0, 7), mask, inside, plate, strip
+
+
+def test_a_clipped_areas_straight_line_draws_the_outline_it_hides():
+    img, lines, mask, inside, plate, strip = _clipped_corner(line=True)
+    out = seg._clipped_outlines(img, mask, lines, inside, 0.25)
+    assert not (out & strip).any()                    # the table beyond the line, dropped
+    hidden = plate & ~mask
+    assert out[hidden].mean() > 0.5                   # much of the clipped plate added
+    assert not (out & ~plate & ~cv2.dilate(plate.astype(np.uint8), np.ones((5, 5))).astype(
+        bool)).any()                                  # nothing of the table beyond
+
+
+def test_no_outline_drawn_in_a_clipped_area_without_a_line():
+    img, lines, mask, inside, plate, strip = _clipped_corner(line=False)
+    assert np.array_equal(seg._clipped_outlines(img, mask, lines, inside, 0.25), mask)
+
+
 def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
     # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
     # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.

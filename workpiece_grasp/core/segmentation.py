@@ -1363,6 +1363,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
                                  params.face_level if params.face_level > 0 else 8.0,
                                  params.bay_share)
+            # A bay whose wall shows on a short arc only.
+            mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
+                                     if params.face_level > 0 else 8.0, params.bay_share)
             # A clipped area's straight dark lines: the outline it hides.
             mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
         if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
@@ -2172,6 +2175,139 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
 
 
+def _ellipse_fit(points):
+    # cv2.fitEllipse of N x 2 float points: ((cx, cy), (a, b) semi-axes, angle in degrees,
+    # each point's distance off the ellipse in pixels (radius less one, in units of the
+    # ellipse's, times sqrt(a b)), its angle on the unit circle), or None when degenerate.
+    (ex, ey), (d1, d2), angle = cv2.fitEllipse(points.astype(np.float32))
+    a, b = d1 / 2.0, d2 / 2.0
+    if not min(a, b) > 1.0:
+        return None
+    t = np.deg2rad(angle)
+    u = (points[:, 0] - ex) * np.cos(t) + (points[:, 1] - ey) * np.sin(t)
+    v = (points[:, 1] - ey) * np.cos(t) - (points[:, 0] - ex) * np.sin(t)
+    return ((ex, ey), (a, b), angle, (np.hypot(u / a, v / b) - 1.0) * np.sqrt(a * b),
+            np.arctan2(v / b, u / a))
+
+
+def _split_at_corners(contour, runs, min_run, step: int = 8, corner_deg: float = 35.0):
+    # The (start, stop) runs of ``contour`` (N x 2 ordered points) split where the outline
+    # turns by more than ``corner_deg`` between the chords ``step`` points back and on (an
+    # arc of a bay's radius turns a few degrees there), ``step`` points dropped on either
+    # side of a corner; the pieces of at least ``min_run`` points.
+    out = []
+    for start, stop in runs:
+        run = contour[start:stop].astype(np.float64)
+        if len(run) <= 2 * step:
+            continue
+        back = run[step:-step] - run[:-2 * step]
+        on = run[2 * step:] - run[step:-step]
+        turn = np.abs(np.degrees(np.arctan2(back[:, 0] * on[:, 1] - back[:, 1] * on[:, 0],
+                                            (back * on).sum(axis=1))))
+        corner = np.zeros(len(run), bool)
+        for i in np.flatnonzero(turn > corner_deg) + step:
+            corner[max(i - step, 0):i + step + 1] = True
+        edges = np.flatnonzero(np.diff(np.r_[True, corner, True].astype(np.int8)))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a >= min_run:
+                out.append((start + a, start + b))
+    return out
+
+
+def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int = 80,
+              turn_deg: float = 40.0) -> np.ndarray:
+    """H x W bool: the parts of bays that the cut gave to the part where the bay's wall, an
+    arc, shows on a short stretch only (too little turn for ``_bays``). mask, inside: H x W
+    bool; lines: ``_rim_lines``. A run of at least ``min_run`` points of the mask's outer
+    outline along one rim piece (within 2 pixels), trimmed at its worse end by tenths until
+    it lies on an ellipse (RMS distance at most 1.5 px; axis ratio at most 3, a circle seen
+    at a slant), turning at least ``turn_deg`` degrees on it, with the mask outside it and
+    not inside (0.8 of the points 4 pixels out and in along the radius), is a bay's wall;
+    the mask inside the ellipse (2 pixels in) is the bay when it is at most ``max_share`` of
+    the mask and at most half the ellipse's part of the polygon, and where it meets the
+    rest of the off-mask the cut crossed no line (75th percentile of the line strength
+    within 2 pixels below ``level`` noise units). Returns those pixels, less the rim."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    h, w = mask.shape
+    near = cv2.dilate(np.where(lines.rim, lines.labels, 0).astype(np.float32),
+                      np.ones((5, 5), np.uint8))
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    for contour in contours:
+        contour = contour[:, 0, :]
+        if len(contour) < min_run:
+            continue
+        ids = near[contour[:, 1], contour[:, 0]].astype(np.int64)
+        changes = np.flatnonzero(ids != np.roll(ids, 1))
+        if changes.size == 0:
+            continue
+        ids, contour = np.roll(ids, -changes[0]), np.roll(contour, -changes[0], axis=0)
+        ends = np.flatnonzero(np.diff(np.r_[ids, -1]) != 0) + 1
+        runs = [(start, stop) for start, stop in zip(np.r_[0, ends[:-1]], ends)
+                if ids[start] != 0 and stop - start >= min_run]
+        for start, stop in _split_at_corners(contour, runs, min_run):
+            run = contour[start:stop]
+            fit = None
+            while len(run) >= min_run:
+                # On the rim piece's own pixels near the run (the mask's outline is jagged).
+                x0, y0 = run.min(axis=0) - 3
+                x0, y0 = max(x0, 0), max(y0, 0)
+                x1, y1 = run.max(axis=0) + 4
+                band = np.zeros((y1 - y0, x1 - x0), np.uint8)
+                cv2.polylines(band, [(run - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)], False,
+                              1, 5)
+                ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
+                                    & lines.rim[y0:y1, x0:x1])
+                points = np.c_[xs + x0, ys + y0].astype(np.float64)
+                fit = None if len(points) < 6 else _ellipse_fit(points)
+                if fit is None or np.sqrt(np.mean(fit[3] ** 2)) <= 1.5:
+                    break
+                k = max(len(run) // 10, 1)
+                residual = _ellipse_fit(run.astype(np.float64))
+                if residual is None:
+                    fit = None
+                    break
+                run = run[k:] if np.abs(residual[3][:k]).mean() > \
+                    np.abs(residual[3][-k:]).mean() else run[:-k]
+                fit = None
+            if fit is None:
+                continue
+            (ex, ey), (a, b), angle, _, theta = fit
+            theta = np.unwrap(theta)
+            if max(a, b) > 3.0 * min(a, b) or np.degrees(theta.max() - theta.min()) < turn_deg:
+                continue
+            dx, dy = points[:, 0] - ex, points[:, 1] - ey
+            norm = np.hypot(dx, dy) + 1e-9
+            sides = []
+            for sign in (-4.0, 4.0):
+                xs = np.clip(np.rint(points[:, 0] + sign * dx / norm).astype(int), 0, w - 1)
+                ys = np.clip(np.rint(points[:, 1] + sign * dy / norm).astype(int), 0, h - 1)
+                sides.append(mask[ys, xs].mean())
+            if sides[0] > 0.2 or sides[1] < 0.8:
+                continue
+            disc = np.zeros(mask.shape, np.uint8)
+            shrink = max(1.0 - 2.0 / np.sqrt(a * b), 0.0)
+            cv2.ellipse(disc, ((ex, ey), (2 * a * shrink, 2 * b * shrink), angle), 1,
+                        thickness=-1)
+            region = (disc > 0) & mask
+            count = np.count_nonzero(region)
+            if count == 0 or count > max_share * area or \
+                    count > 0.5 * np.count_nonzero((disc > 0) & inside):
+                continue
+            where = _box(region, 4)
+            y0, y1, x0, x1 = where
+            box = (slice(y0, y1), slice(x0, x1))
+            ring = (cv2.dilate(region[box].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) \
+                & ~mask[box] & inside[box]
+            if ring.any() and np.percentile(cv2.dilate(lines.strength[box], np.ones(
+                    (5, 5), np.uint8))[ring], 75) < level:
+                out |= region
+    return out & ~lines.rim
+
+
 def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: int = 40,
                       min_share: float = 0.01) -> np.ndarray:
     """The mask (H x W bool) with the outline that a clipped (saturated) area hides drawn
@@ -2244,6 +2380,10 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
                                                      > 0)[wall].any():
                 continue
             drop |= piece
+        if drop.any():
+            # With the line's pixels on the far side.
+            drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8), np.ones((5, 5), np.uint8))
+                                    > 0)
         mask = mask & ~drop
         filled, contours = _holes_filled(mask)
         if not contours:
