@@ -2248,33 +2248,44 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
         ends = np.flatnonzero(np.diff(np.r_[ids, -1]) != 0) + 1
         runs = [(start, stop) for start, stop in zip(np.r_[0, ends[:-1]], ends)
                 if ids[start] != 0 and stop - start >= min_run]
+        # The outline's turn on a convex stretch has the sign of its oriented area.
+        convex = np.sign(cv2.contourArea(contour, oriented=True))
         for start, stop in _split_at_corners(contour, runs, min_run):
             run = contour[start:stop]
+            # Cheaply first: a straight run (its ends' chords alike) is no arc, and a
+            # convex one (a rounded corner of the part, the mask inside its curve) no bay.
+            first, last = run[16] - run[0], run[-1] - run[-17]
+            turn = np.degrees(np.arctan2(first[0] * last[1] - first[1] * last[0],
+                                         first @ last))
+            if abs(turn) < turn_deg / 2 or np.sign(turn) == convex:
+                continue
+            # Trimmed by tenths at its worse end until the outline's points lie on an
+            # ellipse, then fitted on the rim piece's own pixels near the run (the mask's
+            # outline is jagged: its fit swung from 66 x 129 to 111 x 216 px on 1018 with
+            # the run's start moved 7 pixels; the pixels' 109 x 226 and 113 x 237).
             fit = None
             while len(run) >= min_run:
-                # On the rim piece's own pixels near the run (the mask's outline is jagged).
-                x0, y0 = run.min(axis=0) - 3
-                x0, y0 = max(x0, 0), max(y0, 0)
-                x1, y1 = run.max(axis=0) + 4
-                band = np.zeros((y1 - y0, x1 - x0), np.uint8)
-                cv2.polylines(band, [(run - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)], False,
-                              1, 5)
-                ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
-                                    & lines.rim[y0:y1, x0:x1])
-                points = np.c_[xs + x0, ys + y0].astype(np.float64)
-                fit = None if len(points) < 6 else _ellipse_fit(points)
+                fit = _ellipse_fit(run.astype(np.float64))
                 if fit is None or np.sqrt(np.mean(fit[3] ** 2)) <= 1.5:
                     break
                 k = max(len(run) // 10, 1)
-                residual = _ellipse_fit(run.astype(np.float64))
-                if residual is None:
-                    fit = None
-                    break
-                run = run[k:] if np.abs(residual[3][:k]).mean() > \
-                    np.abs(residual[3][-k:]).mean() else run[:-k]
+                run = run[k:] if np.abs(fit[3][:k]).mean() > np.abs(fit[3][-k:]).mean() \
+                    else run[:-k]
                 fit = None
             if fit is None:
                 continue
+            x0, y0 = np.maximum(run.min(axis=0) - 3, 0)
+            x1, y1 = run.max(axis=0) + 4
+            band = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.polylines(band, [(run - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)], False,
+                          1, 5)
+            ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
+                                & lines.rim[y0:y1, x0:x1])
+            fit = None if xs.size < min_run else _ellipse_fit(
+                np.c_[xs + x0, ys + y0].astype(np.float64))
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:
+                continue
+            points = np.c_[xs + x0, ys + y0].astype(np.float64)
             (ex, ey), (a, b), angle, _, theta = fit
             theta = np.unwrap(theta)
             if max(a, b) > 3.0 * min(a, b) or np.degrees(theta.max() - theta.min()) < turn_deg:
