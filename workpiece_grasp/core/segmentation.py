@@ -205,10 +205,58 @@ Choices of ours (METHOD.md marks them **(ours)**):
   beside a slot went (1022: 10.0 -> 10.2 %); the plain directions (25 pixels, no
   extrapolation) fanned the rays into the tab between 1010's two bays (5.6 %, 2.725 % held
   out); weighting the straighter arm more lost 6's gain (1.329 % on the 50). 1018's bay,
-  whose wall shows on a quarter of its arc, stays. Time on the 50, interleaved with the
-  rule off, best of 3 per image, on this 2-core machine under a load of 2.7 to 3.4 (off:
-  median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7 ms a scene called
-  apart, median 4.7 (max 14) inside ``segment``.
+  whose wall shows on a quarter of its arc, stays (the next rule). Time on the 50,
+  interleaved with the rule off, best of 3 per image, on this 2-core machine under a load
+  of 2.7 to 3.4 (off: median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7
+  ms a scene called apart, median 4.7 (max 14) inside ``segment``.
+- Bays whose wall shows on a short arc, after the bays: in a shadow a bay's wall shows
+  where it is lit only (1018: about 60 degrees of its arc, then nothing), too little turn
+  for the bays' rule, and the cut runs on over the table in the bay (19.8 % of the part
+  false). A sheet part's curved outline is an arc of a circle, seen at a slant an ellipse,
+  and it goes on as it began: the mask's outer outline where it runs along one rim piece
+  (within 2 pixels), split where it turns by more than 35 degrees between chords 8 points
+  back and on (a corner, 8 points off each side), at least 80 points, not straight (its end
+  chords 20 degrees apart) and concave (a rounded corner of the part turns the other way),
+  trimmed by tenths at its worse end until its points lie on an ellipse (RMS 1.5 px), is
+  fitted again on the rim piece's own pixels near it (the mask's outline is jagged: its fit
+  swung from 66 x 129 to 111 x 216 px semi-axes on 1018 when the run's start moved 7
+  pixels; the pixels' gave 109 x 226 and 113 x 237): an ellipse within 1.5 px RMS, axis
+  ratio at most 3, turning at least 40 degrees on it, with the mask 4 pixels outside it
+  along the radius (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The
+  mask inside it (2 pixels in) is dropped when it is at most ``bay_share`` of the mask and
+  at most half the ellipse's part of the polygon, and where it meets the rest of the
+  ellipse off the mask there is no line (75th percentile of the line strength within 2
+  pixels below ``face_level``, 8 when that rule is off: the cut spilled over no outline).
+  Measured: held out 2.567 -> 1.979 % (1018 19.8 -> 8.0 %: the ellipse runs a little past
+  the bay's end, 1200 pixels of the part, and the hole in the shadow stays; 1012 0.132 ->
+  0.130), the 50 and 10 more the same masks, the photo-like scenes the same. The
+  candidates that pass the fit and side tests on the 80 scenes: the mouth's lines 4.3
+  (1018) and 6.3 (1012, 42 pixels) taken, 9.7 (1012: the ellipse of a bay's arc and its
+  straight wall over the tab beside it, 2.8 % of the mask), 11.7, 13.0, 13.7, 16.3, 20.7
+  left, the others no pixel of the mask inside. Without the split at corners the fit on
+  1018 took the corner by the arc's end (19.8 -> 16.7 % in a first version); without the
+  concave and straight tests it cost 18 ms a scene (median, on this 2-core machine under a
+  load of 6), with them 1.7 (2.1 mean, max 6.7 ms) called inside ``segment``.
+- Clipped areas, after the bays: where the light clips (every channel 254 or more) part
+  and table are alike white and the features flat; the cut stops at the clip's edge, and
+  beside the clip it may run on over table as lit as the part (35: the part's corner lies
+  in a clipped band of table, 7.4 % of the part lost, and above that band a strip of table
+  by the part's side, 4.7 % false; the side's step there is 12 L* levels, at places none).
+  A clip has no noise and no texture of its own, so a dark line seen in it is an outline
+  (the edge's flank or shadow: 35's side shows for 60 pixels in the clip). When the clipped
+  pixels of the polygon off the mask are at least 1 % of the mask, each rim piece at least
+  half within 3 pixels of them, straight (RMS distance to its fitted line 1.5 px at most)
+  and at least 40 pixels long is carried on both ways, to the next rim piece or out of the
+  polygon: the pieces of the mask it parts off on its far side (the side with less of the
+  mask; each at most ``bay_share`` of the mask, under 0.1 on the near side, touching the
+  polygon's edge) are dropped with the line's pixels beside them, and the clipped pixels
+  on its near side in the convex hull of the mask and the line's own pixels, off the mask
+  with its holes filled, in regions of at least 1 % of the mask that border the line, are
+  added. Measured: 1.250 -> 1.081 % on the 50 (35 15.8 -> 7.4 %: the strip dropped, a
+  third of the corner added, the rest lies beyond the hull: the part's bottom edge does not
+  show in the clip; 6 0.30 -> 0.32), held out and 10 more the same masks, the photo-like
+  scenes the same. Time: 1.1 ms median a scene (the test for clipped pixels; 2.1 mean, 38
+  ms on 35) called inside ``segment`` on this 2-core machine.
 - Patches of light or shadow that the cut left as holes, after the soft holes: a patch of
   the part lit through a gap, or a sliver between a shadow's edge and the cut, is enclosed
   by the mask like a hole, and the lost-face rule, which looks off the mask with its holes
