@@ -898,6 +898,52 @@ def test_no_bay_where_a_line_runs_across_its_mouth():
     assert seg._bays(mask, lines, None, 1e9, 0.35)[bay].any()   # the line is what keeps it
 
 
+def _short_arc_bay(line_across: bool):
+    # A plate (150) on a table (100), its outline a dark line (70), with a round bay
+    # (centre (160, 200), radius 90) open to its bottom side, whose wall shows from the
+    # mouth's left end through 80 degrees only; the cut's mask is the plate without the bay
+    # left of x = 150 (where the wall shows), the bay's right part taken for the part. With
+    # ``line_across``, a dark line runs down the mask's edge in the bay (x = 149).
+    # Returns (lines, mask, inside, spill).
+    rng = np.random.default_rng(7)
+    h, w = 260, 320
+    img = np.full((h, w, 3), 100.0)
+    cv2.rectangle(img, (20, 30), (300, 200), (150, 150, 150), -1)
+    bay = np.zeros((h, w), np.uint8)
+    cv2.circle(bay, (160, 200), 90, 1, -1)
+    img[bay > 0] = 100
+    cv2.polylines(img, [np.array([[70, 200], [20, 200], [20, 30], [300, 30], [300, 200],
+                                  [250, 200]])], False, (70, 70, 70), 2)
+    cv2.ellipse(img, (160, 200), (90, 90), 0, 180, 260, (70, 70, 70), 2)
+    if line_across:
+        cv2.line(img, (149, 112), (149, 200), (70, 70, 70), 2)
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    plate = np.zeros((h, w), bool)
+    plate[30:201, 20:301] = True
+    spill = plate & (bay > 0)
+    spill[:, :150] = False
+    mask = plate & ~(bay > 0) | spill
+    inside = np.zeros((h, w), bool)
+    inside[10:250, 5:315] = True
+    return seg._rim_lines(img, 4.0, 7), mask, inside, spill
+
+
+def test_a_bay_whose_wall_shows_on_a_short_arc_is_dropped_to_the_arcs_ellipse():
+    lines, mask, inside, spill = _short_arc_bay(line_across=False)
+    out = seg._arc_bays(mask, lines, inside, 8.0, 0.25)
+    assert out[spill].mean() > 0.9
+    near = cv2.dilate(spill.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert not (out & ~near).any()                   # nothing of the plate round it
+    assert not seg._arc_bays(mask, lines, inside, 8.0, 0.05).any()   # over the share
+
+
+def test_no_short_arc_bay_where_the_mask_meets_the_bay_along_a_line():
+    # The cut stopped on a line there: what lies beyond it is no spill over the table.
+    lines, mask, inside, spill = _short_arc_bay(line_across=True)
+    assert not seg._arc_bays(mask, lines, inside, 8.0, 0.25).any()
+    assert seg._arc_bays(mask, lines, inside, 1e9, 0.25)[spill].any()   # the line keeps it
+
+
 def _clipped_corner(line: bool):
     # A grey table (100) and plate (150), the right third of the view clipped (255, plate and
     # table alike); the plate's right side (x = 160) shows in the clipped area as a dark line

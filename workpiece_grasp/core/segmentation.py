@@ -220,8 +220,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   trimmed by tenths at its worse end until its points lie on an ellipse (RMS 1.5 px), is
   fitted again on the rim piece's own pixels near it (the mask's outline is jagged: its fit
   swung from 66 x 129 to 111 x 216 px semi-axes on 1018 when the run's start moved 7
-  pixels; the pixels' gave 109 x 226 and 113 x 237): an ellipse within 1.5 px RMS, axis
-  ratio at most 3, turning at least 40 degrees on it, with the mask 4 pixels outside it
+  pixels; the pixels' gave 109 x 226 and 113 x 237): the circle where it fits (RMS 1.5 px:
+  a short arc's ellipse swings with the noise, 67 x 79 px for the unit test's circle of 90),
+  else the ellipse, within 1.5 px RMS, axis ratio at most 3 (1018's circle: 1.8 px), turning at least 40 degrees on it, with the mask 4 pixels outside it
   along the radius (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The
   mask inside it (2 pixels in) is dropped when it is at most ``bay_share`` of the mask and
   at most half the ellipse's part of the polygon, and where it meets the rest of the
@@ -232,8 +233,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   0.130), the 50 and 10 more the same masks, the photo-like scenes the same. The
   candidates that pass the fit and side tests on the 80 scenes: the mouth's lines 4.3
   (1018) and 6.3 (1012, 42 pixels) taken, 9.7 (1012: the ellipse of a bay's arc and its
-  straight wall over the tab beside it, 2.8 % of the mask), 11.7, 13.0, 13.7, 16.3, 20.7
-  left, the others no pixel of the mask inside. Without the split at corners the fit on
+  straight wall over the tab beside it, 2.8 % of the mask), 11.7, 13.0, 13.7, 15.3, 16.3,
+  20.7, 24.3 (1020: a circle over 2.9 % of the mask) left, the others no pixel of the mask
+  inside. Without the split at corners the fit on
   1018 took the corner by the arc's end (19.8 -> 16.7 % in a first version); without the
   concave and straight tests it cost 18 ms a scene (median, on this 2-core machine under a
   load of 6), with them 1.7 (2.1 mean, max 6.7 ms) called inside ``segment``.
@@ -2238,6 +2240,20 @@ def _ellipse_fit(points):
             np.arctan2(v / b, u / a))
 
 
+def _circle_fit(points):
+    # ``_ellipse_fit``'s tuple for the least-squares circle (Kasa) through N x 2 points.
+    xs, ys = points[:, 0], points[:, 1]
+    sol, *_ = np.linalg.lstsq(np.column_stack([xs, ys, np.ones_like(xs)]), xs * xs + ys * ys,
+                              rcond=None)
+    cx, cy = sol[0] / 2.0, sol[1] / 2.0
+    radius_sq = sol[2] + cx * cx + cy * cy
+    if not radius_sq > 1.0:
+        return None
+    radius = float(np.sqrt(radius_sq))
+    return ((cx, cy), (radius, radius), 0.0, np.hypot(xs - cx, ys - cy) - radius,
+            np.arctan2(ys - cy, xs - cx))
+
+
 def _split_at_corners(contour, runs, min_run, step: int = 8, corner_deg: float = 35.0):
     # The (start, stop) runs of ``contour`` (N x 2 ordered points) split where the outline
     # turns by more than ``corner_deg`` between the chords ``step`` points back and on (an
@@ -2329,11 +2345,14 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
                           1, 5)
             ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
                                 & lines.rim[y0:y1, x0:x1])
-            fit = None if xs.size < min_run else _ellipse_fit(
-                np.c_[xs + x0, ys + y0].astype(np.float64))
-            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:
+            if xs.size < min_run:
                 continue
             points = np.c_[xs + x0, ys + y0].astype(np.float64)
+            fit = _circle_fit(points)   # the circle, else the ellipse (a short arc's
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:   # ellipse swings)
+                fit = _ellipse_fit(points)
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:
+                continue
             (ex, ey), (a, b), angle, _, theta = fit
             theta = np.unwrap(theta)
             if max(a, b) > 3.0 * min(a, b) or np.degrees(theta.max() - theta.min()) < turn_deg:
