@@ -222,12 +222,13 @@ Choices of ours (METHOD.md marks them **(ours)**):
   swung from 66 x 129 to 111 x 216 px semi-axes on 1018 when the run's start moved 7
   pixels; the pixels' gave 109 x 226 and 113 x 237): the circle where it fits (RMS 1.5 px:
   a short arc's ellipse swings with the noise, 67 x 79 px for the unit test's circle of 90),
-  else the ellipse, within 1.5 px RMS, axis ratio at most 3 (1018's circle: 1.8 px), turning at least 40 degrees on it, with the mask 4 pixels outside it
-  along the radius (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The
-  mask inside it (2 pixels in) is dropped when it is at most ``bay_share`` of the mask and
-  at most half the ellipse's part of the polygon, and where it meets the rest of the
-  ellipse off the mask there is no line (75th percentile of the line strength within 2
-  pixels below ``face_level``, 8 when that rule is off: the cut spilled over no outline).
+  else the ellipse, within 1.5 px RMS, axis ratio at most 3 (1018's circle: 1.8 px),
+  turning at least 40 degrees on it, with the mask 4 pixels outside it along the radius
+  (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The mask inside it (2
+  pixels in) is dropped when it is at most ``bay_share`` of the mask and at most half the
+  ellipse's part of the polygon, and where it meets the rest of the ellipse off the mask
+  there is no line (75th percentile of the line strength within 2 pixels below
+  ``face_level``, 8 when that rule is off: the cut spilled over no outline).
   Measured: held out 2.567 -> 1.979 % (1018 19.8 -> 8.0 %: the ellipse runs a little past
   the bay's end, 1200 pixels of the part, and the hole in the shadow stays; 1012 0.132 ->
   0.130), the 50 and 10 more the same masks, the photo-like scenes the same. The
