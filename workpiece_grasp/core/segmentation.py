@@ -2284,9 +2284,11 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
     """H x W bool: the parts of bays that the cut gave to the part where the bay's wall, an
     arc, shows on a short stretch only (too little turn for ``_bays``). mask, inside: H x W
     bool; lines: ``_rim_lines``. A run of at least ``min_run`` points of the mask's outer
-    outline along one rim piece (within 2 pixels), trimmed at its worse end by tenths until
-    it lies on an ellipse (RMS distance at most 1.5 px; axis ratio at most 3, a circle seen
-    at a slant), turning at least ``turn_deg`` degrees on it, with the mask outside it and
+    outline along one rim piece (within 2 pixels), split at corners (``_split_at_corners``),
+    concave and not straight, trimmed at its worse end by tenths until it lies on an
+    ellipse, then fitted on the rim piece's pixels near it: the circle, else the ellipse
+    (RMS distance at most 1.5 px; axis ratio at most 3, a circle seen at a slant), turning
+    at least ``turn_deg`` degrees on it, with the mask outside it and
     not inside (0.8 of the points 4 pixels out and in along the radius), is a bay's wall;
     the mask inside the ellipse (2 pixels in) is the bay when it is at most ``max_share`` of
     the mask and at most half the ellipse's part of the polygon, and where it meets the
