@@ -2241,6 +2241,22 @@ def _ellipse_fit(points):
             np.arctan2(v / b, u / a))
 
 
+@numba.njit(cache=True, nogil=True)
+def _near_pieces(points, rim, labels):
+    # For each (x, y) row of ``points``, the largest label of a rim pixel within 2 pixels
+    # (a 5 x 5 window), 0 where there is none.
+    h, w = rim.shape
+    out = np.zeros(points.shape[0], dtype=np.int64)
+    for n in range(points.shape[0]):
+        best = 0
+        for y in range(max(points[n, 1] - 2, 0), min(points[n, 1] + 3, h)):
+            for x in range(max(points[n, 0] - 2, 0), min(points[n, 0] + 3, w)):
+                if rim[y, x] and labels[y, x] > best:
+                    best = labels[y, x]
+        out[n] = best
+    return out
+
+
 def _circle_fit(points):
     # ``_ellipse_fit``'s tuple for the least-squares circle (Kasa) through N x 2 points.
     xs, ys = points[:, 0], points[:, 1]
@@ -2299,15 +2315,13 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
     if area == 0:
         return out
     h, w = mask.shape
-    near = cv2.dilate(np.where(lines.rim, lines.labels, 0).astype(np.float32),
-                      np.ones((5, 5), np.uint8))
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_NONE)
     for contour in contours:
         contour = contour[:, 0, :]
         if len(contour) < min_run:
             continue
-        ids = near[contour[:, 1], contour[:, 0]].astype(np.int64)
+        ids = _near_pieces(contour.astype(np.int64), lines.rim, lines.labels)
         changes = np.flatnonzero(ids != np.roll(ids, 1))
         if changes.size == 0:
             continue
@@ -2406,6 +2420,10 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
     area = np.count_nonzero(mask)
     if area == 0:
         return mask
+    # Cheaply first: every channel at 254 or more makes L* (cv2's 8 bits) 254 or more.
+    if cv2.countNonZero(cv2.compare(cv2.extractChannel(lines.lab, 0), 253, cv2.CMP_GT)) \
+            < min_share * area:
+        return mask
     clipped = inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
         crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
     if np.count_nonzero(clipped & ~mask) < min_share * area:
@@ -2413,6 +2431,7 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
     near = cv2.dilate(clipped.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     one = np.ones((3, 3), np.uint8)
     h, w = mask.shape
+    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
     for i in lines.pieces:
         x0, y0, bw, bh = lines.stats[i, :4]
         if max(bw, bh) < min_length:
@@ -2427,7 +2446,6 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
         across = (points[:, 1] - cy) * vx - (points[:, 0] - cx) * vy
         if along.max() - along.min() < min_length or np.sqrt(np.mean(across ** 2)) > 1.5:
             continue
-        others = lines.rim & (lines.labels != i)
         ends = []
         for t, sign in ((along.min(), -1.0), (along.max(), 1.0)):
             x, y = cx + vx * t, cy + vy * t
@@ -2437,35 +2455,43 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
                 if px < 0 or py < 0 or px >= w or py >= h or not inside[py, px]:
                     break
                 last = (px, py)
-                if k > 3 and others[py, px]:
+                if k > 3 and lines.rim[py, px] and lines.labels[py, px] != i:
                     break
             ends.append(last)
         cut = np.zeros(mask.shape, np.uint8)
         cv2.line(cut, ends[0], ends[1], 1, 2)
         wall = cv2.dilate(cut, one) > 0
+        beside = cv2.dilate(cut, np.ones((5, 5), np.uint8)) > 0
+        # The line's two sides: a half-plane drawn as a large quadrilateral.
         (ax, ay), (bx, by) = ends
-        rows, cols = np.mgrid[0:h, 0:w]
-        side = (bx - ax) * (rows - ay) - (by - ay) * (cols - ax) > 0
+        length = max(np.hypot(bx - ax, by - ay), 1e-9)
+        ux, uy = (bx - ax) / length, (by - ay) / length
+        far = 2.0 * (h + w)
+        side = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(side, np.rint([
+            [ax - far * ux, ay - far * uy], [bx + far * ux, by + far * uy],
+            [bx + far * (ux - uy), by + far * (uy + ux)],
+            [ax - far * (ux + uy), ay + far * (ux - uy)]]).astype(np.int32), 1)
+        side = side > 0
         rest = mask & ~wall
         part = side if np.count_nonzero(rest & side) >= np.count_nonzero(rest & ~side) \
             else ~side
-        edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
-        count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
-        drop = np.zeros(mask.shape, bool)
-        for j in range(1, count):
-            if stats[j, cv2.CC_STAT_AREA] > max_share * area:
-                continue
-            piece = labels == j
-            if np.count_nonzero(piece & part) > 0.1 * stats[j, cv2.CC_STAT_AREA] or \
-                    not (piece & edge).any() or not (cv2.dilate(piece.astype(np.uint8), one)
-                                                     > 0)[wall].any():
-                continue
-            drop |= piece
-        if drop.any():
-            # With the line's pixels on the far side.
-            drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8), np.ones((5, 5), np.uint8))
-                                    > 0)
-        mask = mask & ~drop
+        if (rest & ~part).any():
+            count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
+            near_side = np.bincount(labels[rest & part], minlength=count)
+            at_edge = np.bincount(labels[edge & rest], minlength=count) > 0
+            at_wall = np.zeros(count, bool)
+            at_wall[labels[beside & rest]] = True
+            chosen = np.flatnonzero((stats[:, cv2.CC_STAT_AREA] <= max_share * area)
+                                    & (near_side <= 0.1 * stats[:, cv2.CC_STAT_AREA])
+                                    & at_edge & at_wall)
+            chosen = chosen[chosen > 0]
+            if chosen.size:
+                drop = _chosen(labels, count, chosen)
+                # With the line's pixels on the far side.
+                drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8),
+                                                   np.ones((5, 5), np.uint8)) > 0)
+                mask = mask & ~drop
         filled, contours = _holes_filled(mask)
         if not contours:
             continue
@@ -2473,11 +2499,16 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
         cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(
             list(contours) + [points.astype(np.int32).reshape(-1, 1, 2)])), 1)
         free = clipped & (hull > 0) & (filled == 0) & part & ~wall
+        if not free.any():
+            continue
         count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
-        for j in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1:
-            grown = cv2.dilate((labels == j).astype(np.uint8), one) > 0
-            if (grown & wall).any():
-                mask = mask | grown & inside & (part | wall)
+        at_wall = np.zeros(count, bool)
+        at_wall[labels[(cv2.dilate(wall.astype(np.uint8), one) > 0) & free]] = True
+        chosen = np.flatnonzero(at_wall & (stats[:, cv2.CC_STAT_AREA] >= min_share * area))
+        chosen = chosen[chosen > 0]
+        if chosen.size:
+            grown = cv2.dilate(_chosen(labels, count, chosen).astype(np.uint8), one) > 0
+            mask = mask | grown & inside & (part | wall)
     return mask
 
 
