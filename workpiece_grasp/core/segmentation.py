@@ -239,7 +239,8 @@ Choices of ours (METHOD.md marks them **(ours)**):
   inside. Without the split at corners the fit on
   1018 took the corner by the arc's end (19.8 -> 16.7 % in a first version); without the
   concave and straight tests it cost 18 ms a scene (median, on this 2-core machine under a
-  load of 6), with them 1.7 (2.1 mean, max 6.7 ms) called inside ``segment``.
+  load of 6); as it is, median 1.0 ms, mean 2.0 (max 11 but for the first scene's kernel
+  load) called inside ``segment``, at a load of 5.
 - Clipped areas, after the bays: where the light clips (every channel 254 or more) part
   and table are alike white and the features flat; the cut stops at the clip's edge, and
   beside the clip it may run on over table as lit as the part (35: the part's corner lies
@@ -258,8 +259,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   added. Measured: 1.250 -> 1.081 % on the 50 (35 15.8 -> 7.4 %: the strip dropped, a
   third of the corner added, the rest lies beyond the hull: the part's bottom edge does not
   show in the clip; 6 0.30 -> 0.32), held out and 10 more the same masks, the photo-like
-  scenes the same. Time: 1.1 ms median a scene (the test for clipped pixels; 2.1 mean, 38
-  ms on 35) called inside ``segment`` on this 2-core machine.
+  scenes the same. Time: median 0.3 ms a scene (the test for clipped pixels), mean 1.6;
+  15 ms on 35, 37 on 6 (two lines each: their labellings), called inside ``segment`` on this
+  2-core machine at a load of 5.
 - Patches of light or shadow that the cut left as holes, after the soft holes: a patch of
   the part lit through a gap, or a sliver between a shadow's edge and the cut, is enclosed
   by the mask like a hole, and the lost-face rule, which looks off the mask with its holes
