@@ -259,7 +259,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   added. Measured: 1.250 -> 1.081 % on the 50 (35 15.8 -> 7.4 %: the strip dropped, a
   third of the corner added, the rest lies beyond the hull: the part's bottom edge does not
   show in the clip; 6 0.30 -> 0.32: slivers by a bend's glare), held out and 10 more the
-  same masks, the photo-like scenes the same. On the 80 scenes 8 have that much clip; their
+  same masks, the photo-like scenes the same; the hull with the carried-on line's ends (to
+  the polygon) took more of 35's corner (5.9 %) and a band of table by 6's bend (0.32 ->
+  2.90 %: 1.104 % on the 50). On the 80 scenes 8 have that much clip; their
   rim pieces in it: RMS 0.4 to 1.5 px off their lines (6, 35, 1006: outlines), 4.4 to 36.5
   (curves) left. Time: median 0.3 ms a scene (the test for clipped pixels), mean 1.6;
   15 ms on 35, 37 on 6 (two lines each: their labellings), called inside ``segment`` on this
