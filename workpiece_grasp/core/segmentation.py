@@ -343,6 +343,8 @@ Choices of ours (METHOD.md marks them **(ours)**):
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import ctypes
+import os
 import threading
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -914,6 +916,30 @@ class _FlowSolver(_CutSolver):
 # The coarse cut's look-ahead, the rim lines and the outline's extensions (the rest of the
 # stage runs on the calling thread).
 _LOOK_AHEAD = Worker('rfc-look-ahead')
+
+
+def _keep_freed_memory() -> None:
+    # glibc's malloc maps a large block (over 128 kB at first, the bar rising to the largest
+    # block freed, at most 32 MiB) afresh from the kernel and unmaps it when freed, and it
+    # hands the heap's free top back beyond twice that bar: every image's graphs and
+    # feature arrays were faulted in again page by page (scene 04: 20k minor faults, 80 ms
+    # of system time an image; the BK graph's edges, 2.8 ms to add in a warm heap, took 15
+    # to 25 ms). Blocks up to 32 MiB from the heap, and up to 256 MiB of freed memory kept
+    # there for the next image, leave no faults after the first image (resident memory over
+    # the 50 tuning scenes: peak 296 -> 312 MB). Not where the environment sets malloc's
+    # own tunables, nor without glibc.
+    if any(name.startswith(('MALLOC_', 'GLIBC_TUNABLES')) for name in os.environ):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3   # glibc's malloc.h
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, 256 << 20)
+
+
+_keep_freed_memory()
 
 
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
