@@ -1,6 +1,7 @@
 """Segmentation core: exact graph cut, region-of-interest invariance, the K stopping rule,
 baselines, error rate, and every bad-input path."""
 import itertools
+import threading
 
 import cv2
 import numpy as np
@@ -365,6 +366,36 @@ def test_flow_solver_look_ahead_gives_the_sequences_masks():
     np.testing.assert_array_equal(stopped.solve(u1, u0, 0.05), expected)
     stopped.close()
     assert stopped.later is None
+
+
+def test_bk_solver_takes_the_look_ahead_cut_when_done_and_cancels_it_otherwise():
+    # BK takes the push-relabel cut from scratch when it is done by then (its own graph then
+    # goes on from the earlier scale), and cancels it and cuts itself when it is not: the
+    # same masks as BK alone either way.
+    rng = np.random.default_rng(6)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    scales = (0.05, 0.2, 0.7, 2.0, 6.0)
+    plain = [seg._CutSolver(pw, hard).solve(u1, u0, scale) for scale in scales]
+    taken = seg._CutSolver(pw, hard)
+    taken.ahead(u1, u0, 0.7)
+    taken.later.future.result()
+    later = taken.later
+    for scale, expected in zip(scales, plain):
+        np.testing.assert_array_equal(taken.solve(u1, u0, scale), expected)
+    assert taken.later is None and later.flow is not None
+    # The look-ahead thread held up: the cut is not done when the sequence reaches it.
+    release = threading.Event()
+    seg._LOOK_AHEAD.submit(release.wait, 10.0)
+    cancelled = seg._CutSolver(pw, hard)
+    cancelled.ahead(u1, u0, 0.7)
+    threading.Timer(0.2, release.set).start()
+    for scale, expected in zip(scales, plain):
+        np.testing.assert_array_equal(cancelled.solve(u1, u0, scale), expected)
+    assert cancelled.later is None
+    assert later.future.result() is not None
 
 
 # Stopped before the look-ahead's K (cancelled), at it, after it (continued from its flow).

@@ -786,9 +786,18 @@ class _CutSolver:
     scales: each step adds t-link capacity and continues the max-flow. The hard background
     pixels are left out of the graph, each n-link to one becoming sink capacity of its free
     end (exact, as in ``grid_flow``: the cut pays that weight exactly when the free end is
-    object)."""
+    object).
+
+    ``ahead`` starts the cut of a later scale from scratch by push-relabel (``grid_flow``,
+    whose kernel runs without the GIL) on the look-ahead thread while this solver goes on
+    through the earlier ones: the minimal sink side does not depend on the flow that reaches
+    it, nor on the solver (the same masks). BK takes that cut when it is done by the time
+    the sequence reaches its scale, and otherwise cancels it and goes on itself; ``close``
+    cancels it when the sequence stopped before it."""
 
     def __init__(self, pair_weights, hard_background):
+        self.pair_weights, self.hard_background = pair_weights, hard_background
+        self.later = None   # the look-ahead cut (``_Ahead``)
         d, h, w = pair_weights.shape
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
@@ -804,8 +813,20 @@ class _CutSolver:
             self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
         self.scale = 0.0
 
+    def ahead(self, unary_object, unary_background, scale):
+        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
+        self.later = _Ahead(self.pair_weights, self.hard_background, unary_object,
+                            unary_background, scale)
+
     def solve(self, unary_object, unary_background, scale):
         """Mask minimising scale * D + W; scale must not decrease between calls."""
+        if self.later is not None and scale == self.later.scale:
+            later, self.later = self.later, None
+            if later.future.done():
+                # BK's graph stays at the earlier scale: a later solve adds the capacity
+                # from there.
+                return later.future.result()
+            later.cancel()
         delta = scale - self.scale
         if delta < 0:
             raise ValueError('unary scale must not decrease')
@@ -813,6 +834,12 @@ class _CutSolver:
         self._add_terminals(delta * unary_background, delta * unary_object)
         self.scale = scale
         return self._min_cut()
+
+    def close(self):
+        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
+        if self.later is not None:
+            self.later.cancel()
+            self.later = None
 
     def _add_terminals(self, source, sink):
         if self.ids.size:
@@ -824,6 +851,37 @@ class _CutSolver:
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
+
+
+class _Ahead:
+    """A cut from scratch by push-relabel (``GridFlow``) at ``scale`` on the look-ahead
+    thread, the graph built there too: ``future`` of its mask (None once cancelled),
+    ``flow`` its residual graph once built."""
+
+    def __init__(self, pair_weights, hard_background, unary_object, unary_background, scale):
+        self.scale, self.flow = scale, None
+        self._cancelled = False
+        self._lock = threading.Lock()
+        self.future = _LOOK_AHEAD.submit(self._run, pair_weights, hard_background,
+                                         unary_object, unary_background)
+
+    def _run(self, pair_weights, hard_background, unary_object, unary_background):
+        flow = GridFlow(pair_weights, hard_background)
+        flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
+        with self._lock:
+            if self._cancelled:
+                return None
+            self.flow = flow
+        return flow.min_cut()
+
+    def cancel(self):
+        """End the cut early if it is not done (``future`` then gives None) and wait for
+        the thread to leave it."""
+        with self._lock:
+            self._cancelled = True
+            if self.flow is not None:
+                self.flow.cancel()
+        self.future.result()
 
 
 @numba.njit(cache=True, nogil=True)
@@ -873,38 +931,22 @@ def _grid_edges(pair_weights, free, offsets):
 class _FlowSolver(_CutSolver):
     """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: faster where the cut
     sends the object's whole source capacity to the polygon's edge along long paths
-    (``_smoothness_dominates``), slower where the paths are short.
-
-    ``ahead`` starts the cut of a later scale from scratch on a second thread (the kernel
-    runs without the GIL) while this solver goes on through the earlier ones; ``solve`` at
-    that scale takes its flow over (the sink side does not depend on the flow that reaches
-    it: the same masks), and ``close`` cancels it when the sequence stopped before it."""
+    (``_smoothness_dominates``), slower where the paths are short. It always waits for the
+    look-ahead cut at its scale (``ahead``) and takes its flow over."""
 
     def __init__(self, pair_weights, hard_background):
         self.pair_weights, self.hard_background = pair_weights, hard_background
         self.flow = GridFlow(pair_weights, hard_background)
         self.scale = 0.0
-        self.later = None   # (scale, its GridFlow, the future of its mask)
-
-    def ahead(self, unary_object, unary_background, scale):
-        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
-        flow = GridFlow(self.pair_weights, self.hard_background)
-        flow.add_terminals(scale * unary_background, scale * unary_object)
-        self.later = (scale, flow, _LOOK_AHEAD.submit(flow.min_cut))
+        self.later = None
 
     def solve(self, unary_object, unary_background, scale):
-        if self.later is None or scale != self.later[0]:
+        if self.later is None or scale != self.later.scale:
             return super().solve(unary_object, unary_background, scale)
-        scale, self.flow, future = self.later
-        self.later, self.scale = None, scale
-        return future.result()
-
-    def close(self):
-        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
-        if self.later is not None:
-            self.later[1].cancel()
-            self.later[2].result()
-            self.later = None
+        later, self.later = self.later, None
+        mask = later.future.result()
+        self.flow, self.scale = later.flow, scale
+        return mask
 
     def _add_terminals(self, source, sink):
         self.flow.add_terminals(source, sink)
@@ -1085,10 +1127,10 @@ def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
     # ahead: optional function called with the future of the look-ahead cut's mask (None
     # once cancelled) when that cut is started.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
-    if isinstance(solver, _FlowSolver) and len(ks) > 2:
+    if len(ks) > 2:
         solver.ahead(unary_object, unary_background, params.data_weight / ks[2])
         if ahead is not None:
-            ahead(solver.later[2])
+            ahead(solver.later.future)
     changes, mask, previous = [], None, None
     try:
         for i, k in enumerate(ks):
@@ -1099,8 +1141,7 @@ def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
                     break
             previous = mask
     finally:
-        if isinstance(solver, _FlowSolver):
-            solver.close()
+        solver.close()
     return mask, ks[:i + 1], changes
 
 
