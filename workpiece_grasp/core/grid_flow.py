@@ -160,7 +160,7 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
             excess[i] = e
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_arcs(pair_weights, free, offsets):
     # The residual capacities (H, W, 2 D: the forward arcs, then their reverses) of the
     # n-links between free pixels, and each free pixel's sink capacity: the sum of its

@@ -798,20 +798,26 @@ class _CutSolver:
     def __init__(self, pair_weights, hard_background):
         self.pair_weights, self.hard_background = pair_weights, hard_background
         self.later = None   # the look-ahead cut (``_Ahead``)
-        d, h, w = pair_weights.shape
+        h, w = pair_weights.shape[1:]
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
+        # The graph is built at the first solve, after ``ahead``: the look-ahead builds its
+        # own on the other thread meanwhile.
+        self.graph = None
+        self.scale = 0.0
+
+    def _build(self):
         count = int(self.free.sum())
-        starts, ends, weights, to_sink = _grid_edges(np.ascontiguousarray(pair_weights),
+        pair_weights = np.ascontiguousarray(self.pair_weights)
+        starts, ends, weights, to_sink = _grid_edges(pair_weights,
                                                      np.ascontiguousarray(self.free),
-                                                     FORWARD_OFFSETS[:d])
+                                                     FORWARD_OFFSETS[:pair_weights.shape[0]])
         self.graph = maxflow.GraphFloat(count, weights.size)
         self.graph.add_nodes(count)
         self.ids = np.arange(count)
         if count:   # (PyMaxflow refuses empty arrays)
             self.graph.add_edges(starts, ends, weights, weights)
             self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
-        self.scale = 0.0
 
     def ahead(self, unary_object, unary_background, scale):
         """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
@@ -842,12 +848,18 @@ class _CutSolver:
             self.later = None
 
     def _add_terminals(self, source, sink):
+        if self.graph is None:
+            self._build()
         if self.ids.size:
             self.graph.add_grid_tedges(self.ids, source[self.free], sink[self.free])
 
     def _min_cut(self):
         mask = np.zeros(self.free.shape, dtype=bool)
         if self.ids.size:
+            if self.later is not None:
+                # BK holds the GIL: the look-ahead must be in its kernel (which does not
+                # need it) before BK starts, or it waits for BK's end to begin.
+                self.later.started.wait()
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
@@ -856,22 +868,27 @@ class _CutSolver:
 class _Ahead:
     """A cut from scratch by push-relabel (``GridFlow``) at ``scale`` on the look-ahead
     thread, the graph built there too: ``future`` of its mask (None once cancelled),
-    ``flow`` its residual graph once built."""
+    ``flow`` its residual graph once built, ``started`` set once the cut is about to begin
+    (or will not)."""
 
     def __init__(self, pair_weights, hard_background, unary_object, unary_background, scale):
         self.scale, self.flow = scale, None
+        self.started = threading.Event()
         self._cancelled = False
         self._lock = threading.Lock()
         self.future = _LOOK_AHEAD.submit(self._run, pair_weights, hard_background,
                                          unary_object, unary_background)
 
     def _run(self, pair_weights, hard_background, unary_object, unary_background):
-        flow = GridFlow(pair_weights, hard_background)
-        flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
-        with self._lock:
-            if self._cancelled:
-                return None
-            self.flow = flow
+        try:
+            flow = GridFlow(pair_weights, hard_background)
+            flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
+            with self._lock:
+                if self._cancelled:
+                    return None
+                self.flow = flow
+        finally:
+            self.started.set()
         return flow.min_cut()
 
     def cancel(self):
