@@ -280,9 +280,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
-  With push-relabel the third K's cut runs meanwhile from scratch on a second thread (the
-  same mask: the minimal sink side does not depend on the flow), and is cancelled when the
-  rule stops at the second.
+  The third K's cut runs meanwhile from scratch by push-relabel on a second thread (the
+  same mask: the minimal sink side does not depend on the flow, nor on the solver), and is
+  cancelled when the rule stops at the second; BK takes it when it is done first.
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
   carried-on pieces while the coarse features are computed, and floods one of the refine's
   two seed sets (its kernels run without the GIL). None of it changes a result: the masks
@@ -1135,16 +1135,20 @@ def _mean_sq(d2) -> float:
     return max(float(d2[:2][finite].mean()), 1e-6) if finite.any() else 1.0
 
 
-def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
+def _k_sequence(solver, unary_object, unary_background, params, ahead=None,
+                look_ahead=True):
     # The stopping rule of the module docstring; returns (mask, ks, changes). Push-relabel
-    # cuts the third K from scratch on a second thread meanwhile (``_FlowSolver.ahead``):
+    # cuts the third K from scratch on a second thread meanwhile (``_CutSolver.ahead``):
     # from scratch it costs more than continuing from the second (22 against 15 ms a solve
     # on the 29 push-relabel scenes of the 80, measured before grid_flow's exact initial
-    # labels made every solve about a third faster), and 20 of those scenes need it.
+    # labels made every solve about a third faster), and 20 of those scenes need it. BK
+    # takes that cut where it is done first (its first two K cost more than the third from
+    # scratch in 3 of the 50 tuning scenes, 16, 41 and 42, and the refine's box features
+    # then follow it on that thread too).
     # ahead: optional function called with the future of the look-ahead cut's mask (None
-    # once cancelled) when that cut is started.
+    # once cancelled) when that cut is started; look_ahead: whether to start it.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
-    if len(ks) > 2:
+    if look_ahead and len(ks) > 2:
         solver.ahead(unary_object, unary_background, params.data_weight / ks[2])
         if ahead is not None:
             ahead(solver.later.future)
@@ -2609,7 +2613,9 @@ def _basic_graph_cut(img, inside_full, roi, params):
     solver = _CutSolver(potts_weights(d2, mean_sq), ~inside)
     timings['graph'] = time.perf_counter() - t
     t = time.perf_counter()
-    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params)
+    # The baseline as the paper has it: BK alone.
+    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params,
+                                    look_ahead=False)
     timings['cuts'] = time.perf_counter() - t
     return mask, SegmentationResult(mask=None, method='graphcut', k=ks[-1], ks=ks,
                                     changes=changes, object_seed_count=int(seeds.sum()),
