@@ -856,9 +856,11 @@ class _CutSolver:
     def _min_cut(self):
         mask = np.zeros(self.free.shape, dtype=bool)
         if self.ids.size:
-            if self.later is not None:
-                # BK holds the GIL: the look-ahead must be in its kernel (which does not
-                # need it) before BK starts, or it waits for BK's end to begin.
+            if self.later is not None and self.later.begun:
+                # BK holds the GIL: the look-ahead, once its thread has taken it up, must be
+                # in its kernel (which does not need the GIL) before BK starts, or it waits
+                # for BK's end to begin. (Not waited for while that thread is still on
+                # earlier work.)
                 self.later.started.wait()
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
@@ -868,18 +870,19 @@ class _CutSolver:
 class _Ahead:
     """A cut from scratch by push-relabel (``GridFlow``) at ``scale`` on the look-ahead
     thread, the graph built there too: ``future`` of its mask (None once cancelled),
-    ``flow`` its residual graph once built, ``started`` set once the cut is about to begin
-    (or will not)."""
+    ``flow`` its residual graph once built; ``begun`` once the thread has taken it up,
+    ``started`` set once the cut is about to begin (or will not)."""
 
     def __init__(self, pair_weights, hard_background, unary_object, unary_background, scale):
         self.scale, self.flow = scale, None
-        self.started = threading.Event()
+        self.begun, self.started = False, threading.Event()
         self._cancelled = False
         self._lock = threading.Lock()
         self.future = _LOOK_AHEAD.submit(self._run, pair_weights, hard_background,
                                          unary_object, unary_background)
 
     def _run(self, pair_weights, hard_background, unary_object, unary_background):
+        self.begun = True
         try:
             flow = GridFlow(pair_weights, hard_background)
             flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
