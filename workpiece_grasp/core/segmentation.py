@@ -339,6 +339,28 @@ Choices of ours (METHOD.md marks them **(ours)**):
   Tried and dropped: push-relabel's gap heuristic (the same masks; 0.95 of the cut time
   with a scan of the reached nodes a gap, mixed: 0.75 to 1.07 a scene); the round holes'
   counts on the disc's box only (no faster).
+  A sixth round, the same masks on the 80 scenes and the 36 photo-like ones: glibc's malloc
+  mapped every block over its (rising) threshold afresh and gave it back when freed, so
+  each image's graphs and feature arrays were faulted in page by page again (over the 50
+  tuning scenes, run twice in one process: 165k to 178k minor faults a pass, 0.63 s of
+  system time; the coarse BK graph's edges took 15 to 25 ms to add on scene 04 against 2.8
+  in a warm heap): ``_keep_freed_memory`` keeps blocks up to 32 MiB in the heap and up to
+  256 MiB of freed memory there (0.4k to 13k faults, 0.17 to 0.21 s; resident peak 296 ->
+  312 MB). And the BK coarse cut starts the third K's cut from scratch by push-relabel on
+  the look-ahead thread as push-relabel's does, takes it when it is done by the time the
+  sequence reaches it (4 to 6 of the 34 BK scenes of the 80 that reach the third K: 16,
+  28, 41, 42; where BK's first two K cost more than that cut) and cancels it otherwise;
+  the refine's box features then follow it on that thread. BK holds the GIL, so its graph
+  is built at the first solve and its first cut waits until the look-ahead is in its
+  kernel (else that began only when BK's first cut ended). Interleaved, best of 15, load
+  4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42 167 -> 174. The whole set's timings
+  under this machine's load of 4 to 9 (other jobs on its 2 cores) moved within their noise
+  (sums 0.95 to 1.05 of e10e089's from run to run); the wasted look-ahead costs the BK
+  scenes a few ms of the second core. Tried and dropped: the refine's box features on the
+  band's pixels only (its noise unit and Potts sigma count every other pixel of the box,
+  and the blur and the bilateral filter are OpenCV's: no exact subset); the box features
+  guessed from the first K's mask on the BK scenes (the band's box moves by a coarse
+  block between K in 04, 21 and 41).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
