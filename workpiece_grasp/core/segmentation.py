@@ -349,8 +349,11 @@ Choices of ours (METHOD.md marks them **(ours)**):
   312 MB). And the BK coarse cut starts the third K's cut from scratch by push-relabel on
   the look-ahead thread as push-relabel's does, takes it when it is done by the time the
   sequence reaches it (4 to 6 of the 34 BK scenes of the 80 that reach the third K: 16,
-  28, 41, 42; where BK's first two K cost more than that cut) and cancels it otherwise;
-  the refine's box features then follow it on that thread. BK holds the GIL, so its graph
+  28, 41, 42, 1024; where BK's first two K cost more than that cut) and cancels it
+  otherwise; the refine's box features then follow it on that thread. Only near the solver
+  rule's boundary (``BK_LOOK_AHEAD_RATIO``: the all-background labelling less than 1.5
+  times the unaries' own; the scenes that took it 1.02 to 1.46), not where it was always
+  cancelled. BK holds the GIL, so its graph
   is built at the first solve and its first cut waits until the look-ahead is in its
   kernel (else that began only when BK's first cut ended). Interleaved, best of 15, load
   4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42 167 -> 174. The whole set's timings
@@ -1006,12 +1009,12 @@ def _keep_freed_memory() -> None:
     # glibc's malloc maps a large block (over 128 kB at first, the bar rising to the largest
     # block freed, at most 32 MiB) afresh from the kernel and unmaps it when freed, and it
     # hands the heap's free top back beyond twice that bar: every image's graphs and
-    # feature arrays were faulted in again page by page (scene 04: 20k minor faults, 80 ms
-    # of system time an image; the BK graph's edges, 2.8 ms to add in a warm heap, took 15
-    # to 25 ms). Blocks up to 32 MiB from the heap, and up to 256 MiB of freed memory kept
-    # there for the next image, leave no faults after the first image (resident memory over
-    # the 50 tuning scenes: peak 296 -> 312 MB). Not where the environment sets malloc's
-    # own tunables, nor without glibc.
+    # feature arrays were faulted in again page by page (scene 04: 20k minor faults an
+    # image, 80 to 130 ms of system time at a load of 3 to 4; the BK graph's edges, 2.8 ms
+    # to add in a warm heap, took 15 to 25 ms). Blocks up to 32 MiB from the heap, and up to
+    # 256 MiB of freed memory kept there for the next image, leave next to no faults after
+    # the first image (resident memory over the 50 tuning scenes: peak 296 -> 312 MB). Not
+    # where the environment sets malloc's own tunables, nor without glibc.
     if any(name.startswith(('MALLOC_', 'GLIBC_TUNABLES')) for name in os.environ):
         return
     try:
@@ -1375,10 +1378,26 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
     otherwise the cut follows the unaries, the paths are short and BK takes a median 0.42 of
     push-relabel's time. The rule picks the faster solver in 72 of the 80 scenes. Only the
     time depends on it: both solvers give the same mask."""
+    background, own = _labelling_energies(unary_object, unary_background, pairs, inside, scale)
+    return background < own
+
+
+def _labelling_energies(unary_object, unary_background, pairs, inside, scale):
+    # (energy of the all-background labelling, of the unaries' own labelling inside the
+    # polygon) at ``scale``: ``_smoothness_dominates``' two.
     own = (unary_background > unary_object) & inside
-    return cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
-                      pairs) < cut_energy(own, scale * unary_object, scale * unary_background,
-                                          pairs)
+    return (cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
+                       pairs),
+            cut_energy(own, scale * unary_object, scale * unary_background, pairs))
+
+
+# BK's look-ahead cut where the all-background labelling costs less than this many times the
+# unaries' own (``_labelling_energies``): near push-relabel's side of the solver rule, where
+# BK's first two K can cost more than the third from scratch by push-relabel. The BK scenes
+# of the 80 that took the look-ahead cut lay at 1.02 to 1.46; those at 1.5 and over (11 of
+# the 21 BK scenes of the 50 that reach the third K, 1.54 to 3.1) cancelled it every time:
+# the second core's time spent in vain.
+BK_LOOK_AHEAD_RATIO = 1.5
 
 
 def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
@@ -1409,8 +1428,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         lines, _, timings['rim_lines'] = rim.result()
     timings.update(times)
     t = time.perf_counter()
-    long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
-                                       params.data_weight / params.k)
+    background, own = _labelling_energies(unary_object, unary_background, pairs,
+                                          small_inside, params.data_weight / params.k)
+    long_flows = background < own   # ``_smoothness_dominates``
     solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     refining = factor > 1 and params.band_radius > 0
@@ -1425,7 +1445,7 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         solver, unary_object, unary_background, params,
         (lambda later: early.append(_EarlyBox(_LOOK_AHEAD, crop, inside, later, factor,
                                               params, crop_lab)))
-        if refining else None)
+        if refining else None, look_ahead=background < BK_LOOK_AHEAD_RATIO * own)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
                                 object_seed_count=int(seeds.sum()), timings=timings,
