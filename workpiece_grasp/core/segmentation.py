@@ -353,17 +353,17 @@ Choices of ours (METHOD.md marks them **(ours)**):
   otherwise; the refine's box features then follow it on that thread. Only near the solver
   rule's boundary (``BK_LOOK_AHEAD_RATIO``: the all-background labelling less than 1.5
   times the unaries' own; the scenes that took it 1.02 to 1.46), not where it was always
-  cancelled. BK holds the GIL, so its graph
-  is built at the first solve and its first cut waits until the look-ahead is in its
-  kernel (else that began only when BK's first cut ended). Interleaved, best of 15, load
-  4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42 167 -> 174. The whole set's timings
-  under this machine's load of 4 to 9 (other jobs on its 2 cores) moved within their noise
-  (sums 0.95 to 1.05 of e10e089's from run to run); the wasted look-ahead costs the BK
-  scenes a few ms of the second core. Tried and dropped: the refine's box features on the
-  band's pixels only (its noise unit and Potts sigma count every other pixel of the box,
-  and the blur and the bilateral filter are OpenCV's: no exact subset); the box features
-  guessed from the first K's mask on the BK scenes (the band's box moves by a coarse
-  block between K in 04, 21 and 41).
+  cancelled. BK holds the GIL, so its graph is built at the first solve and its first cut
+  waits until the look-ahead is in its kernel (else that began only when BK's first cut
+  ended). Interleaved, best of 15, load 4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42
+  167 -> 174. The whole set's timings under this machine's load of 4 to 9 (other jobs on
+  its 2 cores) moved within their noise (sums 0.93 to 1.05 of e10e089's from run to run,
+  processor time 0.95 to 1.02). Tried and dropped: the refine's box features on the band's
+  pixels only (its noise unit and Potts sigma count every other pixel of the box, and the
+  blur and the bilateral filter are OpenCV's: no exact subset); the box features guessed
+  from the first K's mask on the BK scenes (the band's box moves by a coarse block between
+  K in 04, 21 and 41); the floods' queues in 32 bits (no faster); a GIL switch interval of
+  0.5 ms (0.94 and 1.08 of the time in two runs: not shown).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
