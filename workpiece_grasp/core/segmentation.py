@@ -337,9 +337,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
-  With push-relabel the third K's cut runs meanwhile from scratch on a second thread (the
-  same mask: the minimal sink side does not depend on the flow), and is cancelled when the
-  rule stops at the second.
+  The third K's cut runs meanwhile from scratch by push-relabel on a second thread (the
+  same mask: the minimal sink side does not depend on the flow, nor on the solver), and is
+  cancelled when the rule stops at the second; BK takes it when it is done first.
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
   carried-on pieces while the coarse features are computed, and floods one of the refine's
   two seed sets (its kernels run without the GIL). None of it changes a result: the masks
@@ -396,10 +396,37 @@ Choices of ours (METHOD.md marks them **(ours)**):
   Tried and dropped: push-relabel's gap heuristic (the same masks; 0.95 of the cut time
   with a scan of the reached nodes a gap, mixed: 0.75 to 1.07 a scene); the round holes'
   counts on the disc's box only (no faster).
+  A sixth round, the same masks on the 80 scenes and the 36 photo-like ones: glibc's malloc
+  mapped every block over its (rising) threshold afresh and gave it back when freed, so
+  each image's graphs and feature arrays were faulted in page by page again (over the 50
+  tuning scenes, run twice in one process: 165k to 178k minor faults a pass, 0.63 s of
+  system time; the coarse BK graph's edges took 15 to 25 ms to add on scene 04 against 2.8
+  in a warm heap): ``_keep_freed_memory`` keeps blocks up to 32 MiB in the heap and up to
+  256 MiB of freed memory there (0.4k to 13k faults, 0.17 to 0.21 s; resident peak 296 ->
+  312 MB). And the BK coarse cut starts the third K's cut from scratch by push-relabel on
+  the look-ahead thread as push-relabel's does, takes it when it is done by the time the
+  sequence reaches it (4 to 6 of the 34 BK scenes of the 80 that reach the third K: 16,
+  28, 41, 42, 1024; where BK's first two K cost more than that cut) and cancels it
+  otherwise; the refine's box features then follow it on that thread. Only near the solver
+  rule's boundary (``BK_LOOK_AHEAD_RATIO``: the all-background labelling less than 1.5
+  times the unaries' own; the scenes that took it 1.02 to 1.46), not where it was always
+  cancelled. BK holds the GIL, so its graph is built at the first solve and its first cut
+  waits until the look-ahead is in its kernel (else that began only when BK's first cut
+  ended). Interleaved, best of 15, load 4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42
+  167 -> 174. The whole set's timings under this machine's load of 4 to 9 (other jobs on
+  its 2 cores) moved within their noise (sums 0.93 to 1.05 of e10e089's from run to run,
+  processor time 0.95 to 1.02). Tried and dropped: the refine's box features on the band's
+  pixels only (its noise unit and Potts sigma count every other pixel of the box, and the
+  blur and the bilateral filter are OpenCV's: no exact subset); the box features guessed
+  from the first K's mask on the BK scenes (the band's box moves by a coarse block between
+  K in 04, 21 and 41); the floods' queues in 32 bits (no faster); a GIL switch interval of
+  0.5 ms (0.94 and 1.08 of the time in two runs: not shown).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import ctypes
+import os
 import threading
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -841,26 +868,53 @@ class _CutSolver:
     scales: each step adds t-link capacity and continues the max-flow. The hard background
     pixels are left out of the graph, each n-link to one becoming sink capacity of its free
     end (exact, as in ``grid_flow``: the cut pays that weight exactly when the free end is
-    object)."""
+    object).
+
+    ``ahead`` starts the cut of a later scale from scratch by push-relabel (``grid_flow``,
+    whose kernel runs without the GIL) on the look-ahead thread while this solver goes on
+    through the earlier ones: the minimal sink side does not depend on the flow that reaches
+    it, nor on the solver (the same masks). BK takes that cut when it is done by the time
+    the sequence reaches its scale, and otherwise cancels it and goes on itself; ``close``
+    cancels it when the sequence stopped before it."""
 
     def __init__(self, pair_weights, hard_background):
-        d, h, w = pair_weights.shape
+        self.pair_weights, self.hard_background = pair_weights, hard_background
+        self.later = None   # the look-ahead cut (``_Ahead``)
+        h, w = pair_weights.shape[1:]
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
+        # The graph is built at the first solve, after ``ahead``: the look-ahead builds its
+        # own on the other thread meanwhile.
+        self.graph = None
+        self.scale = 0.0
+
+    def _build(self):
         count = int(self.free.sum())
-        starts, ends, weights, to_sink = _grid_edges(np.ascontiguousarray(pair_weights),
+        pair_weights = np.ascontiguousarray(self.pair_weights)
+        starts, ends, weights, to_sink = _grid_edges(pair_weights,
                                                      np.ascontiguousarray(self.free),
-                                                     FORWARD_OFFSETS[:d])
+                                                     FORWARD_OFFSETS[:pair_weights.shape[0]])
         self.graph = maxflow.GraphFloat(count, weights.size)
         self.graph.add_nodes(count)
         self.ids = np.arange(count)
         if count:   # (PyMaxflow refuses empty arrays)
             self.graph.add_edges(starts, ends, weights, weights)
             self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
-        self.scale = 0.0
+
+    def ahead(self, unary_object, unary_background, scale):
+        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
+        self.later = _Ahead(self.pair_weights, self.hard_background, unary_object,
+                            unary_background, scale)
 
     def solve(self, unary_object, unary_background, scale):
         """Mask minimising scale * D + W; scale must not decrease between calls."""
+        if self.later is not None and scale == self.later.scale:
+            later, self.later = self.later, None
+            if later.future.done():
+                # BK's graph stays at the earlier scale: a later solve adds the capacity
+                # from there.
+                return later.future.result()
+            later.cancel()
         delta = scale - self.scale
         if delta < 0:
             raise ValueError('unary scale must not decrease')
@@ -869,16 +923,67 @@ class _CutSolver:
         self.scale = scale
         return self._min_cut()
 
+    def close(self):
+        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
+        if self.later is not None:
+            self.later.cancel()
+            self.later = None
+
     def _add_terminals(self, source, sink):
+        if self.graph is None:
+            self._build()
         if self.ids.size:
             self.graph.add_grid_tedges(self.ids, source[self.free], sink[self.free])
 
     def _min_cut(self):
         mask = np.zeros(self.free.shape, dtype=bool)
         if self.ids.size:
+            if self.later is not None and self.later.begun:
+                # BK holds the GIL: the look-ahead, once its thread has taken it up, must be
+                # in its kernel (which does not need the GIL) before BK starts, or it waits
+                # for BK's end to begin. (Not waited for while that thread is still on
+                # earlier work.)
+                self.later.started.wait()
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
+
+
+class _Ahead:
+    """A cut from scratch by push-relabel (``GridFlow``) at ``scale`` on the look-ahead
+    thread, the graph built there too: ``future`` of its mask (None once cancelled),
+    ``flow`` its residual graph once built; ``begun`` once the thread has taken it up,
+    ``started`` set once the cut is about to begin (or will not)."""
+
+    def __init__(self, pair_weights, hard_background, unary_object, unary_background, scale):
+        self.scale, self.flow = scale, None
+        self.begun, self.started = False, threading.Event()
+        self._cancelled = False
+        self._lock = threading.Lock()
+        self.future = _LOOK_AHEAD.submit(self._run, pair_weights, hard_background,
+                                         unary_object, unary_background)
+
+    def _run(self, pair_weights, hard_background, unary_object, unary_background):
+        self.begun = True
+        try:
+            flow = GridFlow(pair_weights, hard_background)
+            flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
+            with self._lock:
+                if self._cancelled:
+                    return None
+                self.flow = flow
+        finally:
+            self.started.set()
+        return flow.min_cut()
+
+    def cancel(self):
+        """End the cut early if it is not done (``future`` then gives None) and wait for
+        the thread to leave it."""
+        with self._lock:
+            self._cancelled = True
+            if self.flow is not None:
+                self.flow.cancel()
+        self.future.result()
 
 
 @numba.njit(cache=True, nogil=True)
@@ -928,38 +1033,22 @@ def _grid_edges(pair_weights, free, offsets):
 class _FlowSolver(_CutSolver):
     """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: faster where the cut
     sends the object's whole source capacity to the polygon's edge along long paths
-    (``_smoothness_dominates``), slower where the paths are short.
-
-    ``ahead`` starts the cut of a later scale from scratch on a second thread (the kernel
-    runs without the GIL) while this solver goes on through the earlier ones; ``solve`` at
-    that scale takes its flow over (the sink side does not depend on the flow that reaches
-    it: the same masks), and ``close`` cancels it when the sequence stopped before it."""
+    (``_smoothness_dominates``), slower where the paths are short. It always waits for the
+    look-ahead cut at its scale (``ahead``) and takes its flow over."""
 
     def __init__(self, pair_weights, hard_background):
         self.pair_weights, self.hard_background = pair_weights, hard_background
         self.flow = GridFlow(pair_weights, hard_background)
         self.scale = 0.0
-        self.later = None   # (scale, its GridFlow, the future of its mask)
-
-    def ahead(self, unary_object, unary_background, scale):
-        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
-        flow = GridFlow(self.pair_weights, self.hard_background)
-        flow.add_terminals(scale * unary_background, scale * unary_object)
-        self.later = (scale, flow, _LOOK_AHEAD.submit(flow.min_cut))
+        self.later = None
 
     def solve(self, unary_object, unary_background, scale):
-        if self.later is None or scale != self.later[0]:
+        if self.later is None or scale != self.later.scale:
             return super().solve(unary_object, unary_background, scale)
-        scale, self.flow, future = self.later
-        self.later, self.scale = None, scale
-        return future.result()
-
-    def close(self):
-        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
-        if self.later is not None:
-            self.later[1].cancel()
-            self.later[2].result()
-            self.later = None
+        later, self.later = self.later, None
+        mask = later.future.result()
+        self.flow, self.scale = later.flow, scale
+        return mask
 
     def _add_terminals(self, source, sink):
         self.flow.add_terminals(source, sink)
@@ -971,6 +1060,30 @@ class _FlowSolver(_CutSolver):
 # The coarse cut's look-ahead, the rim lines and the outline's extensions (the rest of the
 # stage runs on the calling thread).
 _LOOK_AHEAD = Worker('rfc-look-ahead')
+
+
+def _keep_freed_memory() -> None:
+    # glibc's malloc maps a large block (over 128 kB at first, the bar rising to the largest
+    # block freed, at most 32 MiB) afresh from the kernel and unmaps it when freed, and it
+    # hands the heap's free top back beyond twice that bar: every image's graphs and
+    # feature arrays were faulted in again page by page (scene 04: 20k minor faults an
+    # image, 80 to 130 ms of system time at a load of 3 to 4; the BK graph's edges, 2.8 ms
+    # to add in a warm heap, took 15 to 25 ms). Blocks up to 32 MiB from the heap, and up to
+    # 256 MiB of freed memory kept there for the next image, leave next to no faults after
+    # the first image (resident memory over the 50 tuning scenes: peak 296 -> 312 MB). Not
+    # where the environment sets malloc's own tunables, nor without glibc.
+    if any(name.startswith(('MALLOC_', 'GLIBC_TUNABLES')) for name in os.environ):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3   # glibc's malloc.h
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, 256 << 20)
+
+
+_keep_freed_memory()
 
 
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
@@ -1107,19 +1220,23 @@ def _mean_sq(d2) -> float:
     return max(float(d2[:2][finite].mean()), 1e-6) if finite.any() else 1.0
 
 
-def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
+def _k_sequence(solver, unary_object, unary_background, params, ahead=None,
+                look_ahead=True):
     # The stopping rule of the module docstring; returns (mask, ks, changes). Push-relabel
-    # cuts the third K from scratch on a second thread meanwhile (``_FlowSolver.ahead``):
+    # cuts the third K from scratch on a second thread meanwhile (``_CutSolver.ahead``):
     # from scratch it costs more than continuing from the second (22 against 15 ms a solve
     # on the 29 push-relabel scenes of the 80, measured before grid_flow's exact initial
-    # labels made every solve about a third faster), and 20 of those scenes need it.
+    # labels made every solve about a third faster), and 20 of those scenes need it. BK
+    # takes that cut where it is done first (its first two K cost more than the third from
+    # scratch in 3 of the 50 tuning scenes, 16, 41 and 42, and the refine's box features
+    # then follow it on that thread too).
     # ahead: optional function called with the future of the look-ahead cut's mask (None
-    # once cancelled) when that cut is started.
+    # once cancelled) when that cut is started; look_ahead: whether to start it.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
-    if isinstance(solver, _FlowSolver) and len(ks) > 2:
+    if look_ahead and len(ks) > 2:
         solver.ahead(unary_object, unary_background, params.data_weight / ks[2])
         if ahead is not None:
-            ahead(solver.later[2])
+            ahead(solver.later.future)
     changes, mask, previous = [], None, None
     try:
         for i, k in enumerate(ks):
@@ -1130,8 +1247,7 @@ def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
                     break
             previous = mask
     finally:
-        if isinstance(solver, _FlowSolver):
-            solver.close()
+        solver.close()
     return mask, ks[:i + 1], changes
 
 
@@ -1319,10 +1435,26 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
     otherwise the cut follows the unaries, the paths are short and BK takes a median 0.42 of
     push-relabel's time. The rule picks the faster solver in 72 of the 80 scenes. Only the
     time depends on it: both solvers give the same mask."""
+    background, own = _labelling_energies(unary_object, unary_background, pairs, inside, scale)
+    return background < own
+
+
+def _labelling_energies(unary_object, unary_background, pairs, inside, scale):
+    # (energy of the all-background labelling, of the unaries' own labelling inside the
+    # polygon) at ``scale``: ``_smoothness_dominates``' two.
     own = (unary_background > unary_object) & inside
-    return cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
-                      pairs) < cut_energy(own, scale * unary_object, scale * unary_background,
-                                          pairs)
+    return (cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
+                       pairs),
+            cut_energy(own, scale * unary_object, scale * unary_background, pairs))
+
+
+# BK's look-ahead cut where the all-background labelling costs less than this many times the
+# unaries' own (``_labelling_energies``): near push-relabel's side of the solver rule, where
+# BK's first two K can cost more than the third from scratch by push-relabel. The BK scenes
+# of the 80 that took the look-ahead cut lay at 1.02 to 1.46; those at 1.5 and over (11 of
+# the 21 BK scenes of the 50 that reach the third K, 1.54 to 3.1) cancelled it every time:
+# the second core's time spent in vain.
+BK_LOOK_AHEAD_RATIO = 1.5
 
 
 def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
@@ -1353,8 +1485,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         lines, _, timings['rim_lines'] = rim.result()
     timings.update(times)
     t = time.perf_counter()
-    long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
-                                       params.data_weight / params.k)
+    background, own = _labelling_energies(unary_object, unary_background, pairs,
+                                          small_inside, params.data_weight / params.k)
+    long_flows = background < own   # ``_smoothness_dominates``
     solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     refining = factor > 1 and params.band_radius > 0
@@ -1369,7 +1502,7 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         solver, unary_object, unary_background, params,
         (lambda later: early.append(_EarlyBox(_LOOK_AHEAD, crop, inside, later, factor,
                                               params, crop_lab)))
-        if refining else None)
+        if refining else None, look_ahead=background < BK_LOOK_AHEAD_RATIO * own)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
                                 object_seed_count=int(seeds.sum()), timings=timings,
@@ -2873,7 +3006,9 @@ def _basic_graph_cut(img, inside_full, roi, params):
     solver = _CutSolver(potts_weights(d2, mean_sq), ~inside)
     timings['graph'] = time.perf_counter() - t
     t = time.perf_counter()
-    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params)
+    # The baseline as the paper has it: BK alone.
+    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params,
+                                    look_ahead=False)
     timings['cuts'] = time.perf_counter() - t
     return mask, SegmentationResult(mask=None, method='graphcut', k=ks[-1], ks=ks,
                                     changes=changes, object_seed_count=int(seeds.sum()),
