@@ -205,10 +205,67 @@ Choices of ours (METHOD.md marks them **(ours)**):
   beside a slot went (1022: 10.0 -> 10.2 %); the plain directions (25 pixels, no
   extrapolation) fanned the rays into the tab between 1010's two bays (5.6 %, 2.725 % held
   out); weighting the straighter arm more lost 6's gain (1.329 % on the 50). 1018's bay,
-  whose wall shows on a quarter of its arc, stays. Time on the 50, interleaved with the
-  rule off, best of 3 per image, on this 2-core machine under a load of 2.7 to 3.4 (off:
-  median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7 ms a scene called
-  apart, median 4.7 (max 14) inside ``segment``.
+  whose wall shows on a quarter of its arc, stays (the next rule). Time on the 50,
+  interleaved with the rule off, best of 3 per image, on this 2-core machine under a load
+  of 2.7 to 3.4 (off: median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7
+  ms a scene called apart, median 4.7 (max 14) inside ``segment``.
+- Bays whose wall shows on a short arc, after the bays: in a shadow a bay's wall shows
+  where it is lit only (1018: about 60 degrees of its arc, then nothing), too little turn
+  for the bays' rule, and the cut runs on over the table in the bay (19.8 % of the part
+  false). A sheet part's curved outline is an arc of a circle, seen at a slant an ellipse,
+  and it goes on as it began: the mask's outer outline where it runs along one rim piece
+  (within 2 pixels), split where it turns by more than 35 degrees between chords 8 points
+  back and on (a corner, 8 points off each side), at least 80 points, not straight (its end
+  chords 20 degrees apart) and concave (a rounded corner of the part turns the other way),
+  trimmed by tenths at its worse end until its points lie on an ellipse (RMS 1.5 px), is
+  fitted again on the rim piece's own pixels near it (the mask's outline is jagged: its fit
+  swung from 66 x 129 to 111 x 216 px semi-axes on 1018 when the run's start moved 7
+  pixels; the pixels' gave 109 x 226 and 113 x 237): the circle where it fits (RMS 1.5 px:
+  a short arc's ellipse swings with the noise, 67 x 79 px for the unit test's circle of 90),
+  else the ellipse, within 1.5 px RMS, axis ratio at most 3 (1018's circle: 1.8 px),
+  turning at least 40 degrees on it, with the mask 4 pixels outside it along the radius
+  (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The mask inside it (2
+  pixels in) is dropped when it is at most ``bay_share`` of the mask and at most half the
+  ellipse's part of the polygon, and where it meets the rest of the ellipse off the mask
+  there is no line (75th percentile of the line strength within 2 pixels below
+  ``face_level``, 8 when that rule is off: the cut spilled over no outline).
+  Measured: held out 2.567 -> 1.979 % (1018 19.8 -> 8.0 %: the ellipse runs a little past
+  the bay's end, 1200 pixels of the part, and the hole in the shadow stays; 1012 0.132 ->
+  0.130), the 50 and 10 more the same masks, the photo-like scenes the same. The
+  candidates that pass the fit and side tests on the 80 scenes: the mouth's lines 4.3
+  (1018) and 6.3 (1012, 42 pixels) taken, 9.7 (1012: the ellipse of a bay's arc and its
+  straight wall over the tab beside it, 2.8 % of the mask), 11.7, 13.0, 13.7, 15.3, 16.3,
+  20.7, 24.3 (1020: a circle over 2.9 % of the mask) left, the others no pixel of the mask
+  inside. Without the split at corners the fit on
+  1018 took the corner by the arc's end (19.8 -> 16.7 % in a first version); without the
+  concave and straight tests it cost 18 ms a scene (median, on this 2-core machine under a
+  load of 6); as it is, median 1.0 ms, mean 2.0 (max 11 but for the first scene's kernel
+  load) called inside ``segment``, at a load of 5.
+- Clipped areas, after the bays: where the light clips (every channel 254 or more) part
+  and table are alike white and the features flat; the cut stops at the clip's edge, and
+  beside the clip it may run on over table as lit as the part (35: the part's corner lies
+  in a clipped band of table, 7.4 % of the part lost, and above that band a strip of table
+  by the part's side, 4.7 % false; the side's step there is 12 L* levels, at places none).
+  A clip has no noise and no texture of its own, so a dark line seen in it is an outline
+  (the edge's flank or shadow: 35's side shows for 60 pixels in the clip). When the clipped
+  pixels of the polygon off the mask are at least 1 % of the mask, each rim piece at least
+  half within 3 pixels of them, straight (RMS distance to its fitted line 1.5 px at most)
+  and at least 40 pixels long is carried on both ways, to the next rim piece or out of the
+  polygon: the pieces of the mask it parts off on its far side (the side with less of the
+  mask; each at most ``bay_share`` of the mask, under 0.1 on the near side, touching the
+  polygon's edge) are dropped with the line's pixels beside them, and the clipped pixels
+  on its near side in the convex hull of the mask and the line's own pixels, off the mask
+  with its holes filled, in regions of at least 1 % of the mask that border the line, are
+  added. Measured: 1.250 -> 1.081 % on the 50 (35 15.8 -> 7.4 %: the strip dropped, a
+  third of the corner added, the rest lies beyond the hull: the part's bottom edge does not
+  show in the clip; 6 0.30 -> 0.32: slivers by a bend's glare), held out and 10 more the
+  same masks, the photo-like scenes the same; the hull with the carried-on line's ends (to
+  the polygon) took more of 35's corner (5.9 %) and a band of table by 6's bend (0.32 ->
+  2.90 %: 1.104 % on the 50). On the 80 scenes 8 have that much clip; their
+  rim pieces in it: RMS 0.4 to 1.5 px off their lines (6, 35, 1006: outlines), 4.4 to 36.5
+  (curves) left. Time: median 0.3 ms a scene (the test for clipped pixels), mean 1.6;
+  15 ms on 35, 37 on 6 (two lines each: their labellings), called inside ``segment`` on this
+  2-core machine at a load of 5.
 - Patches of light or shadow that the cut left as holes, after the soft holes: a patch of
   the part lit through a gap, or a sliver between a shadow's edge and the cut, is enclosed
   by the mask like a hole, and the lost-face rule, which looks off the mask with its holes
@@ -280,9 +337,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
 - K: with E = lambda D + K W, the cut for K equals the cut of (lambda / K) D + W, so the graph
   is built once and K is lowered step by step by *adding* t-link capacity, the max-flow
   continuing from the previous flow (exact: a preflow stays one when t-link capacity grows).
-  With push-relabel the third K's cut runs meanwhile from scratch on a second thread (the
-  same mask: the minimal sink side does not depend on the flow), and is cancelled when the
-  rule stops at the second.
+  The third K's cut runs meanwhile from scratch by push-relabel on a second thread (the
+  same mask: the minimal sink side does not depend on the flow, nor on the solver), and is
+  cancelled when the rule stops at the second; BK takes it when it is done first.
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
   carried-on pieces while the coarse features are computed, and floods one of the refine's
   two seed sets (its kernels run without the GIL). None of it changes a result: the masks
@@ -339,7 +396,32 @@ Choices of ours (METHOD.md marks them **(ours)**):
   Tried and dropped: push-relabel's gap heuristic (the same masks; 0.95 of the cut time
   with a scan of the reached nodes a gap, mixed: 0.75 to 1.07 a scene); the round holes'
   counts on the disc's box only (no faster).
-  A sixth round, the rim check's, the same masks on the 80 sim and 36 photo-like scenes: on
+  A sixth round, the same masks on the 80 scenes and the 36 photo-like ones: glibc's malloc
+  mapped every block over its (rising) threshold afresh and gave it back when freed, so
+  each image's graphs and feature arrays were faulted in page by page again (over the 50
+  tuning scenes, run twice in one process: 165k to 178k minor faults a pass, 0.63 s of
+  system time; the coarse BK graph's edges took 15 to 25 ms to add on scene 04 against 2.8
+  in a warm heap): ``_keep_freed_memory`` keeps blocks up to 32 MiB in the heap and up to
+  256 MiB of freed memory there (0.4k to 13k faults, 0.17 to 0.21 s; resident peak 296 ->
+  312 MB). And the BK coarse cut starts the third K's cut from scratch by push-relabel on
+  the look-ahead thread as push-relabel's does, takes it when it is done by the time the
+  sequence reaches it (4 to 6 of the 34 BK scenes of the 80 that reach the third K: 16,
+  28, 41, 42, 1024; where BK's first two K cost more than that cut) and cancels it
+  otherwise; the refine's box features then follow it on that thread. Only near the solver
+  rule's boundary (``BK_LOOK_AHEAD_RATIO``: the all-background labelling less than 1.5
+  times the unaries' own; the scenes that took it 1.02 to 1.46), not where it was always
+  cancelled. BK holds the GIL, so its graph is built at the first solve and its first cut
+  waits until the look-ahead is in its kernel (else that began only when BK's first cut
+  ended). Interleaved, best of 15, load 4 to 5: scene 16 212 -> 190 ms, 41 261 -> 247, 42
+  167 -> 174. The whole set's timings under this machine's load of 4 to 9 (other jobs on
+  its 2 cores) moved within their noise (sums 0.93 to 1.05 of e10e089's from run to run,
+  processor time 0.95 to 1.02). Tried and dropped: the refine's box features on the band's
+  pixels only (its noise unit and Potts sigma count every other pixel of the box, and the
+  blur and the bilateral filter are OpenCV's: no exact subset); the box features guessed
+  from the first K's mask on the BK scenes (the band's box moves by a coarse block between
+  K in 04, 21 and 41); the floods' queues in 32 bits (no faster); a GIL switch interval of
+  0.5 ms (0.94 and 1.08 of the time in two runs: not shown).
+  A seventh round, the rim check's, the same masks on the 80 sim and 36 photo-like scenes: on
   the second thread during the refine, the rim cut's round and hull holes for the masks the
   refine can give (within ``band_radius`` of the coarse mask: the fits and discs do not
   look at the mask, only which of them a mask takes does; ``_reach_holes``) and the soft
@@ -367,6 +449,8 @@ Choices of ours (METHOD.md marks them **(ours)**):
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
+import ctypes
+import os
 import threading
 import time
 from concurrent.futures import Future
@@ -813,26 +897,53 @@ class _CutSolver:
     scales: each step adds t-link capacity and continues the max-flow. The hard background
     pixels are left out of the graph, each n-link to one becoming sink capacity of its free
     end (exact, as in ``grid_flow``: the cut pays that weight exactly when the free end is
-    object)."""
+    object).
+
+    ``ahead`` starts the cut of a later scale from scratch by push-relabel (``grid_flow``,
+    whose kernel runs without the GIL) on the look-ahead thread while this solver goes on
+    through the earlier ones: the minimal sink side does not depend on the flow that reaches
+    it, nor on the solver (the same masks). BK takes that cut when it is done by the time
+    the sequence reaches its scale, and otherwise cancels it and goes on itself; ``close``
+    cancels it when the sequence stopped before it."""
 
     def __init__(self, pair_weights, hard_background):
-        d, h, w = pair_weights.shape
+        self.pair_weights, self.hard_background = pair_weights, hard_background
+        self.later = None   # the look-ahead cut (``_Ahead``)
+        h, w = pair_weights.shape[1:]
         self.free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
+        # The graph is built at the first solve, after ``ahead``: the look-ahead builds its
+        # own on the other thread meanwhile.
+        self.graph = None
+        self.scale = 0.0
+
+    def _build(self):
         count = int(self.free.sum())
-        starts, ends, weights, to_sink = _grid_edges(np.ascontiguousarray(pair_weights),
+        pair_weights = np.ascontiguousarray(self.pair_weights)
+        starts, ends, weights, to_sink = _grid_edges(pair_weights,
                                                      np.ascontiguousarray(self.free),
-                                                     FORWARD_OFFSETS[:d])
+                                                     FORWARD_OFFSETS[:pair_weights.shape[0]])
         self.graph = maxflow.GraphFloat(count, weights.size)
         self.graph.add_nodes(count)
         self.ids = np.arange(count)
         if count:   # (PyMaxflow refuses empty arrays)
             self.graph.add_edges(starts, ends, weights, weights)
             self.graph.add_grid_tedges(self.ids, 0.0, to_sink)
-        self.scale = 0.0
+
+    def ahead(self, unary_object, unary_background, scale):
+        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
+        self.later = _Ahead(self.pair_weights, self.hard_background, unary_object,
+                            unary_background, scale)
 
     def solve(self, unary_object, unary_background, scale):
         """Mask minimising scale * D + W; scale must not decrease between calls."""
+        if self.later is not None and scale == self.later.scale:
+            later, self.later = self.later, None
+            if later.future.done():
+                # BK's graph stays at the earlier scale: a later solve adds the capacity
+                # from there.
+                return later.future.result()
+            later.cancel()
         delta = scale - self.scale
         if delta < 0:
             raise ValueError('unary scale must not decrease')
@@ -841,16 +952,67 @@ class _CutSolver:
         self.scale = scale
         return self._min_cut()
 
+    def close(self):
+        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
+        if self.later is not None:
+            self.later.cancel()
+            self.later = None
+
     def _add_terminals(self, source, sink):
+        if self.graph is None:
+            self._build()
         if self.ids.size:
             self.graph.add_grid_tedges(self.ids, source[self.free], sink[self.free])
 
     def _min_cut(self):
         mask = np.zeros(self.free.shape, dtype=bool)
         if self.ids.size:
+            if self.later is not None and self.later.begun:
+                # BK holds the GIL: the look-ahead, once its thread has taken it up, must be
+                # in its kernel (which does not need the GIL) before BK starts, or it waits
+                # for BK's end to begin. (Not waited for while that thread is still on
+                # earlier work.)
+                self.later.started.wait()
             self.graph.maxflow()
             mask[self.free] = ~self.graph.get_grid_segments(self.ids)
         return mask
+
+
+class _Ahead:
+    """A cut from scratch by push-relabel (``GridFlow``) at ``scale`` on the look-ahead
+    thread, the graph built there too: ``future`` of its mask (None once cancelled),
+    ``flow`` its residual graph once built; ``begun`` once the thread has taken it up,
+    ``started`` set once the cut is about to begin (or will not)."""
+
+    def __init__(self, pair_weights, hard_background, unary_object, unary_background, scale):
+        self.scale, self.flow = scale, None
+        self.begun, self.started = False, threading.Event()
+        self._cancelled = False
+        self._lock = threading.Lock()
+        self.future = _LOOK_AHEAD.submit(self._run, pair_weights, hard_background,
+                                         unary_object, unary_background)
+
+    def _run(self, pair_weights, hard_background, unary_object, unary_background):
+        self.begun = True
+        try:
+            flow = GridFlow(pair_weights, hard_background)
+            flow.add_terminals(self.scale * unary_background, self.scale * unary_object)
+            with self._lock:
+                if self._cancelled:
+                    return None
+                self.flow = flow
+        finally:
+            self.started.set()
+        return flow.min_cut()
+
+    def cancel(self):
+        """End the cut early if it is not done (``future`` then gives None) and wait for
+        the thread to leave it."""
+        with self._lock:
+            self._cancelled = True
+            if self.flow is not None:
+                self.flow.cancel()
+        self.future.result()
 
 
 @numba.njit(cache=True, nogil=True)
@@ -900,38 +1062,22 @@ def _grid_edges(pair_weights, free, offsets):
 class _FlowSolver(_CutSolver):
     """``_CutSolver`` by push-relabel (``grid_flow``), the same masks: faster where the cut
     sends the object's whole source capacity to the polygon's edge along long paths
-    (``_smoothness_dominates``), slower where the paths are short.
-
-    ``ahead`` starts the cut of a later scale from scratch on a second thread (the kernel
-    runs without the GIL) while this solver goes on through the earlier ones; ``solve`` at
-    that scale takes its flow over (the sink side does not depend on the flow that reaches
-    it: the same masks), and ``close`` cancels it when the sequence stopped before it."""
+    (``_smoothness_dominates``), slower where the paths are short. It always waits for the
+    look-ahead cut at its scale (``ahead``) and takes its flow over."""
 
     def __init__(self, pair_weights, hard_background):
         self.pair_weights, self.hard_background = pair_weights, hard_background
         self.flow = GridFlow(pair_weights, hard_background)
         self.scale = 0.0
-        self.later = None   # (scale, its GridFlow, the future of its mask)
-
-    def ahead(self, unary_object, unary_background, scale):
-        """Start the cut at ``scale`` (above the current one) on the look-ahead thread."""
-        flow = GridFlow(self.pair_weights, self.hard_background)
-        flow.add_terminals(scale * unary_background, scale * unary_object)
-        self.later = (scale, flow, _LOOK_AHEAD.submit(flow.min_cut))
+        self.later = None
 
     def solve(self, unary_object, unary_background, scale):
-        if self.later is None or scale != self.later[0]:
+        if self.later is None or scale != self.later.scale:
             return super().solve(unary_object, unary_background, scale)
-        scale, self.flow, future = self.later
-        self.later, self.scale = None, scale
-        return future.result()
-
-    def close(self):
-        """Cancel the look-ahead cut if it is still pending (and wait for its thread)."""
-        if self.later is not None:
-            self.later[1].cancel()
-            self.later[2].result()
-            self.later = None
+        later, self.later = self.later, None
+        mask = later.future.result()
+        self.flow, self.scale = later.flow, scale
+        return mask
 
     def _add_terminals(self, source, sink):
         self.flow.add_terminals(source, sink)
@@ -944,6 +1090,30 @@ class _FlowSolver(_CutSolver):
 # check's work apart from the mask or ahead of it (the rest of the stage runs on the
 # calling thread).
 _LOOK_AHEAD = Worker('rfc-look-ahead')
+
+
+def _keep_freed_memory() -> None:
+    # glibc's malloc maps a large block (over 128 kB at first, the bar rising to the largest
+    # block freed, at most 32 MiB) afresh from the kernel and unmaps it when freed, and it
+    # hands the heap's free top back beyond twice that bar: every image's graphs and
+    # feature arrays were faulted in again page by page (scene 04: 20k minor faults an
+    # image, 80 to 130 ms of system time at a load of 3 to 4; the BK graph's edges, 2.8 ms
+    # to add in a warm heap, took 15 to 25 ms). Blocks up to 32 MiB from the heap, and up to
+    # 256 MiB of freed memory kept there for the next image, leave next to no faults after
+    # the first image (resident memory over the 50 tuning scenes: peak 296 -> 312 MB). Not
+    # where the environment sets malloc's own tunables, nor without glibc.
+    if any(name.startswith(('MALLOC_', 'GLIBC_TUNABLES')) for name in os.environ):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3   # glibc's malloc.h
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, 256 << 20)
+
+
+_keep_freed_memory()
 
 
 def min_cut(unary_object, unary_background, pair_weights, hard_background=None):
@@ -1080,19 +1250,23 @@ def _mean_sq(d2) -> float:
     return max(float(d2[:2][finite].mean()), 1e-6) if finite.any() else 1.0
 
 
-def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
+def _k_sequence(solver, unary_object, unary_background, params, ahead=None,
+                look_ahead=True):
     # The stopping rule of the module docstring; returns (mask, ks, changes). Push-relabel
-    # cuts the third K from scratch on a second thread meanwhile (``_FlowSolver.ahead``):
+    # cuts the third K from scratch on a second thread meanwhile (``_CutSolver.ahead``):
     # from scratch it costs more than continuing from the second (22 against 15 ms a solve
     # on the 29 push-relabel scenes of the 80, measured before grid_flow's exact initial
-    # labels made every solve about a third faster), and 20 of those scenes need it.
+    # labels made every solve about a third faster), and 20 of those scenes need it. BK
+    # takes that cut where it is done first (its first two K cost more than the third from
+    # scratch in 3 of the 50 tuning scenes, 16, 41 and 42, and the refine's box features
+    # then follow it on that thread too).
     # ahead: optional function called with the future of the look-ahead cut's mask (None
-    # once cancelled) when that cut is started.
+    # once cancelled) when that cut is started; look_ahead: whether to start it.
     ks = [params.k * params.k_ratio ** i for i in range(int(params.k_steps))]
-    if isinstance(solver, _FlowSolver) and len(ks) > 2:
+    if look_ahead and len(ks) > 2:
         solver.ahead(unary_object, unary_background, params.data_weight / ks[2])
         if ahead is not None:
-            ahead(solver.later[2])
+            ahead(solver.later.future)
     changes, mask, previous = [], None, None
     try:
         for i, k in enumerate(ks):
@@ -1103,8 +1277,7 @@ def _k_sequence(solver, unary_object, unary_background, params, ahead=None):
                     break
             previous = mask
     finally:
-        if isinstance(solver, _FlowSolver):
-            solver.close()
+        solver.close()
     return mask, ks[:i + 1], changes
 
 
@@ -1292,10 +1465,26 @@ def _smoothness_dominates(unary_object, unary_background, pairs, inside, scale) 
     otherwise the cut follows the unaries, the paths are short and BK takes a median 0.42 of
     push-relabel's time. The rule picks the faster solver in 72 of the 80 scenes. Only the
     time depends on it: both solvers give the same mask."""
+    background, own = _labelling_energies(unary_object, unary_background, pairs, inside, scale)
+    return background < own
+
+
+def _labelling_energies(unary_object, unary_background, pairs, inside, scale):
+    # (energy of the all-background labelling, of the unaries' own labelling inside the
+    # polygon) at ``scale``: ``_smoothness_dominates``' two.
     own = (unary_background > unary_object) & inside
-    return cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
-                      pairs) < cut_energy(own, scale * unary_object, scale * unary_background,
-                                          pairs)
+    return (cut_energy(np.zeros_like(own), scale * unary_object, scale * unary_background,
+                       pairs),
+            cut_energy(own, scale * unary_object, scale * unary_background, pairs))
+
+
+# BK's look-ahead cut where the all-background labelling costs less than this many times the
+# unaries' own (``_labelling_energies``): near push-relabel's side of the solver rule, where
+# BK's first two K can cost more than the third from scratch by push-relabel. The BK scenes
+# of the 80 that took the look-ahead cut lay at 1.02 to 1.46; those at 1.5 and over (11 of
+# the 21 BK scenes of the 50 that reach the third K, 1.54 to 3.1) cancelled it every time:
+# the second core's time spent in vain.
+BK_LOOK_AHEAD_RATIO = 1.5
 
 
 def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
@@ -1326,8 +1515,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         lines, _, timings['rim_lines'] = rim.result()
     timings.update(times)
     t = time.perf_counter()
-    long_flows = _smoothness_dominates(unary_object, unary_background, pairs, small_inside,
-                                       params.data_weight / params.k)
+    background, own = _labelling_energies(unary_object, unary_background, pairs,
+                                          small_inside, params.data_weight / params.k)
+    long_flows = background < own   # ``_smoothness_dominates``
     solver = (_FlowSolver if long_flows else _CutSolver)(pairs, ~small_inside)
     timings['graph'] = time.perf_counter() - t
     refining = factor > 1 and params.band_radius > 0
@@ -1342,7 +1532,7 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         solver, unary_object, unary_background, params,
         (lambda later: early.append(_EarlyBox(_LOOK_AHEAD, crop, inside, later, factor,
                                               params, crop_lab)))
-        if refining else None)
+        if refining else None, look_ahead=background < BK_LOOK_AHEAD_RATIO * own)
     timings['cuts'] = time.perf_counter() - t
     result = SegmentationResult(mask=None, method='rfc', k=ks[-1], ks=ks, changes=changes,
                                 object_seed_count=int(seeds.sum()), timings=timings,
@@ -1394,8 +1584,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # changed it on 21 of the 80 sim scenes): the same masks.
         settled, later = mask, None
         if params.bay_share > 0 or params.patch_straight > 0 or params.patch_thin > 0:
-            later = _LOOK_AHEAD.submit(_bays_and_patches, mask, lines, soft, params,
-                                       separable is None)
+            later = _LOOK_AHEAD.submit(_bays_and_patches, mask, crop, inside, lines, soft,
+                                       params, separable is None)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
                                     params.face_contrast, carried=outline.result()[0],
@@ -1415,7 +1605,8 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
                 mask = later.result()
             else:
                 later.cancel()
-                mask = _bays_and_patches(mask, lines, soft, params, separable is None)
+                mask = _bays_and_patches(mask, crop, inside, lines, soft, params,
+                                         separable is None)
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -1429,14 +1620,20 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     return mask, result
 
 
-def _bays_and_patches(mask, lines, soft, params, patches):
-    # ``_rfc``'s mask (H x W bool) less its bays (``_bays``), then with its rimless patches
+def _bays_and_patches(mask, crop, inside, lines, soft, params, patches):
+    # ``_rfc``'s mask (H x W bool) less its bays (``_bays``, ``_arc_bays``) and with its
+    # clipped outlines (``_clipped_outlines``), then with its rimless patches
     # (``_rimless_patches``; only when ``patches``: not where colours part object and
     # surroundings). soft: the future of the soft edges, or None.
     if params.bay_share > 0:
         mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
                              params.face_level if params.face_level > 0 else 8.0,
                              params.bay_share)
+        # A bay whose wall shows on a short arc only.
+        mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
+                                 if params.face_level > 0 else 8.0, params.bay_share)
+        # A clipped area's straight dark lines: the outline it hides.
+        mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
     if (params.patch_straight > 0 or params.patch_thin > 0) and patches:
         # After the soft holes: a patch taken back here is no hole of theirs.
         mask = mask | _rimless_patches(lines, mask, params.patch_straight, params.patch_thin)
@@ -2321,6 +2518,292 @@ def _bay_frame(m, r0, c0, a0, a1, inverse, chord, depth, run):
     return sides, strip
 
 
+def _ellipse_fit(points):
+    # cv2.fitEllipse of N x 2 float points: ((cx, cy), (a, b) semi-axes, angle in degrees,
+    # each point's distance off the ellipse in pixels (radius less one, in units of the
+    # ellipse's, times sqrt(a b)), its angle on the unit circle), or None when degenerate.
+    (ex, ey), (d1, d2), angle = cv2.fitEllipse(points.astype(np.float32))
+    a, b = d1 / 2.0, d2 / 2.0
+    if not min(a, b) > 1.0:
+        return None
+    t = np.deg2rad(angle)
+    u = (points[:, 0] - ex) * np.cos(t) + (points[:, 1] - ey) * np.sin(t)
+    v = (points[:, 1] - ey) * np.cos(t) - (points[:, 0] - ex) * np.sin(t)
+    return ((ex, ey), (a, b), angle, (np.hypot(u / a, v / b) - 1.0) * np.sqrt(a * b),
+            np.arctan2(v / b, u / a))
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_pieces(points, rim, labels):
+    # For each (x, y) row of ``points``, the largest label of a rim pixel within 2 pixels
+    # (a 5 x 5 window), 0 where there is none.
+    h, w = rim.shape
+    out = np.zeros(points.shape[0], dtype=np.int64)
+    for n in range(points.shape[0]):
+        best = 0
+        for y in range(max(points[n, 1] - 2, 0), min(points[n, 1] + 3, h)):
+            for x in range(max(points[n, 0] - 2, 0), min(points[n, 0] + 3, w)):
+                if rim[y, x] and labels[y, x] > best:
+                    best = labels[y, x]
+        out[n] = best
+    return out
+
+
+def _circle_fit(points):
+    # ``_ellipse_fit``'s tuple for the least-squares circle (Kasa) through N x 2 points.
+    xs, ys = points[:, 0], points[:, 1]
+    sol, *_ = np.linalg.lstsq(np.column_stack([xs, ys, np.ones_like(xs)]), xs * xs + ys * ys,
+                              rcond=None)
+    cx, cy = sol[0] / 2.0, sol[1] / 2.0
+    radius_sq = sol[2] + cx * cx + cy * cy
+    if not radius_sq > 1.0:
+        return None
+    radius = float(np.sqrt(radius_sq))
+    return ((cx, cy), (radius, radius), 0.0, np.hypot(xs - cx, ys - cy) - radius,
+            np.arctan2(ys - cy, xs - cx))
+
+
+def _split_at_corners(contour, runs, min_run, step: int = 8, corner_deg: float = 35.0):
+    # The (start, stop) runs of ``contour`` (N x 2 ordered points) split where the outline
+    # turns by more than ``corner_deg`` between the chords ``step`` points back and on (an
+    # arc of a bay's radius turns a few degrees there), ``step`` points dropped on either
+    # side of a corner; the pieces of at least ``min_run`` points.
+    out = []
+    for start, stop in runs:
+        run = contour[start:stop].astype(np.float64)
+        if len(run) <= 2 * step:
+            continue
+        back = run[step:-step] - run[:-2 * step]
+        on = run[2 * step:] - run[step:-step]
+        turn = np.abs(np.degrees(np.arctan2(back[:, 0] * on[:, 1] - back[:, 1] * on[:, 0],
+                                            (back * on).sum(axis=1))))
+        corner = np.zeros(len(run), bool)
+        for i in np.flatnonzero(turn > corner_deg) + step:
+            corner[max(i - step, 0):i + step + 1] = True
+        edges = np.flatnonzero(np.diff(np.r_[True, corner, True].astype(np.int8)))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a >= min_run:
+                out.append((start + a, start + b))
+    return out
+
+
+def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int = 80,
+              turn_deg: float = 40.0) -> np.ndarray:
+    """H x W bool: the parts of bays that the cut gave to the part where the bay's wall, an
+    arc, shows on a short stretch only (too little turn for ``_bays``). mask, inside: H x W
+    bool; lines: ``_rim_lines``. A run of at least ``min_run`` points of the mask's outer
+    outline along one rim piece (within 2 pixels), split at corners (``_split_at_corners``),
+    concave and not straight, trimmed at its worse end by tenths until it lies on an
+    ellipse, then fitted on the rim piece's pixels near it: the circle, else the ellipse
+    (RMS distance at most 1.5 px; axis ratio at most 3, a circle seen at a slant), turning
+    at least ``turn_deg`` degrees on it, with the mask outside it and
+    not inside (0.8 of the points 4 pixels out and in along the radius), is a bay's wall;
+    the mask inside the ellipse (2 pixels in) is the bay when it is at most ``max_share`` of
+    the mask and at most half the ellipse's part of the polygon, and where it meets the
+    rest of the off-mask the cut crossed no line (75th percentile of the line strength
+    within 2 pixels below ``level`` noise units). Returns those pixels, less the rim."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    h, w = mask.shape
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    for contour in contours:
+        contour = contour[:, 0, :]
+        if len(contour) < min_run:
+            continue
+        ids = _near_pieces(contour.astype(np.int64), lines.rim, lines.labels)
+        changes = np.flatnonzero(ids != np.roll(ids, 1))
+        if changes.size == 0:
+            continue
+        ids, contour = np.roll(ids, -changes[0]), np.roll(contour, -changes[0], axis=0)
+        ends = np.flatnonzero(np.diff(np.r_[ids, -1]) != 0) + 1
+        runs = [(start, stop) for start, stop in zip(np.r_[0, ends[:-1]], ends)
+                if ids[start] != 0 and stop - start >= min_run]
+        # The outline's turn on a convex stretch has the sign of its oriented area.
+        convex = np.sign(cv2.contourArea(contour, oriented=True))
+        for start, stop in _split_at_corners(contour, runs, min_run):
+            run = contour[start:stop]
+            # Cheaply first: a straight run (its ends' chords alike) is no arc, and a
+            # convex one (a rounded corner of the part, the mask inside its curve) no bay.
+            first, last = run[16] - run[0], run[-1] - run[-17]
+            turn = np.degrees(np.arctan2(first[0] * last[1] - first[1] * last[0],
+                                         first @ last))
+            if abs(turn) < turn_deg / 2 or np.sign(turn) == convex:
+                continue
+            # Trimmed by tenths at its worse end until the outline's points lie on an
+            # ellipse, then fitted on the rim piece's own pixels near the run (the mask's
+            # outline is jagged: its fit swung from 66 x 129 to 111 x 216 px on 1018 with
+            # the run's start moved 7 pixels; the pixels' 109 x 226 and 113 x 237).
+            fit = None
+            while len(run) >= min_run:
+                fit = _ellipse_fit(run.astype(np.float64))
+                if fit is None or np.sqrt(np.mean(fit[3] ** 2)) <= 1.5:
+                    break
+                k = max(len(run) // 10, 1)
+                run = run[k:] if np.abs(fit[3][:k]).mean() > np.abs(fit[3][-k:]).mean() \
+                    else run[:-k]
+                fit = None
+            if fit is None:
+                continue
+            x0, y0 = np.maximum(run.min(axis=0) - 3, 0)
+            x1, y1 = run.max(axis=0) + 4
+            band = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.polylines(band, [(run - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)], False,
+                          1, 5)
+            ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
+                                & lines.rim[y0:y1, x0:x1])
+            if xs.size < min_run:
+                continue
+            points = np.c_[xs + x0, ys + y0].astype(np.float64)
+            fit = _circle_fit(points)   # the circle, else the ellipse (a short arc's
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:   # ellipse swings)
+                fit = _ellipse_fit(points)
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:
+                continue
+            (ex, ey), (a, b), angle, _, theta = fit
+            theta = np.unwrap(theta)
+            if max(a, b) > 3.0 * min(a, b) or np.degrees(theta.max() - theta.min()) < turn_deg:
+                continue
+            dx, dy = points[:, 0] - ex, points[:, 1] - ey
+            norm = np.hypot(dx, dy) + 1e-9
+            sides = []
+            for sign in (-4.0, 4.0):
+                xs = np.clip(np.rint(points[:, 0] + sign * dx / norm).astype(int), 0, w - 1)
+                ys = np.clip(np.rint(points[:, 1] + sign * dy / norm).astype(int), 0, h - 1)
+                sides.append(mask[ys, xs].mean())
+            if sides[0] > 0.2 or sides[1] < 0.8:
+                continue
+            disc = np.zeros(mask.shape, np.uint8)
+            shrink = max(1.0 - 2.0 / np.sqrt(a * b), 0.0)
+            cv2.ellipse(disc, ((ex, ey), (2 * a * shrink, 2 * b * shrink), angle), 1,
+                        thickness=-1)
+            region = (disc > 0) & mask
+            count = np.count_nonzero(region)
+            if count == 0 or count > max_share * area or \
+                    count > 0.5 * np.count_nonzero((disc > 0) & inside):
+                continue
+            where = _box(region, 4)
+            y0, y1, x0, x1 = where
+            box = (slice(y0, y1), slice(x0, x1))
+            ring = (cv2.dilate(region[box].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) \
+                & ~mask[box] & inside[box]
+            if ring.any() and np.percentile(cv2.dilate(lines.strength[box], np.ones(
+                    (5, 5), np.uint8))[ring], 75) < level:
+                out |= region
+    return out & ~lines.rim
+
+
+def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: int = 40,
+                      min_share: float = 0.01) -> np.ndarray:
+    """The mask (H x W bool) with the outline that a clipped (saturated) area hides drawn
+    from the straight dark lines seen in it. crop: H x W x 3 uint8; lines: ``_rim_lines``;
+    inside: H x W bool polygon. Where at least ``min_share`` of the mask's area of the
+    polygon, off the mask, is clipped (every channel 254 or more), each rim piece at least
+    half within 3 pixels of that area, straight (RMS distance to its fitted line at most 1.5
+    px) and ``min_length`` pixels long, is the part's outline: carried on both ways to the
+    next rim piece or out of the polygon, it parts the mask; the pieces of the mask beyond
+    it (under 0.1 on the side with more mask), each of at most ``max_share`` of the mask,
+    touching the polygon's edge, are dropped, and the clipped pixels of the convex hull of
+    what is left and of the line's own pixels, on the mask's side, off the mask with its
+    holes filled, in regions that border the line (at least ``min_share`` of the mask), are
+    added."""
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return mask
+    # Cheaply first: every channel at 254 or more makes L* (cv2's 8 bits) 254 or more.
+    if cv2.countNonZero(cv2.compare(cv2.extractChannel(lines.lab, 0), 253, cv2.CMP_GT)) \
+            < min_share * area:
+        return mask
+    clipped = inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
+        crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
+    if np.count_nonzero(clipped & ~mask) < min_share * area:
+        return mask
+    near = cv2.dilate(clipped.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    one = np.ones((3, 3), np.uint8)
+    h, w = mask.shape
+    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
+    for i in lines.pieces:
+        x0, y0, bw, bh = lines.stats[i, :4]
+        if max(bw, bh) < min_length:
+            continue
+        own = lines.labels[y0:y0 + bh, x0:x0 + bw] == i
+        ys, xs = np.nonzero(own)
+        if np.count_nonzero(own & near[y0:y0 + bh, x0:x0 + bw]) < 0.5 * xs.size:
+            continue
+        points = np.c_[xs + x0, ys + y0].astype(np.float32)
+        vx, vy, cx, cy = cv2.fitLine(points, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+        along = (points[:, 0] - cx) * vx + (points[:, 1] - cy) * vy
+        across = (points[:, 1] - cy) * vx - (points[:, 0] - cx) * vy
+        if along.max() - along.min() < min_length or np.sqrt(np.mean(across ** 2)) > 1.5:
+            continue
+        ends = []
+        for t, sign in ((along.min(), -1.0), (along.max(), 1.0)):
+            x, y = cx + vx * t, cy + vy * t
+            last = (int(round(x)), int(round(y)))
+            for k in range(1, h + w):
+                px, py = int(round(x + sign * vx * k)), int(round(y + sign * vy * k))
+                if px < 0 or py < 0 or px >= w or py >= h or not inside[py, px]:
+                    break
+                last = (px, py)
+                if k > 3 and lines.rim[py, px] and lines.labels[py, px] != i:
+                    break
+            ends.append(last)
+        cut = np.zeros(mask.shape, np.uint8)
+        cv2.line(cut, ends[0], ends[1], 1, 2)
+        wall = cv2.dilate(cut, one) > 0
+        beside = cv2.dilate(cut, np.ones((5, 5), np.uint8)) > 0
+        # The line's two sides: a half-plane drawn as a large quadrilateral.
+        (ax, ay), (bx, by) = ends
+        length = max(np.hypot(bx - ax, by - ay), 1e-9)
+        ux, uy = (bx - ax) / length, (by - ay) / length
+        far = 2.0 * (h + w)
+        side = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(side, np.rint([
+            [ax - far * ux, ay - far * uy], [bx + far * ux, by + far * uy],
+            [bx + far * (ux - uy), by + far * (uy + ux)],
+            [ax - far * (ux + uy), ay + far * (ux - uy)]]).astype(np.int32), 1)
+        side = side > 0
+        rest = mask & ~wall
+        part = side if np.count_nonzero(rest & side) >= np.count_nonzero(rest & ~side) \
+            else ~side
+        if (rest & ~part).any():
+            count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
+            near_side = np.bincount(labels[rest & part], minlength=count)
+            at_edge = np.bincount(labels[edge & rest], minlength=count) > 0
+            at_wall = np.zeros(count, bool)
+            at_wall[labels[beside & rest]] = True
+            chosen = np.flatnonzero((stats[:, cv2.CC_STAT_AREA] <= max_share * area)
+                                    & (near_side <= 0.1 * stats[:, cv2.CC_STAT_AREA])
+                                    & at_edge & at_wall)
+            chosen = chosen[chosen > 0]
+            if chosen.size:
+                drop = _chosen(labels, count, chosen)
+                # With the line's pixels on the far side.
+                drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8),
+                                                   np.ones((5, 5), np.uint8)) > 0)
+                mask = mask & ~drop
+        filled, contours = _holes_filled(mask)
+        if not contours:
+            continue
+        hull = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(
+            list(contours) + [points.astype(np.int32).reshape(-1, 1, 2)])), 1)
+        free = clipped & (hull > 0) & (filled == 0) & part & ~wall
+        if not free.any():
+            continue
+        count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
+        at_wall = np.zeros(count, bool)
+        at_wall[labels[(cv2.dilate(wall.astype(np.uint8), one) > 0) & free]] = True
+        chosen = np.flatnonzero(at_wall & (stats[:, cv2.CC_STAT_AREA] >= min_share * area))
+        chosen = chosen[chosen > 0]
+        if chosen.size:
+            grown = cv2.dilate(_chosen(labels, count, chosen).astype(np.uint8), one) > 0
+            mask = mask | grown & inside & (part | wall)
+    return mask
+
+
 def _lightness(image) -> np.ndarray:
     # L* of an H x W x 3 uint8 RGB image, H x W float32 on OpenCV's 0 to 255 scale.
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)[:, :, 0].astype(
@@ -2753,7 +3236,9 @@ def _basic_graph_cut(img, inside_full, roi, params):
     solver = _CutSolver(potts_weights(d2, mean_sq), ~inside)
     timings['graph'] = time.perf_counter() - t
     t = time.perf_counter()
-    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params)
+    # The baseline as the paper has it: BK alone.
+    mask, ks, changes = _k_sequence(solver, cost_object, cost_background, params,
+                                    look_ahead=False)
     timings['cuts'] = time.perf_counter() - t
     return mask, SegmentationResult(mask=None, method='graphcut', k=ks[-1], ks=ks,
                                     changes=changes, object_seed_count=int(seeds.sum()),
