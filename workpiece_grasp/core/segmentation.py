@@ -389,7 +389,7 @@ _INTERVALS = {
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
-        'face_contrast', 'rim_gap', 'patch_thin')},
+        'face_contrast', 'rim_gap', 'patch_thin', 'hole_tint', 'face_tint')},
 }
 
 
@@ -460,6 +460,13 @@ class SegmentationParams:
     #   cast by straight edges, taken back (0: off)
     patch_thin: float = 8.0          # rfc: and so is one no wider than twice this (pixels)
     #   and less than 0.75 of its convex hull, a sliver along a shadow's edge (0: off)
+    hole_tint: float = 3.0           # rfc: a convex region of the mask whose a*, b* (at half
+    #   size, 1.5 px blur) lie nearer the surroundings' than the mask's, by at least this many
+    #   of the mask's spreads (MAD of that position) more than the mask round it, is a hole
+    #   (0: off)
+    face_tint: float = 0.35          # rfc: a region off the mask that meets it, inside the
+    #   polygon all round, whose tint's position (0 the mask's, 1 the surroundings') is below
+    #   this, is a face lost in shadow (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many
     #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
@@ -1367,6 +1374,11 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # After the soft holes: a patch taken back here is no hole of theirs.
             mask = mask | _rimless_patches(lines, mask, params.patch_straight,
                                            params.patch_thin)
+        if params.hole_tint > 0 or params.face_tint > 0:
+            # After the patches (a hole dropped here is no patch of theirs to take back).
+            holes, faces = _by_tint(lines.lab, mask, inside, params.hole_tint,
+                                    params.face_tint, params.hole_step_share)
+            mask = (mask & ~holes) | faces
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -2168,6 +2180,109 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     strip = np.zeros(m.shape, bool)
     strip[on] = run[vi[on], ui[on]]
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: float,
+             min_share: float = 0.003, face_share: float = 0.005, least: float = 0.8,
+             convex: float = 0.8, most_spread: float = 0.3, margin: int = 3):
+    """(holes, faces), H x W bool each: the holes of the mask and the faces lost off it that
+    only their tint shows. lab: H x W x 3 uint8 CIELAB (cv2); mask, inside: H x W bool, the
+    mask and the polygon. On the polygon's box at half size (block means) and a 1.5-pixel
+    Gaussian blur, each pixel's a*, b* is placed on the line from the mask's median tint
+    (the mask shrunk by 2 pixels) to the surroundings' (off the mask grown by 2): t = 0 the
+    part's, 1 the table's (saturated pixels, L* 250 or more, have lost their tint and count
+    for neither). Only where the mask's spread of t (median absolute deviation) is at most
+    ``most_spread`` (the two tints tell apart). Holes, with ``contrast`` > 0: a region of
+    t > 0.5 in the mask, ``margin`` pixels (at half size) inside its outline (holes
+    filled), of ``min_share`` to ``max_share`` of the mask, at least ``convex`` of its
+    convex hull, whose mean t is at least ``least`` and exceeds that of the mask round it
+    (4 pixels) by ``contrast`` spreads: the table seen through a hole, with a pixel's ring.
+    Faces, with ``face_level`` > 0: a region of t < ``face_level`` off the mask (holes
+    filled) that meets it, at least 2 pixels (at half size) inside the polygon all round
+    (the table under a loose polygon reaches its edge), of at least ``face_share`` of the
+    mask: the part, grown by a pixel (at half size)."""
+    holes = np.zeros(mask.shape, bool)
+    faces = np.zeros(mask.shape, bool)
+    where = _box(inside, 0)
+    if where is None or not mask.any():
+        return holes, faces
+    y0, y1, x0, x1 = where
+    h, w = (y1 - y0) // 2, (x1 - x0) // 2
+    if h < 8 or w < 8:
+        return holes, faces
+    rows, cols = slice(y0, y0 + 2 * h), slice(x0, x0 + 2 * w)
+    # Block means of the 8-bit channels (rounded: a quarter level, which the blur averages).
+    small = cv2.resize(lab[rows, cols], (w, h), interpolation=cv2.INTER_AREA)
+    tint = cv2.GaussianBlur(small[..., 1:3].astype(np.float32), (0, 0), 1.5)
+    lit = small[..., 0] < 250
+    m8 = (cv2.resize(mask[rows, cols].astype(np.uint8), (w, h),
+                     interpolation=cv2.INTER_AREA) > 0).astype(np.uint8)
+    m = m8 > 0
+    five = np.ones((5, 5), np.uint8)
+    own = (cv2.erode(m8, five) > 0) & lit
+    other = ~(cv2.dilate(m8, five) > 0) & lit
+    if np.count_nonzero(own) < 50 or np.count_nonzero(other) < 50:
+        return holes, faces
+    part = np.median(tint[own], axis=0)
+    axis = np.median(tint[other], axis=0) - part
+    d2 = float(axis @ axis)
+    if d2 <= 0:
+        return holes, faces
+    axis = (axis / d2).astype(np.float32)
+    t = (tint[..., 0] - part[0]) * axis[0] + (tint[..., 1] - part[1]) * axis[1]
+    t_own = t[own]
+    spread = float(np.median(np.abs(t_own - np.median(t_own))))
+    if spread > most_spread:
+        return holes, faces
+    filled, _ = _holes_filled(m)
+    area = np.count_nonzero(m)
+    three = np.ones((3, 3), np.uint8)
+    if contrast > 0:
+        side = 2 * margin + 1
+        inner = cv2.erode(filled, np.ones((side, side), np.uint8)) > 0
+        candidates = inner & m & lit & (t > 0.5)
+        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=8)
+        nine = np.ones((9, 9), np.uint8)
+        for i in range(1, count):
+            a = stats[i, 4]
+            if a < min_share * area or a > max_share * area:
+                continue
+            bx, by, bw, bh = stats[i, :4]
+            r0, c0 = max(by - 6, 0), max(bx - 6, 0)
+            r1, c1 = min(by + bh + 6, h), min(bx + bw + 6, w)
+            region = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+            contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            if a < convex * cv2.contourArea(cv2.convexHull(max(contours, key=len))):
+                continue
+            ring = (cv2.dilate(region, nine) > 0) & (region == 0) & m[r0:r1, c0:c1]
+            tw = t[r0:r1, c0:c1]
+            inside_t = float(tw[region > 0].mean())
+            ring_t = float(tw[ring].mean()) if ring.any() else 1.0
+            if inside_t < least or inside_t - ring_t < contrast * spread:
+                continue
+            big = cv2.resize(region, (2 * (c1 - c0), 2 * (r1 - r0)),
+                             interpolation=cv2.INTER_NEAREST)
+            big = cv2.dilate(big, three) > 0
+            top, left = y0 + 2 * r0, x0 + 2 * c0
+            holes[top:top + big.shape[0], left:left + big.shape[1]] |= big
+    if face_level > 0:
+        in8 = cv2.resize(inside[rows, cols].astype(np.uint8), (w, h),
+                         interpolation=cv2.INTER_NEAREST)
+        deep = cv2.erode(in8, five) > 0
+        candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
+        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=4)
+        near = cv2.dilate(m8, three) > 0
+        taken = np.zeros(count, bool)
+        for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= face_share * area) + 1:
+            bx, by, bw, bh = stats[i, :4]
+            region = labels[by:by + bh, bx:bx + bw] == i
+            taken[i] = (region & near[by:by + bh, bx:bx + bw]).any() and \
+                not (region & ~deep[by:by + bh, bx:bx + bw]).any()
+        if taken.any():
+            grown = cv2.dilate(taken[labels].astype(np.uint8), three)
+            big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
+            faces[rows, cols] = big
+    return holes & mask, faces & inside & ~mask
 
 
 def _lightness(image) -> np.ndarray:
