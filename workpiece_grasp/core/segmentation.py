@@ -2215,22 +2215,24 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     small = cv2.resize(lab[rows, cols], (w, h), interpolation=cv2.INTER_AREA)
     tint = cv2.GaussianBlur(small[..., 1:3].astype(np.float32), (0, 0), 1.5)
     lit = small[..., 0] < 250
-    m8 = (cv2.resize(mask[rows, cols].astype(np.uint8), (w, h),
-                     interpolation=cv2.INTER_AREA) > 0).astype(np.uint8)
-    m = m8 > 0
+    m = cv2.resize(mask.view(np.uint8)[rows, cols], (w, h), interpolation=cv2.INTER_AREA) > 0
+    m8 = m.view(np.uint8)
     five = np.ones((5, 5), np.uint8)
     own = (cv2.erode(m8, five) > 0) & lit
     other = ~(cv2.dilate(m8, five) > 0) & lit
-    if np.count_nonzero(own) < 50 or np.count_nonzero(other) < 50:
+    # The medians from every third pixel, row and column (the blur spans them).
+    sampled = tint[::3, ::3]
+    own_sampled, other_sampled = own[::3, ::3], other[::3, ::3]
+    if np.count_nonzero(own_sampled) < 50 or np.count_nonzero(other_sampled) < 50:
         return holes, faces
-    part = np.median(tint[own], axis=0)
-    axis = np.median(tint[other], axis=0) - part
+    part = np.median(sampled[own_sampled], axis=0)
+    axis = np.median(sampled[other_sampled], axis=0) - part
     d2 = float(axis @ axis)
     if d2 <= 0:
         return holes, faces
     axis = (axis / d2).astype(np.float32)
     t = (tint[..., 0] - part[0]) * axis[0] + (tint[..., 1] - part[1]) * axis[1]
-    t_own = t[own]
+    t_own = t[::3, ::3][own_sampled]
     spread = float(np.median(np.abs(t_own - np.median(t_own))))
     if spread > most_spread:
         return holes, faces
@@ -2266,7 +2268,7 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
             top, left = y0 + 2 * r0, x0 + 2 * c0
             holes[top:top + big.shape[0], left:left + big.shape[1]] |= big
     if face_level > 0:
-        in8 = cv2.resize(inside[rows, cols].astype(np.uint8), (w, h),
+        in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h),
                          interpolation=cv2.INTER_NEAREST)
         deep = cv2.erode(in8, five) > 0
         candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
