@@ -109,6 +109,8 @@ segmentation_node:
     bay_share: 0.25
     patch_straight: 0.8
     patch_thin: 8.0
+    hole_tint: 3.0
+    face_tint: 0.35
     bend_width: 25
     fallback_fill: 0.95
     surround_overlap: 0.3

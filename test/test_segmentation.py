@@ -1289,3 +1289,60 @@ def test_upscaled_is_each_blocks_label_inside():
         inside = rng.random((h, w)) < 0.8
         want = np.repeat(np.repeat(small, factor, 0), factor, 1)[:h, :w] & inside
         assert np.array_equal(seg._upscaled(small, factor, inside), want)
+
+
+def _tinted_plate(seed, tint=1.5):
+    # CIELAB (cv2, uint8) of a grey table with a plate on it whose a* is ``tint`` levels
+    # higher, the same lightness (a shadow: no edge of lightness), and a hole in the plate
+    # through which the table shows; sensor noise of 2 levels a channel. The plate's block
+    # means round to whole levels in the rule's half size, so the tint is drawn on the
+    # floats and rounded last.
+    rng = np.random.default_rng(seed)
+    h, w = 200, 260
+    yy, xx = np.mgrid[0:h, 0:w]
+    plate = (yy >= 40) & (yy < 170) & (xx >= 40) & (xx < 220)
+    hole = (yy - 100) ** 2 + (xx - 110) ** 2 <= 16 ** 2
+    lab = np.empty((h, w, 3))
+    lab[..., 0], lab[..., 1], lab[..., 2] = 90.0, 128.0, 127.0
+    lab[..., 1] += tint * (plate & ~hole)
+    lab += rng.normal(0, 2.0, lab.shape)
+    inside = (yy >= 15) & (yy < 195) & (xx >= 15) & (xx < 245)
+    return np.clip(np.rint(lab), 0, 255).astype(np.uint8), inside, plate, hole
+
+
+def test_a_hole_and_a_face_that_only_their_tint_shows():
+    # In a shadow the table through a hole and a face of the plate beyond a cut edge have
+    # the lightness round them: only the tint tells. The cut kept the hole and lost the
+    # plate's right end.
+    lab, inside, plate, hole = _tinted_plate(12)
+    lost = plate & (np.arange(plate.shape[1])[None, :] >= 180)
+    mask = plate & ~lost
+    holes, faces = seg._by_tint(lab, mask, inside, 3.0, 0.35, 0.07)
+    core = cv2.erode(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert holes[core].all()
+    assert not (holes & ~(cv2.dilate(hole.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)).any()
+    inner = cv2.erode(lost.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert faces[inner].all()
+    assert not (faces & ~(cv2.dilate(plate.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)).any()
+    # Off: nothing.
+    off = seg._by_tint(lab, mask, inside, 0.0, 0.0, 0.07)
+    assert not off[0].any() and not off[1].any()
+
+
+def test_no_tint_rule_where_plate_and_table_share_a_tint():
+    # The same plate, no tint: the spread of the position between two equal medians is
+    # all noise, and nothing is taken or dropped.
+    lab, inside, plate, hole = _tinted_plate(13, tint=0.0)
+    mask = plate & (np.arange(plate.shape[1])[None, :] < 180)
+    holes, faces = seg._by_tint(lab, mask, inside, 3.0, 0.35, 0.07)
+    assert not holes.any() and not faces.any()
+
+
+def test_no_tint_face_that_reaches_the_polygon():
+    # The plate's lost end runs to the polygon's edge: the table under a loose polygon (or
+    # another object) does, a face of the target inside it does not.
+    lab, inside, plate, hole = _tinted_plate(14)
+    inside = inside & (np.arange(plate.shape[1])[None, :] < 200)
+    lost = plate & (np.arange(plate.shape[1])[None, :] >= 180)
+    holes, faces = seg._by_tint(lab, plate & ~lost, inside, 3.0, 0.35, 0.07)
+    assert not faces.any()

@@ -384,12 +384,12 @@ _INTERVALS = {
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
     'hole_soft_arc': (0, 360, True, True),
     'face_hull': (0, 1, True, True), 'bay_share': (0, 1, True, True),
-    'patch_straight': (0, 1, True, True),
+    'patch_straight': (0, 1, True, True), 'face_tint': (0, 1, True, False),
     'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
-        'face_contrast', 'rim_gap', 'patch_thin', 'hole_tint', 'face_tint')},
+        'face_contrast', 'rim_gap', 'patch_thin', 'hole_tint')},
 }
 
 
@@ -2241,7 +2241,8 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     three = np.ones((3, 3), np.uint8)
     if contrast > 0:
         side = 2 * margin + 1
-        inner = cv2.erode(filled, np.ones((side, side), np.uint8)) > 0
+        inner = cv2.erode(filled, np.ones((side, side), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         candidates = inner & m & lit & (t > 0.5)
         count, labels, stats = _components(candidates.astype(np.uint8), connectivity=8)
         nine = np.ones((9, 9), np.uint8)
@@ -2270,7 +2271,8 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     if face_level > 0:
         in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h),
                          interpolation=cv2.INTER_NEAREST)
-        deep = cv2.erode(in8, five) > 0
+        # (Off the box is off the polygon.)
+        deep = cv2.erode(in8, five, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
         count, labels, stats = _components(candidates.astype(np.uint8), connectivity=4)
         near = cv2.dilate(m8, three) > 0

@@ -109,6 +109,13 @@ PARAMETERS = {
     'patch_thin': ('rfc: and so is one at most this many pixels from its outline everywhere '
                    "and under 0.75 of its convex hull, a sliver along a shadow's edge (0: off)",
                    0.0, 100.0),
+    'hole_tint': ('rfc: a convex region of the mask whose tint (a*, b*, half size, 1.5 px '
+                  "blur) lies nearer the surroundings' than the mask's, by at least this many "
+                  "of the mask's spreads more than the mask round it, is a hole and is dropped "
+                  '(0: off)', 0.0, 100.0),
+    'face_tint': ('rfc: a region off the mask that meets it, inside the polygon all round, '
+                  "whose tint's position between the mask's (0) and the surroundings' (1) is "
+                  'below this, is a face lost in shadow and is added (0: off)', 0.0, 0.99),
     'bend_width': ('rfc: a straight channel off the mask at most this many pixels wide that '
                    "crosses it from side to side is a bend's glare strip and is added (0: off)",
                    0, 200),
