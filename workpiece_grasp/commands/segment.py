@@ -39,7 +39,7 @@ TUNE_GRID = {
     'bay_share': [0.0, 0.15, 0.25, 0.35],
     'patch_straight': [0.0, 0.7, 0.8, 0.9],
     'patch_thin': [0.0, 6.0, 8.0, 10.0],
-    'hole_tint': [0.0, 2.0, 3.0, 4.0],
+    'hole_tint': [0.0, 2.0, 2.5, 3.0, 4.0],
     'face_tint': [0.0, 0.25, 0.35, 0.45],
     'bend_width': [0, 15, 25, 41],
     'surround_overlap': [0.0, 0.1, 0.3],

@@ -228,6 +228,46 @@ Choices of ours (METHOD.md marks them **(ours)**):
   soft holes the triangle was taken and then dropped by them with a ring (36: 3.41 %).
   A square hole in deep shadow, its wall unseen, would be taken for such a patch. About 2
   ms (median, on this 2-core machine at a load of 4 to 5).
+- Holes and faces that only their tint shows, after the patches: in a deep shadow the table
+  seen through a hole, and a face of the part beyond a shadow's edge, have the lightness of
+  what lies round them, and the outline's dark line and the steps of lightness sink into
+  the noise (29's outline in its shadow: black-hat 3.0 noise units at the median, the table
+  in the same shadow 3.0). Their tint still tells them: the part's a*, b* differ from the
+  table's by 1.4 to 1.7 levels on the sim scenes (a grey table, a tinted plate), about a
+  pixel's noise, but averaged over the blocks of a half-size image and a 1.5-pixel blur
+  (some 110 pixels) the two stand apart, and a shadow darkens a surface more than it
+  changes its tint. On the polygon's box each pixel's blurred a*, b* is placed on the line
+  from the mask's median (the mask shrunk by 4 pixels) to the surroundings' (off the mask
+  grown by 4): t = 0 the part's tint, 1 the table's (saturated pixels, L* 250 or more, have
+  none and count for neither). Only where the mask's spread of t (median absolute
+  deviation, from every third pixel) is at most 0.3 do the two tints stand apart (the 80
+  scenes: 0.02 to 1.9; those whose holes or faces this takes 0.07 to 0.26; above 0.3 blobs
+  of noise pass the tests below). Holes (``hole_tint``): a region of t > 0.5 in the mask,
+  6 pixels inside its outline (holes filled), of 0.3 % to ``hole_step_share`` of the mask,
+  at least 0.8 of its convex hull, whose mean t is at least 0.8 and exceeds that of the
+  mask round it (8 pixels) by ``hole_tint`` spreads, is dropped with a pixel's ring (the
+  holes: 2.9 to 7.8 spreads, mean t 0.85 to 1.06; the table regions that came nearest 3.2
+  spreads at t 0.73, 2.5 at 0.70). Faces (``face_tint``): a region of t below
+  ``face_tint`` off the mask (holes filled) that meets it, at least 0.5 % of the mask, and
+  stays 4 pixels inside the polygon all round (the table under a loose polygon, tinted in a
+  shadow or by another object, reaches its edge), grown by 2 pixels, is added. Measured:
+  1.250 -> 0.671 % mean error on the 50 tuning scenes, 2.567 -> 2.282 % on 20 held out,
+  1.437 -> 0.517 % on 10 more; better 2 (7.70 -> 0.56 %: three holes and a face in a
+  shadow), 25 (4.06 -> 0.66: its round hole), 29 (8.97 -> 0.41: the face), 30 (1.28 ->
+  0.40), 32 (3.17 -> 1.39), 34 (3.44 -> 2.24), 35 (15.80 -> 11.95), 39 (2.22 -> 0.53), 46
+  (1.11 -> 0.65), 1010 (5.16 -> 0.74), 1018 (19.77 -> 18.47), 1022 (10.02 -> 0.82: the
+  face); no scene worse (41, 18 and 9 of them the same masks); the photo-like scenes the
+  same (0.58 / 4.39 / 4.44 %). The holes alone: 0.997 / 2.363 / 1.437 %, the faces alone
+  0.924 / 2.486 / 0.517 %; hole_tint 2: 0.654 / 2.282 / 0.517 % (35's second candidate, 2.2
+  spreads, comes in), 3: 0.677 / 2.282 / 0.517 %, 4: 0.680 / 2.486 / 0.517 %; face_tint
+  0.25: 0.706 / 2.234 / 0.567 %, 0.45: 0.689 / 2.049 / 0.507 % but a fringe of the table's
+  noise along the outline comes in (median 0.22 -> 0.26 %, 43 0.39 -> 1.4 %); a spread cap
+  of 0.25 left 29's face (0.845 % on the 50). One false face is taken, in 1018's bay under
+  its arc, where the table has the part's tint (the holes alone: 15.66 %). A part of the
+  table's tint (a grey plate on a grey table) spreads t over several units and takes
+  nothing; a patch of the table enclosed by the part and tinted like it (a colour cast)
+  would be taken for a face. About 2 to 5 ms an image (the function alone, best of 3, on
+  this 2-core machine under a load of 4 to 5).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -460,7 +500,7 @@ class SegmentationParams:
     #   cast by straight edges, taken back (0: off)
     patch_thin: float = 8.0          # rfc: and so is one no wider than twice this (pixels)
     #   and less than 0.75 of its convex hull, a sliver along a shadow's edge (0: off)
-    hole_tint: float = 3.0           # rfc: a convex region of the mask whose a*, b* (at half
+    hole_tint: float = 2.5           # rfc: a convex region of the mask whose a*, b* (at half
     #   size, 1.5 px blur) lie nearer the surroundings' than the mask's, by at least this many
     #   of the mask's spreads (MAD of that position) more than the mask round it, is a hole
     #   (0: off)
@@ -2187,20 +2227,20 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
              convex: float = 0.8, most_spread: float = 0.3, margin: int = 3):
     """(holes, faces), H x W bool each: the holes of the mask and the faces lost off it that
     only their tint shows. lab: H x W x 3 uint8 CIELAB (cv2); mask, inside: H x W bool, the
-    mask and the polygon. On the polygon's box at half size (block means) and a 1.5-pixel
-    Gaussian blur, each pixel's a*, b* is placed on the line from the mask's median tint
-    (the mask shrunk by 2 pixels) to the surroundings' (off the mask grown by 2): t = 0 the
-    part's, 1 the table's (saturated pixels, L* 250 or more, have lost their tint and count
-    for neither). Only where the mask's spread of t (median absolute deviation) is at most
-    ``most_spread`` (the two tints tell apart). Holes, with ``contrast`` > 0: a region of
-    t > 0.5 in the mask, ``margin`` pixels (at half size) inside its outline (holes
-    filled), of ``min_share`` to ``max_share`` of the mask, at least ``convex`` of its
-    convex hull, whose mean t is at least ``least`` and exceeds that of the mask round it
-    (4 pixels) by ``contrast`` spreads: the table seen through a hole, with a pixel's ring.
-    Faces, with ``face_level`` > 0: a region of t < ``face_level`` off the mask (holes
-    filled) that meets it, at least 2 pixels (at half size) inside the polygon all round
-    (the table under a loose polygon reaches its edge), of at least ``face_share`` of the
-    mask: the part, grown by a pixel (at half size)."""
+    mask and the polygon. On the polygon's box at half size (block means; the pixel counts
+    below are half-size pixels) and a 1.5-pixel Gaussian blur, each pixel's a*, b* is placed
+    on the line from the mask's median tint (the mask shrunk by 2 pixels) to the
+    surroundings' (off the mask grown by 2): t = 0 the part's, 1 the table's (saturated
+    pixels, L* 250 or more, have lost their tint and count for neither). Only where the
+    mask's spread of t (median absolute deviation) is at most ``most_spread`` (the two tints
+    tell apart). Holes, with ``contrast`` > 0: a region of t > 0.5 in the mask, ``margin``
+    pixels inside its outline (holes filled), of ``min_share`` to ``max_share`` of the mask,
+    at least ``convex`` of its convex hull, whose mean t is at least ``least`` and exceeds
+    that of the mask round it (4 pixels) by ``contrast`` spreads: the table seen through a
+    hole, with a ring of one full-size pixel. Faces, with ``face_level`` > 0: a region of
+    t < ``face_level`` off the mask (holes filled) that meets it, at least 2 pixels inside
+    the polygon all round (the table under a loose polygon reaches its edge), of at least
+    ``face_share`` of the mask: the part, grown by a pixel."""
     holes = np.zeros(mask.shape, bool)
     faces = np.zeros(mask.shape, bool)
     where = _box(inside, 0)
