@@ -235,7 +235,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   in the same shadow 3.0). Their tint still tells them: the part's a*, b* differ from the
   table's by 1.4 to 1.7 levels on the sim scenes (a grey table, a tinted plate), about a
   pixel's noise, but averaged over the blocks of a half-size image and a 1.5-pixel blur
-  (some 110 pixels) the two stand apart, and a shadow darkens a surface more than it
+  there (some 110 pixels) the two stand apart, and a shadow darkens a surface more than it
   changes its tint. On the polygon's box each pixel's blurred a*, b* is placed on the line
   from the mask's median (the mask shrunk by 4 pixels) to the surroundings' (off the mask
   grown by 4): t = 0 the part's tint, 1 the table's (saturated pixels, L* 250 or more, have
