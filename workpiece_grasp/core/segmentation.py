@@ -262,7 +262,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   spreads, comes in), 3: 0.677 / 2.282 / 0.517 %, 4: 0.680 / 2.486 / 0.517 %; face_tint
   0.25: 0.706 / 2.234 / 0.567 %, 0.45: 0.689 / 2.049 / 0.507 % but a fringe of the table's
   noise along the outline comes in (median 0.22 -> 0.26 %, 43 0.39 -> 1.4 %); a spread cap
-  of 0.25 left 29's face (0.845 % on the 50). One false face is taken, in 1018's bay under
+  of 0.25 left 29's face (0.845 % on the 50); the half-size grid shifted by a pixel (the
+  whole crop for the polygon's box) 0.674 / 2.286 / 0.516 % (34 2.24 -> 2.57, 30 0.40 ->
+  0.70, 16 2.03 -> 1.63: regions near the thresholds). One false face is taken, in 1018's bay under
   its arc, where the table has the part's tint (the holes alone: 15.66 %). A part of the
   table's tint (a grey plate on a grey table) spreads t over several units and takes
   nothing; a patch of the table enclosed by the part and tinted like it (a colour cast)
@@ -2286,10 +2288,9 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
         candidates = inner & m & lit & (t > 0.5)
         count, labels, stats = _components(candidates.astype(np.uint8), connectivity=8)
         nine = np.ones((9, 9), np.uint8)
-        for i in range(1, count):
+        sizes = stats[1:, cv2.CC_STAT_AREA]
+        for i in np.flatnonzero((sizes >= min_share * area) & (sizes <= max_share * area)) + 1:
             a = stats[i, 4]
-            if a < min_share * area or a > max_share * area:
-                continue
             bx, by, bw, bh = stats[i, :4]
             r0, c0 = max(by - 6, 0), max(bx - 6, 0)
             r1, c1 = min(by + bh + 6, h), min(bx + bw + 6, w)
