@@ -898,6 +898,94 @@ def test_no_bay_where_a_line_runs_across_its_mouth():
     assert seg._bays(mask, lines, None, 1e9, 0.35)[bay].any()   # the line is what keeps it
 
 
+def _short_arc_bay(line_across: bool):
+    # A plate (150) on a table (100), its outline a dark line (70), with a round bay
+    # (centre (160, 200), radius 90) open to its bottom side, whose wall shows from the
+    # mouth's left end through 80 degrees only; the cut's mask is the plate without the bay
+    # left of x = 150 (where the wall shows), the bay's right part taken for the part. With
+    # ``line_across``, a dark line runs down the mask's edge in the bay (x = 149).
+    # Returns (lines, mask, inside, spill).
+    rng = np.random.default_rng(7)
+    h, w = 260, 320
+    img = np.full((h, w, 3), 100.0)
+    cv2.rectangle(img, (20, 30), (300, 200), (150, 150, 150), -1)
+    bay = np.zeros((h, w), np.uint8)
+    cv2.circle(bay, (160, 200), 90, 1, -1)
+    img[bay > 0] = 100
+    cv2.polylines(img, [np.array([[70, 200], [20, 200], [20, 30], [300, 30], [300, 200],
+                                  [250, 200]])], False, (70, 70, 70), 2)
+    cv2.ellipse(img, (160, 200), (90, 90), 0, 180, 260, (70, 70, 70), 2)
+    if line_across:
+        cv2.line(img, (149, 112), (149, 200), (70, 70, 70), 2)
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    plate = np.zeros((h, w), bool)
+    plate[30:201, 20:301] = True
+    spill = plate & (bay > 0)
+    spill[:, :150] = False
+    mask = plate & ~(bay > 0) | spill
+    inside = np.zeros((h, w), bool)
+    inside[10:250, 5:315] = True
+    return seg._rim_lines(img, 4.0, 7), mask, inside, spill
+
+
+def test_a_bay_whose_wall_shows_on_a_short_arc_is_dropped_to_the_arcs_ellipse():
+    lines, mask, inside, spill = _short_arc_bay(line_across=False)
+    out = seg._arc_bays(mask, lines, inside, 8.0, 0.25)
+    assert out[spill].mean() > 0.9
+    near = cv2.dilate(spill.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert not (out & ~near).any()                   # nothing of the plate round it
+    assert not seg._arc_bays(mask, lines, inside, 8.0, 0.05).any()   # over the share
+
+
+def test_no_short_arc_bay_where_the_mask_meets_the_bay_along_a_line():
+    # The cut stopped on a line there: what lies beyond it is no spill over the table.
+    lines, mask, inside, spill = _short_arc_bay(line_across=True)
+    assert not seg._arc_bays(mask, lines, inside, 8.0, 0.25).any()
+    assert seg._arc_bays(mask, lines, inside, 1e9, 0.25)[spill].any()   # the line keeps it
+
+
+def _clipped_corner(line: bool):
+    # A grey table (100) and plate (150), the right third of the view clipped (255, plate and
+    # table alike); the plate's right side (x = 160) shows in the clipped area as a dark line
+    # from y = 40 to 110 when ``line``. The cut's mask: the plate left of the clip, and a
+    # strip of table above the clip right of the side (x 161 to 189, y 30 to 59), which the
+    # cut took as part. Returns (crop, lines, mask, inside, plate, strip).
+    rng = np.random.default_rng(6)
+    h, w = 200, 200
+    img = np.full((h, w, 3), 100.0)
+    cv2.rectangle(img, (20, 30), (160, 170), (150, 150, 150), -1)
+    img = img + rng.normal(0.0, 2.0, img.shape)
+    img[60:, 120:] = 255
+    if line:
+        img[40:111, 160:162] = 190
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    plate = np.zeros((h, w), bool)
+    plate[30:171, 20:161] = True
+    strip = np.zeros((h, w), bool)
+    strip[30:60, 161:190] = True
+    mask = plate.copy()
+    mask[60:, 120:] = False
+    mask |= strip
+    inside = np.zeros((h, w), bool)
+    inside[10:191, 5:190] = True
+    return img, seg._rim_lines(img, 4.0, 7), mask, inside, plate, strip
+
+
+def test_a_clipped_areas_straight_line_draws_the_outline_it_hides():
+    img, lines, mask, inside, plate, strip = _clipped_corner(line=True)
+    out = seg._clipped_outlines(img, mask, lines, inside, 0.25)
+    assert not (out & strip).any()                    # the table beyond the line, dropped
+    hidden = plate & ~mask
+    assert out[hidden].mean() > 0.5                   # much of the clipped plate added
+    assert not (out & ~plate & ~cv2.dilate(plate.astype(np.uint8), np.ones((5, 5))).astype(
+        bool)).any()                                  # nothing of the table beyond
+
+
+def test_no_outline_drawn_in_a_clipped_area_without_a_line():
+    img, lines, mask, inside, plate, strip = _clipped_corner(line=False)
+    assert np.array_equal(seg._clipped_outlines(img, mask, lines, inside, 0.25), mask)
+
+
 def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
     # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
     # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.

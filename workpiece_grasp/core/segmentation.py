@@ -205,10 +205,67 @@ Choices of ours (METHOD.md marks them **(ours)**):
   beside a slot went (1022: 10.0 -> 10.2 %); the plain directions (25 pixels, no
   extrapolation) fanned the rays into the tab between 1010's two bays (5.6 %, 2.725 % held
   out); weighting the straighter arm more lost 6's gain (1.329 % on the 50). 1018's bay,
-  whose wall shows on a quarter of its arc, stays. Time on the 50, interleaved with the
-  rule off, best of 3 per image, on this 2-core machine under a load of 2.7 to 3.4 (off:
-  median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7 ms a scene called
-  apart, median 4.7 (max 14) inside ``segment``.
+  whose wall shows on a quarter of its arc, stays (the next rule). Time on the 50,
+  interleaved with the rule off, best of 3 per image, on this 2-core machine under a load
+  of 2.7 to 3.4 (off: median 154 ms): median +3.4 ms, mean +4.2; the function alone 1.7
+  ms a scene called apart, median 4.7 (max 14) inside ``segment``.
+- Bays whose wall shows on a short arc, after the bays: in a shadow a bay's wall shows
+  where it is lit only (1018: about 60 degrees of its arc, then nothing), too little turn
+  for the bays' rule, and the cut runs on over the table in the bay (19.8 % of the part
+  false). A sheet part's curved outline is an arc of a circle, seen at a slant an ellipse,
+  and it goes on as it began: the mask's outer outline where it runs along one rim piece
+  (within 2 pixels), split where it turns by more than 35 degrees between chords 8 points
+  back and on (a corner, 8 points off each side), at least 80 points, not straight (its end
+  chords 20 degrees apart) and concave (a rounded corner of the part turns the other way),
+  trimmed by tenths at its worse end until its points lie on an ellipse (RMS 1.5 px), is
+  fitted again on the rim piece's own pixels near it (the mask's outline is jagged: its fit
+  swung from 66 x 129 to 111 x 216 px semi-axes on 1018 when the run's start moved 7
+  pixels; the pixels' gave 109 x 226 and 113 x 237): the circle where it fits (RMS 1.5 px:
+  a short arc's ellipse swings with the noise, 67 x 79 px for the unit test's circle of 90),
+  else the ellipse, within 1.5 px RMS, axis ratio at most 3 (1018's circle: 1.8 px),
+  turning at least 40 degrees on it, with the mask 4 pixels outside it along the radius
+  (0.8 of the pixels) and not inside (0.2 at most), is a bay's wall. The mask inside it (2
+  pixels in) is dropped when it is at most ``bay_share`` of the mask and at most half the
+  ellipse's part of the polygon, and where it meets the rest of the ellipse off the mask
+  there is no line (75th percentile of the line strength within 2 pixels below
+  ``face_level``, 8 when that rule is off: the cut spilled over no outline).
+  Measured: held out 2.567 -> 1.979 % (1018 19.8 -> 8.0 %: the ellipse runs a little past
+  the bay's end, 1200 pixels of the part, and the hole in the shadow stays; 1012 0.132 ->
+  0.130), the 50 and 10 more the same masks, the photo-like scenes the same. The
+  candidates that pass the fit and side tests on the 80 scenes: the mouth's lines 4.3
+  (1018) and 6.3 (1012, 42 pixels) taken, 9.7 (1012: the ellipse of a bay's arc and its
+  straight wall over the tab beside it, 2.8 % of the mask), 11.7, 13.0, 13.7, 15.3, 16.3,
+  20.7, 24.3 (1020: a circle over 2.9 % of the mask) left, the others no pixel of the mask
+  inside. Without the split at corners the fit on
+  1018 took the corner by the arc's end (19.8 -> 16.7 % in a first version); without the
+  concave and straight tests it cost 18 ms a scene (median, on this 2-core machine under a
+  load of 6); as it is, median 1.0 ms, mean 2.0 (max 11 but for the first scene's kernel
+  load) called inside ``segment``, at a load of 5.
+- Clipped areas, after the bays: where the light clips (every channel 254 or more) part
+  and table are alike white and the features flat; the cut stops at the clip's edge, and
+  beside the clip it may run on over table as lit as the part (35: the part's corner lies
+  in a clipped band of table, 7.4 % of the part lost, and above that band a strip of table
+  by the part's side, 4.7 % false; the side's step there is 12 L* levels, at places none).
+  A clip has no noise and no texture of its own, so a dark line seen in it is an outline
+  (the edge's flank or shadow: 35's side shows for 60 pixels in the clip). When the clipped
+  pixels of the polygon off the mask are at least 1 % of the mask, each rim piece at least
+  half within 3 pixels of them, straight (RMS distance to its fitted line 1.5 px at most)
+  and at least 40 pixels long is carried on both ways, to the next rim piece or out of the
+  polygon: the pieces of the mask it parts off on its far side (the side with less of the
+  mask; each at most ``bay_share`` of the mask, under 0.1 on the near side, touching the
+  polygon's edge) are dropped with the line's pixels beside them, and the clipped pixels
+  on its near side in the convex hull of the mask and the line's own pixels, off the mask
+  with its holes filled, in regions of at least 1 % of the mask that border the line, are
+  added. Measured: 1.250 -> 1.081 % on the 50 (35 15.8 -> 7.4 %: the strip dropped, a
+  third of the corner added, the rest lies beyond the hull: the part's bottom edge does not
+  show in the clip; 6 0.30 -> 0.32: slivers by a bend's glare), held out and 10 more the
+  same masks, the photo-like scenes the same; the hull with the carried-on line's ends (to
+  the polygon) took more of 35's corner (5.9 %) and a band of table by 6's bend (0.32 ->
+  2.90 %: 1.104 % on the 50). On the 80 scenes 8 have that much clip; their
+  rim pieces in it: RMS 0.4 to 1.5 px off their lines (6, 35, 1006: outlines), 4.4 to 36.5
+  (curves) left. Time: median 0.3 ms a scene (the test for clipped pixels), mean 1.6;
+  15 ms on 35, 37 on 6 (two lines each: their labellings), called inside ``segment`` on this
+  2-core machine at a load of 5.
 - Patches of light or shadow that the cut left as holes, after the soft holes: a patch of
   the part lit through a gap, or a sliver between a shadow's edge and the cut, is enclosed
   by the mask like a hole, and the lost-face rule, which looks off the mask with its holes
@@ -1412,6 +1469,11 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
                                  params.face_level if params.face_level > 0 else 8.0,
                                  params.bay_share)
+            # A bay whose wall shows on a short arc only.
+            mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
+                                     if params.face_level > 0 else 8.0, params.bay_share)
+            # A clipped area's straight dark lines: the outline it hides.
+            mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
         if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
             # After the soft holes: a patch taken back here is no hole of theirs.
             mask = mask | _rimless_patches(lines, mask, params.patch_straight,
@@ -2328,6 +2390,292 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
             big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
             faces[rows, cols] = big
     return holes & mask, faces & inside & ~mask
+
+
+def _ellipse_fit(points):
+    # cv2.fitEllipse of N x 2 float points: ((cx, cy), (a, b) semi-axes, angle in degrees,
+    # each point's distance off the ellipse in pixels (radius less one, in units of the
+    # ellipse's, times sqrt(a b)), its angle on the unit circle), or None when degenerate.
+    (ex, ey), (d1, d2), angle = cv2.fitEllipse(points.astype(np.float32))
+    a, b = d1 / 2.0, d2 / 2.0
+    if not min(a, b) > 1.0:
+        return None
+    t = np.deg2rad(angle)
+    u = (points[:, 0] - ex) * np.cos(t) + (points[:, 1] - ey) * np.sin(t)
+    v = (points[:, 1] - ey) * np.cos(t) - (points[:, 0] - ex) * np.sin(t)
+    return ((ex, ey), (a, b), angle, (np.hypot(u / a, v / b) - 1.0) * np.sqrt(a * b),
+            np.arctan2(v / b, u / a))
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_pieces(points, rim, labels):
+    # For each (x, y) row of ``points``, the largest label of a rim pixel within 2 pixels
+    # (a 5 x 5 window), 0 where there is none.
+    h, w = rim.shape
+    out = np.zeros(points.shape[0], dtype=np.int64)
+    for n in range(points.shape[0]):
+        best = 0
+        for y in range(max(points[n, 1] - 2, 0), min(points[n, 1] + 3, h)):
+            for x in range(max(points[n, 0] - 2, 0), min(points[n, 0] + 3, w)):
+                if rim[y, x] and labels[y, x] > best:
+                    best = labels[y, x]
+        out[n] = best
+    return out
+
+
+def _circle_fit(points):
+    # ``_ellipse_fit``'s tuple for the least-squares circle (Kasa) through N x 2 points.
+    xs, ys = points[:, 0], points[:, 1]
+    sol, *_ = np.linalg.lstsq(np.column_stack([xs, ys, np.ones_like(xs)]), xs * xs + ys * ys,
+                              rcond=None)
+    cx, cy = sol[0] / 2.0, sol[1] / 2.0
+    radius_sq = sol[2] + cx * cx + cy * cy
+    if not radius_sq > 1.0:
+        return None
+    radius = float(np.sqrt(radius_sq))
+    return ((cx, cy), (radius, radius), 0.0, np.hypot(xs - cx, ys - cy) - radius,
+            np.arctan2(ys - cy, xs - cx))
+
+
+def _split_at_corners(contour, runs, min_run, step: int = 8, corner_deg: float = 35.0):
+    # The (start, stop) runs of ``contour`` (N x 2 ordered points) split where the outline
+    # turns by more than ``corner_deg`` between the chords ``step`` points back and on (an
+    # arc of a bay's radius turns a few degrees there), ``step`` points dropped on either
+    # side of a corner; the pieces of at least ``min_run`` points.
+    out = []
+    for start, stop in runs:
+        run = contour[start:stop].astype(np.float64)
+        if len(run) <= 2 * step:
+            continue
+        back = run[step:-step] - run[:-2 * step]
+        on = run[2 * step:] - run[step:-step]
+        turn = np.abs(np.degrees(np.arctan2(back[:, 0] * on[:, 1] - back[:, 1] * on[:, 0],
+                                            (back * on).sum(axis=1))))
+        corner = np.zeros(len(run), bool)
+        for i in np.flatnonzero(turn > corner_deg) + step:
+            corner[max(i - step, 0):i + step + 1] = True
+        edges = np.flatnonzero(np.diff(np.r_[True, corner, True].astype(np.int8)))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a >= min_run:
+                out.append((start + a, start + b))
+    return out
+
+
+def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int = 80,
+              turn_deg: float = 40.0) -> np.ndarray:
+    """H x W bool: the parts of bays that the cut gave to the part where the bay's wall, an
+    arc, shows on a short stretch only (too little turn for ``_bays``). mask, inside: H x W
+    bool; lines: ``_rim_lines``. A run of at least ``min_run`` points of the mask's outer
+    outline along one rim piece (within 2 pixels), split at corners (``_split_at_corners``),
+    concave and not straight, trimmed at its worse end by tenths until it lies on an
+    ellipse, then fitted on the rim piece's pixels near it: the circle, else the ellipse
+    (RMS distance at most 1.5 px; axis ratio at most 3, a circle seen at a slant), turning
+    at least ``turn_deg`` degrees on it, with the mask outside it and
+    not inside (0.8 of the points 4 pixels out and in along the radius), is a bay's wall;
+    the mask inside the ellipse (2 pixels in) is the bay when it is at most ``max_share`` of
+    the mask and at most half the ellipse's part of the polygon, and where it meets the
+    rest of the off-mask the cut crossed no line (75th percentile of the line strength
+    within 2 pixels below ``level`` noise units). Returns those pixels, less the rim."""
+    out = np.zeros(mask.shape, bool)
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return out
+    h, w = mask.shape
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    for contour in contours:
+        contour = contour[:, 0, :]
+        if len(contour) < min_run:
+            continue
+        ids = _near_pieces(contour.astype(np.int64), lines.rim, lines.labels)
+        changes = np.flatnonzero(ids != np.roll(ids, 1))
+        if changes.size == 0:
+            continue
+        ids, contour = np.roll(ids, -changes[0]), np.roll(contour, -changes[0], axis=0)
+        ends = np.flatnonzero(np.diff(np.r_[ids, -1]) != 0) + 1
+        runs = [(start, stop) for start, stop in zip(np.r_[0, ends[:-1]], ends)
+                if ids[start] != 0 and stop - start >= min_run]
+        # The outline's turn on a convex stretch has the sign of its oriented area.
+        convex = np.sign(cv2.contourArea(contour, oriented=True))
+        for start, stop in _split_at_corners(contour, runs, min_run):
+            run = contour[start:stop]
+            # Cheaply first: a straight run (its ends' chords alike) is no arc, and a
+            # convex one (a rounded corner of the part, the mask inside its curve) no bay.
+            first, last = run[16] - run[0], run[-1] - run[-17]
+            turn = np.degrees(np.arctan2(first[0] * last[1] - first[1] * last[0],
+                                         first @ last))
+            if abs(turn) < turn_deg / 2 or np.sign(turn) == convex:
+                continue
+            # Trimmed by tenths at its worse end until the outline's points lie on an
+            # ellipse, then fitted on the rim piece's own pixels near the run (the mask's
+            # outline is jagged: its fit swung from 66 x 129 to 111 x 216 px on 1018 with
+            # the run's start moved 7 pixels; the pixels' 109 x 226 and 113 x 237).
+            fit = None
+            while len(run) >= min_run:
+                fit = _ellipse_fit(run.astype(np.float64))
+                if fit is None or np.sqrt(np.mean(fit[3] ** 2)) <= 1.5:
+                    break
+                k = max(len(run) // 10, 1)
+                run = run[k:] if np.abs(fit[3][:k]).mean() > np.abs(fit[3][-k:]).mean() \
+                    else run[:-k]
+                fit = None
+            if fit is None:
+                continue
+            x0, y0 = np.maximum(run.min(axis=0) - 3, 0)
+            x1, y1 = run.max(axis=0) + 4
+            band = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.polylines(band, [(run - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)], False,
+                          1, 5)
+            ys, xs = np.nonzero((band > 0) & (lines.labels[y0:y1, x0:x1] == ids[start])
+                                & lines.rim[y0:y1, x0:x1])
+            if xs.size < min_run:
+                continue
+            points = np.c_[xs + x0, ys + y0].astype(np.float64)
+            fit = _circle_fit(points)   # the circle, else the ellipse (a short arc's
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:   # ellipse swings)
+                fit = _ellipse_fit(points)
+            if fit is None or np.sqrt(np.mean(fit[3] ** 2)) > 1.5:
+                continue
+            (ex, ey), (a, b), angle, _, theta = fit
+            theta = np.unwrap(theta)
+            if max(a, b) > 3.0 * min(a, b) or np.degrees(theta.max() - theta.min()) < turn_deg:
+                continue
+            dx, dy = points[:, 0] - ex, points[:, 1] - ey
+            norm = np.hypot(dx, dy) + 1e-9
+            sides = []
+            for sign in (-4.0, 4.0):
+                xs = np.clip(np.rint(points[:, 0] + sign * dx / norm).astype(int), 0, w - 1)
+                ys = np.clip(np.rint(points[:, 1] + sign * dy / norm).astype(int), 0, h - 1)
+                sides.append(mask[ys, xs].mean())
+            if sides[0] > 0.2 or sides[1] < 0.8:
+                continue
+            disc = np.zeros(mask.shape, np.uint8)
+            shrink = max(1.0 - 2.0 / np.sqrt(a * b), 0.0)
+            cv2.ellipse(disc, ((ex, ey), (2 * a * shrink, 2 * b * shrink), angle), 1,
+                        thickness=-1)
+            region = (disc > 0) & mask
+            count = np.count_nonzero(region)
+            if count == 0 or count > max_share * area or \
+                    count > 0.5 * np.count_nonzero((disc > 0) & inside):
+                continue
+            where = _box(region, 4)
+            y0, y1, x0, x1 = where
+            box = (slice(y0, y1), slice(x0, x1))
+            ring = (cv2.dilate(region[box].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) \
+                & ~mask[box] & inside[box]
+            if ring.any() and np.percentile(cv2.dilate(lines.strength[box], np.ones(
+                    (5, 5), np.uint8))[ring], 75) < level:
+                out |= region
+    return out & ~lines.rim
+
+
+def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: int = 40,
+                      min_share: float = 0.01) -> np.ndarray:
+    """The mask (H x W bool) with the outline that a clipped (saturated) area hides drawn
+    from the straight dark lines seen in it. crop: H x W x 3 uint8; lines: ``_rim_lines``;
+    inside: H x W bool polygon. Where at least ``min_share`` of the mask's area of the
+    polygon, off the mask, is clipped (every channel 254 or more), each rim piece at least
+    half within 3 pixels of that area, straight (RMS distance to its fitted line at most 1.5
+    px) and ``min_length`` pixels long, is the part's outline: carried on both ways to the
+    next rim piece or out of the polygon, it parts the mask; the pieces of the mask beyond
+    it (under 0.1 on the side with more mask), each of at most ``max_share`` of the mask,
+    touching the polygon's edge, are dropped, and the clipped pixels of the convex hull of
+    what is left and of the line's own pixels, on the mask's side, off the mask with its
+    holes filled, in regions that border the line (at least ``min_share`` of the mask), are
+    added."""
+    area = np.count_nonzero(mask)
+    if area == 0:
+        return mask
+    # Cheaply first: every channel at 254 or more makes L* (cv2's 8 bits) 254 or more.
+    if cv2.countNonZero(cv2.compare(cv2.extractChannel(lines.lab, 0), 253, cv2.CMP_GT)) \
+            < min_share * area:
+        return mask
+    clipped = inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
+        crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
+    if np.count_nonzero(clipped & ~mask) < min_share * area:
+        return mask
+    near = cv2.dilate(clipped.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    one = np.ones((3, 3), np.uint8)
+    h, w = mask.shape
+    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
+    for i in lines.pieces:
+        x0, y0, bw, bh = lines.stats[i, :4]
+        if max(bw, bh) < min_length:
+            continue
+        own = lines.labels[y0:y0 + bh, x0:x0 + bw] == i
+        ys, xs = np.nonzero(own)
+        if np.count_nonzero(own & near[y0:y0 + bh, x0:x0 + bw]) < 0.5 * xs.size:
+            continue
+        points = np.c_[xs + x0, ys + y0].astype(np.float32)
+        vx, vy, cx, cy = cv2.fitLine(points, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+        along = (points[:, 0] - cx) * vx + (points[:, 1] - cy) * vy
+        across = (points[:, 1] - cy) * vx - (points[:, 0] - cx) * vy
+        if along.max() - along.min() < min_length or np.sqrt(np.mean(across ** 2)) > 1.5:
+            continue
+        ends = []
+        for t, sign in ((along.min(), -1.0), (along.max(), 1.0)):
+            x, y = cx + vx * t, cy + vy * t
+            last = (int(round(x)), int(round(y)))
+            for k in range(1, h + w):
+                px, py = int(round(x + sign * vx * k)), int(round(y + sign * vy * k))
+                if px < 0 or py < 0 or px >= w or py >= h or not inside[py, px]:
+                    break
+                last = (px, py)
+                if k > 3 and lines.rim[py, px] and lines.labels[py, px] != i:
+                    break
+            ends.append(last)
+        cut = np.zeros(mask.shape, np.uint8)
+        cv2.line(cut, ends[0], ends[1], 1, 2)
+        wall = cv2.dilate(cut, one) > 0
+        beside = cv2.dilate(cut, np.ones((5, 5), np.uint8)) > 0
+        # The line's two sides: a half-plane drawn as a large quadrilateral.
+        (ax, ay), (bx, by) = ends
+        length = max(np.hypot(bx - ax, by - ay), 1e-9)
+        ux, uy = (bx - ax) / length, (by - ay) / length
+        far = 2.0 * (h + w)
+        side = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(side, np.rint([
+            [ax - far * ux, ay - far * uy], [bx + far * ux, by + far * uy],
+            [bx + far * (ux - uy), by + far * (uy + ux)],
+            [ax - far * (ux + uy), ay + far * (ux - uy)]]).astype(np.int32), 1)
+        side = side > 0
+        rest = mask & ~wall
+        part = side if np.count_nonzero(rest & side) >= np.count_nonzero(rest & ~side) \
+            else ~side
+        if (rest & ~part).any():
+            count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
+            near_side = np.bincount(labels[rest & part], minlength=count)
+            at_edge = np.bincount(labels[edge & rest], minlength=count) > 0
+            at_wall = np.zeros(count, bool)
+            at_wall[labels[beside & rest]] = True
+            chosen = np.flatnonzero((stats[:, cv2.CC_STAT_AREA] <= max_share * area)
+                                    & (near_side <= 0.1 * stats[:, cv2.CC_STAT_AREA])
+                                    & at_edge & at_wall)
+            chosen = chosen[chosen > 0]
+            if chosen.size:
+                drop = _chosen(labels, count, chosen)
+                # With the line's pixels on the far side.
+                drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8),
+                                                   np.ones((5, 5), np.uint8)) > 0)
+                mask = mask & ~drop
+        filled, contours = _holes_filled(mask)
+        if not contours:
+            continue
+        hull = np.zeros(mask.shape, np.uint8)
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(
+            list(contours) + [points.astype(np.int32).reshape(-1, 1, 2)])), 1)
+        free = clipped & (hull > 0) & (filled == 0) & part & ~wall
+        if not free.any():
+            continue
+        count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
+        at_wall = np.zeros(count, bool)
+        at_wall[labels[(cv2.dilate(wall.astype(np.uint8), one) > 0) & free]] = True
+        chosen = np.flatnonzero(at_wall & (stats[:, cv2.CC_STAT_AREA] >= min_share * area))
+        chosen = chosen[chosen > 0]
+        if chosen.size:
+            grown = cv2.dilate(_chosen(labels, count, chosen).astype(np.uint8), one) > 0
+            mask = mask | grown & inside & (part | wall)
+    return mask
 
 
 def _lightness(image) -> np.ndarray:
