@@ -44,12 +44,13 @@
 # hole_tint 2.5 with face_tint 0.35 (on the polygon's box at half size, a*, b* blurred 1.5 px and
 # placed between the mask's median tint, 0, and the surroundings', 1, where the mask's spread of
 # that position is at most 0.3: a convex region of the mask above 0.5, mean at least 0.8 and 2.5
-# spreads above the mask round it, is a hole; a region off the mask below 0.35 that meets it and
-# stays inside the polygon is a face): 1.250 -> 0.671 % on the 50, 2.567 -> 2.282 % held out,
-# 1.437 -> 0.517 % on 10 more (2 7.70 -> 0.56, 25 4.06 -> 0.66, 29 8.97 -> 0.41, 1022 10.02 ->
-# 0.82; none worse); hole_tint 2: 0.654 / 2.282 / 0.517, 3: 0.677, 4: 0.680 / 2.486; face_tint
-# 0.25: 0.706 / 2.234 / 0.567, 0.45: 0.689 / 2.049 / 0.507 (a fringe along the outline, 43 0.39
-# -> 1.4).
+# spreads above the mask round it, is a hole; a region off the mask below 0.35 that meets it
+# with no rim line and stays inside the polygon is a face): on c93e060 1.081 -> 0.579 % on the
+# 50, 1.979 -> 1.418 % held out, 1.437 -> 0.517 % on 10 more (2 7.70 -> 0.56, 25 4.06 -> 0.66,
+# 29 8.97 -> 0.41, 1018 8.00 -> 1.20, 1022 10.02 -> 0.82; none worse); on e10e089, before the
+# wall test, hole_tint 2: 0.654 / 2.282 / 0.517, 2.5: 0.671 / 2.282 / 0.517, 3: 0.677, 4:
+# 0.680 / 2.486; face_tint 0.25: 0.706 / 2.234 / 0.567, 0.45: 0.689 / 2.049 / 0.507 (a fringe
+# along the outline, 43 0.39 -> 1.4).
 # bend_width 25 (a straight channel off the mask, at most 25 px wide, crossing it from side to
 # side: a bend's glare strip): 1.907 -> 1.833 % on the 50 (6: 5.68 -> 1.94 %), held out and
 # 10 more the same masks; 21 takes a third of 6's strip, 31 the same as 25.

@@ -1434,3 +1434,16 @@ def test_no_tint_face_that_reaches_the_polygon():
     lost = plate & (np.arange(plate.shape[1])[None, :] >= 180)
     holes, faces = seg._by_tint(lab, plate & ~lost, inside, 3.0, 0.35, 0.07)
     assert not faces.any()
+
+
+def test_no_tint_face_behind_a_wall():
+    # The same lost end, but a dark line (a hole's or a bay's wall) runs where it meets the
+    # mask: a face lost in a shadow meets it along a step, not a line.
+    lab, inside, plate, hole = _tinted_plate(15)
+    columns = np.arange(plate.shape[1])[None, :]
+    lost = plate & (columns >= 180)
+    strength = np.zeros(plate.shape, np.float32)
+    strength[:, 177:182] = 20.0
+    args = (lab, plate & ~lost, inside, 3.0, 0.35, 0.07)
+    assert seg._by_tint(*args, strength=np.zeros_like(strength))[1].any()
+    assert not seg._by_tint(*args, strength=strength)[1].any()

@@ -305,11 +305,21 @@ Choices of ours (METHOD.md marks them **(ours)**):
   mask round it (8 pixels) by ``hole_tint`` spreads, is dropped with a pixel's ring (the
   holes: 2.9 to 7.8 spreads, mean t 0.85 to 1.06; the table regions that came nearest 3.2
   spreads at t 0.73, 2.5 at 0.70). Faces (``face_tint``): a region of t below
-  ``face_tint`` off the mask (holes filled) that meets it, at least 0.5 % of the mask, and
+  ``face_tint`` off the mask (holes filled) that meets it, at least 0.5 % of the mask,
   stays 4 pixels inside the polygon all round (the table under a loose polygon, tinted in a
-  shadow or by another object, reaches its edge), grown by 2 pixels, is added. Measured:
-  1.250 -> 0.671 % mean error on the 50 tuning scenes, 2.567 -> 2.282 % on 20 held out,
-  1.437 -> 0.517 % on 10 more; better 2 (7.70 -> 0.56 %: three holes and a face in a
+  shadow or by another object, reaches its edge), and meets it with no rim line
+  (``_enclosed_faces``' test: the 75th percentile of the line strength along the meeting
+  below ``face_level``; a shadow's edge is a step, a hole's or a bay's wall a line), grown
+  by 2 pixels, is added. Measured on c93e060 (with ``_arc_bays`` and
+  ``_clipped_outlines``): 1.081 -> 0.579 % mean error on the 50 tuning scenes, 1.979 ->
+  1.418 % on 20 held out, 1.437 -> 0.517 % on 10 more; better 2 (7.70 -> 0.56 %), 25
+  (4.06 -> 0.66), 29 (8.97 -> 0.41), 30, 32 (3.17 -> 1.39), 34 (3.44 -> 2.24), 39, 46,
+  1010 (5.16 -> 0.74), 1018 (8.00 -> 1.20: the table in its bay under the arc has the
+  part's tint, taken as a face without the wall test: 5.21 %), 1022 (10.02 -> 0.82); none
+  worse (42, 18 and 9 the same masks; 35 the same, 7.4 %); the photo-like scenes the same
+  (0.58 / 4.39 / 4.44 %). Before the wall test and on e10e089 (no arc bays nor clipped
+  outlines): 1.250 -> 0.671 % on the 50, 2.567 -> 2.282 % held out, 1.437 -> 0.517 % on 10
+  more; better 2 (7.70 -> 0.56 %: three holes and a face in a
   shadow), 25 (4.06 -> 0.66: its round hole), 29 (8.97 -> 0.41: the face), 30 (1.28 ->
   0.40), 32 (3.17 -> 1.39), 34 (3.44 -> 2.24), 35 (15.80 -> 11.95), 39 (2.22 -> 0.53), 46
   (1.11 -> 0.65), 1010 (5.16 -> 0.74), 1018 (19.77 -> 18.47), 1022 (10.02 -> 0.82: the
@@ -321,12 +331,13 @@ Choices of ours (METHOD.md marks them **(ours)**):
   noise along the outline comes in (median 0.22 -> 0.26 %, 43 0.39 -> 1.4 %); a spread cap
   of 0.25 left 29's face (0.845 % on the 50); the half-size grid shifted by a pixel (the
   whole crop for the polygon's box) 0.674 / 2.286 / 0.516 % (34 2.24 -> 2.57, 30 0.40 ->
-  0.70, 16 2.03 -> 1.63: regions near the thresholds). One false face is taken, in 1018's bay under
-  its arc, where the table has the part's tint (the holes alone: 15.66 %). A part of the
-  table's tint (a grey plate on a grey table) spreads t over several units and takes
-  nothing; a patch of the table enclosed by the part and tinted like it (a colour cast)
-  would be taken for a face. About 2 to 5 ms an image (the function alone, best of 3, on
-  this 2-core machine under a load of 4 to 5).
+  0.70, 16 2.03 -> 1.63: regions near the thresholds). A part of the table's tint (a grey
+  plate on a grey table) spreads t over several units and takes nothing; a patch of the
+  table enclosed by the part and tinted like it (a colour cast) with no line between would
+  be taken for a face. About 2 to 5 ms an image (the function alone, best of 3, on this
+  2-core machine under a load of 4 to 7); ``segment`` interleaved with c93e060's, best of
+  3, load 6: median 215 -> 219 ms, mean 239 -> 243 (measured before the wall test, which
+  costs a few tenths of a millisecond a face).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -1481,7 +1492,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         if params.hole_tint > 0 or params.face_tint > 0:
             # After the patches (a hole dropped here is no patch of theirs to take back).
             holes, faces = _by_tint(lines.lab, mask, inside, params.hole_tint,
-                                    params.face_tint, params.hole_step_share)
+                                    params.face_tint, params.hole_step_share,
+                                    strength=lines.strength, wall=params.face_level
+                                    if params.face_level > 0 else 8.0)
             mask = (mask & ~holes) | faces
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
@@ -2288,7 +2301,8 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
 
 def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: float,
              min_share: float = 0.003, face_share: float = 0.005, least: float = 0.8,
-             convex: float = 0.8, most_spread: float = 0.3, margin: int = 3):
+             convex: float = 0.8, most_spread: float = 0.3, margin: int = 3, strength=None,
+             wall: float = 8.0):
     """(holes, faces), H x W bool each: the holes of the mask and the faces lost off it that
     only their tint shows. lab: H x W x 3 uint8 CIELAB (cv2); mask, inside: H x W bool, the
     mask and the polygon. On the polygon's box at half size (block means; the pixel counts
@@ -2304,7 +2318,9 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     hole, with a ring of one full-size pixel. Faces, with ``face_level`` > 0: a region of
     t < ``face_level`` off the mask (holes filled) that meets it, at least 2 pixels inside
     the polygon all round (the table under a loose polygon reaches its edge), of at least
-    ``face_share`` of the mask: the part, grown by a pixel."""
+    ``face_share`` of the mask, and, with ``strength`` (H x W float32, the rim lines'
+    black-hat in noise units), no line of ``wall`` units or more where it meets the mask
+    (``_no_wall``: a hole's or a bay's wall): the part, grown by a pixel."""
     holes = np.zeros(mask.shape, bool)
     faces = np.zeros(mask.shape, bool)
     where = _box(inside, 0)
@@ -2384,12 +2400,36 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
             bx, by, bw, bh = stats[i, :4]
             region = labels[by:by + bh, bx:bx + bw] == i
             taken[i] = (region & near[by:by + bh, bx:bx + bw]).any() and \
-                not (region & ~deep[by:by + bh, bx:bx + bw]).any()
+                not (region & ~deep[by:by + bh, bx:bx + bw]).any() and \
+                (strength is None or _no_wall(region, (by, bx), mask, strength, wall))
         if taken.any():
             grown = cv2.dilate(taken[labels].astype(np.uint8), three)
             big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
             faces[rows, cols] = big
     return holes & mask, faces & inside & ~mask
+
+
+def _no_wall(region, corner, mask, strength, level: float) -> bool:
+    # ``_enclosed_faces``' test (1) for a half-size region (bool, its box's top-left corner
+    # at half size): where it meets the full-size mask (the mask's outline within 2 pixels
+    # of it), the 75th percentile of the line strength within 2 pixels is below ``level``
+    # (a shadow's edge is a step; a wall, a dark line).
+    top, left = 2 * corner[0], 2 * corner[1]
+    big = cv2.resize(region.view(np.uint8), (2 * region.shape[1], 2 * region.shape[0]),
+                     interpolation=cv2.INTER_NEAREST)
+    h, w = mask.shape
+    r0, c0 = max(top - 3, 0), max(left - 3, 0)
+    r1, c1 = min(top + big.shape[0] + 3, h), min(left + big.shape[1] + 3, w)
+    face = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    face[top - r0:top - r0 + big.shape[0], left - c0:left - c0 + big.shape[1]] = \
+        big[:r1 - top, :c1 - left]
+    m = mask.view(np.uint8)[r0:r1, c0:c1]
+    outline = (m > 0) & ~(cv2.erode(m, np.ones((3, 3), np.uint8)) > 0)
+    meet = outline & (cv2.dilate(face, np.ones((5, 5), np.uint8)) > 0)
+    if not meet.any():
+        return True
+    near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
+    return bool(np.percentile(near[meet], 75) < level)
 
 
 def _ellipse_fit(points):
