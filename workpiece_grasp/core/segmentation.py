@@ -336,8 +336,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   table enclosed by the part and tinted like it (a colour cast) with no line between would
   be taken for a face. About 2 to 5 ms an image (the function alone, best of 3, on this
   2-core machine under a load of 4 to 7); ``segment`` interleaved with c93e060's, best of
-  3, load 6: median 215 -> 219 ms, mean 239 -> 243 (measured before the wall test, which
-  costs a few tenths of a millisecond a face).
+  3 per image, load 5.4: median 162 -> 164 ms, mean 175 -> 178 (sums 1.019).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
