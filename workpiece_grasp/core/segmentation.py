@@ -285,6 +285,58 @@ Choices of ours (METHOD.md marks them **(ours)**):
   soft holes the triangle was taken and then dropped by them with a ring (36: 3.41 %).
   A square hole in deep shadow, its wall unseen, would be taken for such a patch. About 2
   ms (median, on this 2-core machine at a load of 4 to 5).
+- Holes and faces that only their tint shows, after the patches: in a deep shadow the table
+  seen through a hole, and a face of the part beyond a shadow's edge, have the lightness of
+  what lies round them, and the outline's dark line and the steps of lightness sink into
+  the noise (29's outline in its shadow: black-hat 3.0 noise units at the median, the table
+  in the same shadow 3.0). Their tint still tells them: the part's a*, b* differ from the
+  table's by 1.4 to 1.7 levels on the sim scenes (a grey table, a tinted plate), about a
+  pixel's noise, but averaged over the blocks of a half-size image and a 1.5-pixel blur
+  there (some 110 pixels) the two stand apart, and a shadow darkens a surface more than it
+  changes its tint. On the polygon's box each pixel's blurred a*, b* is placed on the line
+  from the mask's median (the mask shrunk by 4 pixels) to the surroundings' (off the mask
+  grown by 4): t = 0 the part's tint, 1 the table's (saturated pixels, L* 250 or more, have
+  none and count for neither). Only where the mask's spread of t (median absolute
+  deviation, from every third pixel) is at most 0.3 do the two tints stand apart (the 80
+  scenes: 0.02 to 1.9; those whose holes or faces this takes 0.07 to 0.26; above 0.3 blobs
+  of noise pass the tests below). Holes (``hole_tint``): a region of t > 0.5 in the mask,
+  6 pixels inside its outline (holes filled), of 0.3 % to ``hole_step_share`` of the mask,
+  at least 0.8 of its convex hull, whose mean t is at least 0.8 and exceeds that of the
+  mask round it (8 pixels) by ``hole_tint`` spreads, is dropped with a pixel's ring (the
+  holes: 2.9 to 7.8 spreads, mean t 0.85 to 1.06; the table regions that came nearest 3.2
+  spreads at t 0.73, 2.5 at 0.70). Faces (``face_tint``): a region of t below
+  ``face_tint`` off the mask (holes filled) that meets it, at least 0.5 % of the mask,
+  stays 4 pixels inside the polygon all round (the table under a loose polygon, tinted in a
+  shadow or by another object, reaches its edge), and meets it with no rim line
+  (``_enclosed_faces``' test: the 75th percentile of the line strength along the meeting
+  below ``face_level``; a shadow's edge is a step, a hole's or a bay's wall a line), grown
+  by 2 pixels, is added. Measured on c93e060 (with ``_arc_bays`` and
+  ``_clipped_outlines``): 1.081 -> 0.579 % mean error on the 50 tuning scenes, 1.979 ->
+  1.418 % on 20 held out, 1.437 -> 0.517 % on 10 more; better 2 (7.70 -> 0.56 %), 25
+  (4.06 -> 0.66), 29 (8.97 -> 0.41), 30, 32 (3.17 -> 1.39), 34 (3.44 -> 2.24), 39, 46,
+  1010 (5.16 -> 0.74), 1018 (8.00 -> 1.20: the table in its bay under the arc has the
+  part's tint, taken as a face without the wall test: 5.21 %), 1022 (10.02 -> 0.82); none
+  worse (42, 18 and 9 the same masks; 35 the same, 7.4 %); the photo-like scenes the same
+  (0.58 / 4.39 / 4.44 %). Before the wall test and on e10e089 (no arc bays nor clipped
+  outlines): 1.250 -> 0.671 % on the 50, 2.567 -> 2.282 % held out, 1.437 -> 0.517 % on 10
+  more; better 2 (7.70 -> 0.56 %: three holes and a face in a
+  shadow), 25 (4.06 -> 0.66: its round hole), 29 (8.97 -> 0.41: the face), 30 (1.28 ->
+  0.40), 32 (3.17 -> 1.39), 34 (3.44 -> 2.24), 35 (15.80 -> 11.95), 39 (2.22 -> 0.53), 46
+  (1.11 -> 0.65), 1010 (5.16 -> 0.74), 1018 (19.77 -> 18.47), 1022 (10.02 -> 0.82: the
+  face); no scene worse (41, 18 and 9 of them the same masks); the photo-like scenes the
+  same (0.58 / 4.39 / 4.44 %). The holes alone: 0.997 / 2.363 / 1.437 %, the faces alone
+  0.924 / 2.486 / 0.517 %; hole_tint 2: 0.654 / 2.282 / 0.517 % (35's second candidate, 2.2
+  spreads, comes in), 3: 0.677 / 2.282 / 0.517 %, 4: 0.680 / 2.486 / 0.517 %; face_tint
+  0.25: 0.706 / 2.234 / 0.567 %, 0.45: 0.689 / 2.049 / 0.507 % but a fringe of the table's
+  noise along the outline comes in (median 0.22 -> 0.26 %, 43 0.39 -> 1.4 %); a spread cap
+  of 0.25 left 29's face (0.845 % on the 50); the half-size grid shifted by a pixel (the
+  whole crop for the polygon's box) 0.674 / 2.286 / 0.516 % (34 2.24 -> 2.57, 30 0.40 ->
+  0.70, 16 2.03 -> 1.63: regions near the thresholds). A part of the table's tint (a grey
+  plate on a grey table) spreads t over several units and takes nothing; a patch of the
+  table enclosed by the part and tinted like it (a colour cast) with no line between would
+  be taken for a face. About 2 to 5 ms an image (the function alone, best of 3, on this
+  2-core machine under a load of 4 to 7); ``segment`` interleaved with c93e060's, best of
+  3 per image, load 5.4: median 162 -> 164 ms, mean 175 -> 178 (sums 1.019).
 - Then the outline's dark line (the sheet's cut edge, its flank, and the edge's shadow):
   the cut stops on its inner side as often as not, a pixel short of the part; the rim-line
   pixels next to the mask are the part (one pixel: 1.920 -> 1.907 % on the 50, median 0.38
@@ -468,12 +520,12 @@ _INTERVALS = {
     'hole_cover': (0, 1, True, True), 'hole_step_share': (0, 1, False, True),
     'hole_soft_arc': (0, 360, True, True),
     'face_hull': (0, 1, True, True), 'bay_share': (0, 1, True, True),
-    'patch_straight': (0, 1, True, True),
+    'patch_straight': (0, 1, True, True), 'face_tint': (0, 1, True, False),
     'fallback_fill': (0, 1, False, True),
     'surround_overlap': (0, 1, True, True),
     **{name: (0, np.inf, True, False) for name in (
         'hole_margin', 'shading_scale', 'rim_level', 'hole_step', 'hole_soft', 'face_level',
-        'face_contrast', 'rim_gap', 'patch_thin')},
+        'face_contrast', 'rim_gap', 'patch_thin', 'hole_tint')},
 }
 
 
@@ -544,6 +596,13 @@ class SegmentationParams:
     #   cast by straight edges, taken back (0: off)
     patch_thin: float = 8.0          # rfc: and so is one no wider than twice this (pixels)
     #   and less than 0.75 of its convex hull, a sliver along a shadow's edge (0: off)
+    hole_tint: float = 2.5           # rfc: a convex region of the mask whose a*, b* (at half
+    #   size, 1.5 px blur) lie nearer the surroundings' than the mask's, by at least this many
+    #   of the mask's spreads (MAD of that position) more than the mask round it, is a hole
+    #   (0: off)
+    face_tint: float = 0.35          # rfc: a region off the mask that meets it, inside the
+    #   polygon all round, whose tint's position (0 the mask's, 1 the surroundings') is below
+    #   this, is a face lost in shadow (0: off)
     bend_width: int = 25             # rfc: a straight channel off the mask at most this many
     #   pixels wide that crosses it from side to side is a bend's glare strip (0: off)
     fallback_fill: float = 0.95      # rfc: a multi-scale mask that fills at least this share
@@ -1562,6 +1621,13 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # After the soft holes: a patch taken back here is no hole of theirs.
             mask = mask | _rimless_patches(lines, mask, params.patch_straight,
                                            params.patch_thin)
+        if params.hole_tint > 0 or params.face_tint > 0:
+            # After the patches (a hole dropped here is no patch of theirs to take back).
+            holes, faces = _by_tint(lines.lab, mask, inside, params.hole_tint,
+                                    params.face_tint, params.hole_step_share,
+                                    strength=lines.strength, wall=params.face_level
+                                    if params.face_level > 0 else 8.0)
+            mask = (mask & ~holes) | faces
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
@@ -2363,6 +2429,139 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     strip = np.zeros(m.shape, bool)
     strip[on] = run[vi[on], ui[on]]
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: float,
+             min_share: float = 0.003, face_share: float = 0.005, least: float = 0.8,
+             convex: float = 0.8, most_spread: float = 0.3, margin: int = 3, strength=None,
+             wall: float = 8.0):
+    """(holes, faces), H x W bool each: the holes of the mask and the faces lost off it that
+    only their tint shows. lab: H x W x 3 uint8 CIELAB (cv2); mask, inside: H x W bool, the
+    mask and the polygon. On the polygon's box at half size (block means; the pixel counts
+    below are half-size pixels) and a 1.5-pixel Gaussian blur, each pixel's a*, b* is placed
+    on the line from the mask's median tint (the mask shrunk by 2 pixels) to the
+    surroundings' (off the mask grown by 2): t = 0 the part's, 1 the table's (saturated
+    pixels, L* 250 or more, have lost their tint and count for neither). Only where the
+    mask's spread of t (median absolute deviation) is at most ``most_spread`` (the two tints
+    tell apart). Holes, with ``contrast`` > 0: a region of t > 0.5 in the mask, ``margin``
+    pixels inside its outline (holes filled), of ``min_share`` to ``max_share`` of the mask,
+    at least ``convex`` of its convex hull, whose mean t is at least ``least`` and exceeds
+    that of the mask round it (4 pixels) by ``contrast`` spreads: the table seen through a
+    hole, with a ring of one full-size pixel. Faces, with ``face_level`` > 0: a region of
+    t < ``face_level`` off the mask (holes filled) that meets it, at least 2 pixels inside
+    the polygon all round (the table under a loose polygon reaches its edge), of at least
+    ``face_share`` of the mask, and, with ``strength`` (H x W float32, the rim lines'
+    black-hat in noise units), no line of ``wall`` units or more where it meets the mask
+    (``_no_wall``: a hole's or a bay's wall): the part, grown by a pixel."""
+    holes = np.zeros(mask.shape, bool)
+    faces = np.zeros(mask.shape, bool)
+    where = _box(inside, 0)
+    if where is None or not mask.any():
+        return holes, faces
+    y0, y1, x0, x1 = where
+    h, w = (y1 - y0) // 2, (x1 - x0) // 2
+    if h < 8 or w < 8:
+        return holes, faces
+    rows, cols = slice(y0, y0 + 2 * h), slice(x0, x0 + 2 * w)
+    # Block means of the 8-bit channels (rounded: a quarter level, which the blur averages).
+    small = cv2.resize(lab[rows, cols], (w, h), interpolation=cv2.INTER_AREA)
+    tint = cv2.GaussianBlur(small[..., 1:3].astype(np.float32), (0, 0), 1.5)
+    lit = small[..., 0] < 250
+    m = cv2.resize(mask.view(np.uint8)[rows, cols], (w, h), interpolation=cv2.INTER_AREA) > 0
+    m8 = m.view(np.uint8)
+    five = np.ones((5, 5), np.uint8)
+    own = (cv2.erode(m8, five) > 0) & lit
+    other = ~(cv2.dilate(m8, five) > 0) & lit
+    # The medians from every third pixel, row and column (the blur spans them).
+    sampled = tint[::3, ::3]
+    own_sampled, other_sampled = own[::3, ::3], other[::3, ::3]
+    if np.count_nonzero(own_sampled) < 50 or np.count_nonzero(other_sampled) < 50:
+        return holes, faces
+    part = np.median(sampled[own_sampled], axis=0)
+    axis = np.median(sampled[other_sampled], axis=0) - part
+    d2 = float(axis @ axis)
+    if d2 <= 0:
+        return holes, faces
+    axis = (axis / d2).astype(np.float32)
+    t = (tint[..., 0] - part[0]) * axis[0] + (tint[..., 1] - part[1]) * axis[1]
+    t_own = t[::3, ::3][own_sampled]
+    spread = float(np.median(np.abs(t_own - np.median(t_own))))
+    if spread > most_spread:
+        return holes, faces
+    filled, _ = _holes_filled(m)
+    area = np.count_nonzero(m)
+    three = np.ones((3, 3), np.uint8)
+    if contrast > 0:
+        side = 2 * margin + 1
+        inner = cv2.erode(filled, np.ones((side, side), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        candidates = inner & m & lit & (t > 0.5)
+        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=8)
+        nine = np.ones((9, 9), np.uint8)
+        sizes = stats[1:, cv2.CC_STAT_AREA]
+        for i in np.flatnonzero((sizes >= min_share * area) & (sizes <= max_share * area)) + 1:
+            a = stats[i, 4]
+            bx, by, bw, bh = stats[i, :4]
+            r0, c0 = max(by - 6, 0), max(bx - 6, 0)
+            r1, c1 = min(by + bh + 6, h), min(bx + bw + 6, w)
+            region = (labels[r0:r1, c0:c1] == i).astype(np.uint8)
+            contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            if a < convex * cv2.contourArea(cv2.convexHull(max(contours, key=len))):
+                continue
+            ring = (cv2.dilate(region, nine) > 0) & (region == 0) & m[r0:r1, c0:c1]
+            tw = t[r0:r1, c0:c1]
+            inside_t = float(tw[region > 0].mean())
+            ring_t = float(tw[ring].mean()) if ring.any() else 1.0
+            if inside_t < least or inside_t - ring_t < contrast * spread:
+                continue
+            big = cv2.resize(region, (2 * (c1 - c0), 2 * (r1 - r0)),
+                             interpolation=cv2.INTER_NEAREST)
+            big = cv2.dilate(big, three) > 0
+            top, left = y0 + 2 * r0, x0 + 2 * c0
+            holes[top:top + big.shape[0], left:left + big.shape[1]] |= big
+    if face_level > 0:
+        in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h),
+                         interpolation=cv2.INTER_NEAREST)
+        # (Off the box is off the polygon.)
+        deep = cv2.erode(in8, five, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
+        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=4)
+        near = cv2.dilate(m8, three) > 0
+        taken = np.zeros(count, bool)
+        for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= face_share * area) + 1:
+            bx, by, bw, bh = stats[i, :4]
+            region = labels[by:by + bh, bx:bx + bw] == i
+            taken[i] = (region & near[by:by + bh, bx:bx + bw]).any() and \
+                not (region & ~deep[by:by + bh, bx:bx + bw]).any() and \
+                (strength is None or _no_wall(region, (by, bx), mask, strength, wall))
+        if taken.any():
+            grown = cv2.dilate(taken[labels].astype(np.uint8), three)
+            big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
+            faces[rows, cols] = big
+    return holes & mask, faces & inside & ~mask
+
+
+def _no_wall(region, corner, mask, strength, level: float) -> bool:
+    # ``_enclosed_faces``' test (1) for a half-size region (bool, its box's top-left corner
+    # at half size): where it meets the full-size mask (the mask's outline within 2 pixels
+    # of it), the 75th percentile of the line strength within 2 pixels is below ``level``
+    # (a shadow's edge is a step; a wall, a dark line).
+    top, left = 2 * corner[0], 2 * corner[1]
+    big = cv2.resize(region.view(np.uint8), (2 * region.shape[1], 2 * region.shape[0]),
+                     interpolation=cv2.INTER_NEAREST)
+    h, w = mask.shape
+    r0, c0 = max(top - 3, 0), max(left - 3, 0)
+    r1, c1 = min(top + big.shape[0] + 3, h), min(left + big.shape[1] + 3, w)
+    face = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    face[top - r0:top - r0 + big.shape[0], left - c0:left - c0 + big.shape[1]] = \
+        big[:r1 - top, :c1 - left]
+    m = mask.view(np.uint8)[r0:r1, c0:c1]
+    outline = (m > 0) & ~(cv2.erode(m, np.ones((3, 3), np.uint8)) > 0)
+    meet = outline & (cv2.dilate(face, np.ones((5, 5), np.uint8)) > 0)
+    if not meet.any():
+        return True
+    near = cv2.dilate(strength[r0:r1, c0:c1], np.ones((5, 5), np.uint8))
+    return bool(np.percentile(near[meet], 75) < level)
 
 
 def _ellipse_fit(points):
