@@ -1638,13 +1638,6 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         if params.hole_step > 0:
             mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
                                        lines.lightness, early=steps)
-        # The bays and the rimless patches of this mask on the second thread while the faces
-        # and the soft holes are found here, used when those leave the mask as it is (they
-        # changed it on 21 of the 80 sim scenes): the same masks.
-        settled, later = mask, None
-        if params.bay_share > 0 or params.patch_straight > 0 or params.patch_thin > 0:
-            later = _LOOK_AHEAD.submit(_bays_and_patches, mask, crop, inside, lines, soft,
-                                       params, separable is None)
         if params.face_level > 0:
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
                                     params.face_contrast, carried=outline.result()[0],
@@ -1659,13 +1652,19 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             # outline.
             mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
                                        arc_deg=params.hole_soft_arc, edges=soft.result())
-        if later is not None:
-            if np.array_equal(mask, settled):
-                mask = later.result()
-            else:
-                later.cancel()
-                mask = _bays_and_patches(mask, crop, inside, lines, soft, params,
-                                         separable is None)
+        if params.bay_share > 0:
+            mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
+                                 params.face_level if params.face_level > 0 else 8.0,
+                                 params.bay_share)
+            # A bay whose wall shows on a short arc only.
+            mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
+                                     if params.face_level > 0 else 8.0, params.bay_share)
+            # A clipped area's straight dark lines: the outline it hides.
+            mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
+        if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
+            # After the soft holes: a patch taken back here is no hole of theirs.
+            mask = mask | _rimless_patches(lines, mask, params.patch_straight,
+                                           params.patch_thin)
         if params.hole_tint > 0 or params.face_tint > 0:
             # After the patches (a hole dropped here is no patch of theirs to take back).
             holes, faces = _by_tint(lines.lab, mask, inside, params.hole_tint,
@@ -1684,26 +1683,6 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
     return mask, result
-
-
-def _bays_and_patches(mask, crop, inside, lines, soft, params, patches):
-    # ``_rfc``'s mask (H x W bool) less its bays (``_bays``, ``_arc_bays``) and with its
-    # clipped outlines (``_clipped_outlines``), then with its rimless patches
-    # (``_rimless_patches``; only when ``patches``: not where colours part object and
-    # surroundings). soft: the future of the soft edges, or None.
-    if params.bay_share > 0:
-        mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
-                             params.face_level if params.face_level > 0 else 8.0,
-                             params.bay_share)
-        # A bay whose wall shows on a short arc only.
-        mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
-                                 if params.face_level > 0 else 8.0, params.bay_share)
-        # A clipped area's straight dark lines: the outline it hides.
-        mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
-    if (params.patch_straight > 0 or params.patch_thin > 0) and patches:
-        # After the soft holes: a patch taken back here is no hole of theirs.
-        mask = mask | _rimless_patches(lines, mask, params.patch_straight, params.patch_thin)
-    return mask
 
 
 def _early_steps(lightness, mask, level):
