@@ -478,25 +478,24 @@ Choices of ours (METHOD.md marks them **(ours)**):
   refine can give (within ``band_radius`` of the coarse mask: the fits and discs do not
   look at the mask, only which of them a mask takes does; ``_reach_holes``) and the soft
   edges' gradients; in the rim check, the steps of lightness there before the soft edges
-  (which the step holes wait for first), the soft edges here instead when the steps are
-  still being drawn after the rim cut, and the bays and the rimless patches of the mask
-  after the step holes there while the faces and the soft holes are found here, used when
-  those leave the mask as it is (they change it on 21 of the 80); the rim cut's regions on
-  the mask's box, the largest picked by one compiled pass (``_largest_labels``); the
-  components' stats run by run along the rows (``_label_stats``: 0.6 against 1.5 ms); the
-  bays' mouth frame by one compiled pass (``_bay_frame``: its coordinate grids took 15 ms
-  on scene 2); the round holes' discs read on their boxes. Interleaved with e10e089 on this
-  2-core machine shared by five jobs, best of 3 per image, the 50 tuning scenes: the rim
-  check with the bend channels, load 4.4 to 5.8, median 31.7 -> 22.1 ms, mean 32.5 -> 23.9,
-  max 54.1 -> 48.1 (load 5.6 to 6.2: 35.7 -> 27.9, 38.6 -> 31.1, 68.5 -> 52.7); on the
-  nine slowest, load 5.6 to 6.1, mean 56.5 -> 42.3 (scene 4 76 -> 49, 14 83 -> 53, 2 48 ->
-  36, 25 49 -> 55). The whole segmentation moves less and with the load: load 4.2 to 5.6,
-  median 176 -> 163, mean 192 -> 183, max 489 -> 453 (over 150 ms 34 -> 30, sums 0.95);
-  load 4.4 to 5.8, 137 -> 130, 136 -> 135, 260 -> 275 (17 -> 18); load 6.4 to 8.0, 228 ->
-  241, 251 -> 259 (sums 1.04: so busy a machine leaves the second thread no core). Tried
-  and dropped: the holes for the whole polygon (1.5 to 3 times the fits and discs of the
-  masks' reach); the holes on this thread in the rim cut, or the soft edges' gradients in
-  the rim check (twelve slow scenes, best of 5: mean 246 -> 249 and 296 -> 303 ms).
+  (the step holes wait for them first), and the soft edges here instead when the steps are
+  still being drawn after the rim cut; the rim cut's regions on the mask's box, the largest
+  picked by one compiled pass (``_largest_labels``); the components' stats run by run along
+  the rows (``_label_stats``: 0.6 against 1.5 ms); the bays' mouth frame by one compiled
+  pass (``_bay_frame``: its coordinate grids took 15 ms on scene 2); the round holes' discs
+  read on their boxes. Interleaved with 31cdd31, best of 3 per image, the 50 tuning scenes,
+  load 1.7 to 3.5: the rim check with the bend channels median 34.4 -> 29.3 ms, mean 38.4
+  -> 32.0, max 76.2 -> 60.8 (the nine slowest: mean 54 -> 45; scene 4 74 -> 59, 19 66 ->
+  43, 25 56 -> 41, 2 47 -> 34, 21 44 -> 48); the whole segmentation median 126 -> 128 and
+  128 -> 124, mean 135 -> 130 and 138 -> 134, max 248 -> 241 and 252 -> 250 (over 150 ms
+  17 -> 17 and 19 -> 17, sums 0.96), processor time 1.00: the refine took 3 ms more (36.0
+  -> 39.3) with the second thread's work beside it. Tried and dropped: the holes for the
+  whole polygon (1.5 to 3 times the fits and discs of the masks' reach); the bays and the
+  rimless patches ahead on the second thread while the faces and the soft holes ran here,
+  used where those left the mask as it was (the rim check 32.6 against 31.5 ms without:
+  both threads' Python holds the GIL); with the holes and the gradients on this thread in
+  the rim check instead, the refine 1.7 ms faster and the rim check 1.8 slower (the same
+  totals at load 3, 1 to 2 % slower at load 5 to 6).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
