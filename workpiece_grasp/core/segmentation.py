@@ -2477,15 +2477,15 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     own_sampled, other_sampled = own[::3, ::3], other[::3, ::3]
     if np.count_nonzero(own_sampled) < 50 or np.count_nonzero(other_sampled) < 50:
         return holes, faces
-    part = np.median(sampled[own_sampled], axis=0)
-    axis = np.median(sampled[other_sampled], axis=0) - part
+    part = np.array([_median(sampled[..., c][own_sampled]) for c in (0, 1)])
+    axis = np.array([_median(sampled[..., c][other_sampled]) for c in (0, 1)]) - part
     d2 = float(axis @ axis)
     if d2 <= 0:
         return holes, faces
     axis = (axis / d2).astype(np.float32)
     t = (tint[..., 0] - part[0]) * axis[0] + (tint[..., 1] - part[1]) * axis[1]
     t_own = t[::3, ::3][own_sampled]
-    spread = float(np.median(np.abs(t_own - np.median(t_own))))
+    spread = float(_median(np.abs(t_own - _median(t_own))))
     if spread > most_spread:
         return holes, faces
     filled, _ = _holes_filled(m)
@@ -2496,7 +2496,9 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
         inner = cv2.erode(filled, np.ones((side, side), np.uint8),
                           borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         candidates = inner & m & lit & (t > 0.5)
-        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=8)
+        # (Too few candidates for a hole: no labelling.)
+        count, labels, stats = _components(candidates.view(np.uint8), connectivity=8) \
+            if np.count_nonzero(candidates) >= min_share * area else (1, None, np.zeros((1, 5)))
         nine = np.ones((9, 9), np.uint8)
         sizes = stats[1:, cv2.CC_STAT_AREA]
         for i in np.flatnonzero((sizes >= min_share * area) & (sizes <= max_share * area)) + 1:
@@ -2518,17 +2520,21 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
                              interpolation=cv2.INTER_NEAREST)
             big = cv2.dilate(big, three) > 0
             top, left = y0 + 2 * r0, x0 + 2 * c0
-            holes[top:top + big.shape[0], left:left + big.shape[1]] |= big
+            window = slice(top, top + big.shape[0]), slice(left, left + big.shape[1])
+            holes[window] |= big & mask[window]
     if face_level > 0:
         in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h),
                          interpolation=cv2.INTER_NEAREST)
-        # (Off the box is off the polygon.)
-        deep = cv2.erode(in8, five, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
-        count, labels, stats = _components(candidates.astype(np.uint8), connectivity=4)
-        near = cv2.dilate(m8, three) > 0
+        count, labels, stats = _components(candidates.view(np.uint8), connectivity=4) \
+            if np.count_nonzero(candidates) >= face_share * area else (1, None, np.zeros((1, 5)))
+        large = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= face_share * area) + 1
         taken = np.zeros(count, bool)
-        for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= face_share * area) + 1:
+        if large.size:
+            # (Off the box is off the polygon.)
+            deep = cv2.erode(in8, five, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+            near = cv2.dilate(m8, three) > 0
+        for i in large:
             bx, by, bw, bh = stats[i, :4]
             region = labels[by:by + bh, bx:bx + bw] == i
             taken[i] = (region & near[by:by + bh, bx:bx + bw]).any() and \
@@ -2537,8 +2543,24 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
         if taken.any():
             grown = cv2.dilate(taken[labels].astype(np.uint8), three)
             big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
-            faces[rows, cols] = big
-    return holes & mask, faces & inside & ~mask
+            faces[rows, cols] = big & inside[rows, cols] & ~mask[rows, cols]
+    return holes, faces
+
+
+@numba.njit(cache=True, nogil=True)
+def _middle_pair(values):
+    # The (n - 1) // 2-th and the n // 2-th smallest of n > 0 float32 values, by selection.
+    k = values.size // 2
+    chosen = np.partition(values, k)
+    return (chosen[k] if values.size % 2 else chosen[:k].max()), chosen[k]
+
+
+def _median(values):
+    # np.median of a 1-D float32 array (no NaN), the same value (float32: the middle pair's
+    # sum in float32, halved) in half the time or less: numba's selection, without
+    # np.median's NaN check and reductions (0.1 against 0.24 ms for 20000 values).
+    low, high = _middle_pair(values)
+    return (np.float32(low) + np.float32(high)) / np.float32(2)
 
 
 def _no_wall(region, corner, mask, strength, level: float) -> bool:
@@ -2653,7 +2675,7 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
     if area == 0:
         return out
     h, w = mask.shape
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+    contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_NONE)
     for contour in contours:
         contour = contour[:, 0, :]
@@ -2725,19 +2747,26 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
             shrink = max(1.0 - 2.0 / np.sqrt(a * b), 0.0)
             cv2.ellipse(disc, ((ex, ey), (2 * a * shrink, 2 * b * shrink), angle), 1,
                         thickness=-1)
-            region = (disc > 0) & mask
+            # The tests on the disc's box, 6 pixels over its radius (room for the ring's
+            # box below): the same pixels as on the whole crop.
+            reach = max(a, b) * shrink + 6
+            d0, d1 = max(int(ey - reach), 0), min(int(ey + reach) + 1, h)
+            e0, e1 = max(int(ex - reach), 0), min(int(ex + reach) + 1, w)
+            if d0 >= d1 or e0 >= e1:
+                continue
+            on_disc = disc[d0:d1, e0:e1] > 0
+            region = on_disc & mask[d0:d1, e0:e1]
             count = np.count_nonzero(region)
             if count == 0 or count > max_share * area or \
-                    count > 0.5 * np.count_nonzero((disc > 0) & inside):
+                    count > 0.5 * np.count_nonzero(on_disc & inside[d0:d1, e0:e1]):
                 continue
-            where = _box(region, 4)
-            y0, y1, x0, x1 = where
-            box = (slice(y0, y1), slice(x0, x1))
-            ring = (cv2.dilate(region[box].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) \
-                & ~mask[box] & inside[box]
+            y0, y1, x0, x1 = _box(region, 4)
+            box = (slice(d0 + y0, d0 + y1), slice(e0 + x0, e0 + x1))
+            ring = (cv2.dilate(region[y0:y1, x0:x1].view(np.uint8), np.ones((3, 3), np.uint8))
+                    > 0) & ~mask[box] & inside[box]
             if ring.any() and np.percentile(cv2.dilate(lines.strength[box], np.ones(
                     (5, 5), np.uint8))[ring], 75) < level:
-                out |= region
+                out[d0:d1, e0:e1] |= region
     return out & ~lines.rim
 
 
@@ -2766,10 +2795,16 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
         crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
     if np.count_nonzero(clipped & ~mask) < min_share * area:
         return mask
-    near = cv2.dilate(clipped.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    # Each line's work is done on boxes that hold all it can reach, the same pixels as on
+    # the whole crop (scene 06: 18.6 -> 7.4 ms): here the clipped area's, with room for
+    # the 7 x 7 dilation and the added regions' growth by one.
+    clip_box = _slices(_box(clipped, 3))
+    near = np.zeros(mask.shape, bool)
+    near[clip_box] = cv2.dilate(clipped[clip_box].view(np.uint8), np.ones((7, 7), np.uint8)) > 0
     one = np.ones((3, 3), np.uint8)
     h, w = mask.shape
-    edge = inside & ~(cv2.erode(inside.astype(np.uint8), one) > 0)
+    steps = np.arange(1, h + w, dtype=np.float32)
+    mask = mask.copy()
     for i in lines.pieces:
         x0, y0, bw, bh = lines.stats[i, :4]
         if max(bw, bh) < min_length:
@@ -2784,22 +2819,19 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
         across = (points[:, 1] - cy) * vx - (points[:, 0] - cx) * vy
         if along.max() - along.min() < min_length or np.sqrt(np.mean(across ** 2)) > 1.5:
             continue
-        ends = []
-        for t, sign in ((along.min(), -1.0), (along.max(), 1.0)):
-            x, y = cx + vx * t, cy + vy * t
-            last = (int(round(x)), int(round(y)))
-            for k in range(1, h + w):
-                px, py = int(round(x + sign * vx * k)), int(round(y + sign * vy * k))
-                if px < 0 or py < 0 or px >= w or py >= h or not inside[py, px]:
-                    break
-                last = (px, py)
-                if k > 3 and lines.rim[py, px] and lines.labels[py, px] != i:
-                    break
-            ends.append(last)
+        ends = [_carried_end(cx + vx * t, cy + vy * t, sign * vx, sign * vy, steps, inside,
+                             lines, i) for t, sign in ((along.min(), -1.0), (along.max(), 1.0))]
         cut = np.zeros(mask.shape, np.uint8)
         cv2.line(cut, ends[0], ends[1], 1, 2)
-        wall = cv2.dilate(cut, one) > 0
-        beside = cv2.dilate(cut, np.ones((5, 5), np.uint8)) > 0
+        # The line (2 pixels thick) and its 5 x 5 dilation lie within 3 pixels of its ends.
+        line_box = _slices((max(min(ends[0][1], ends[1][1]) - 4, 0),
+                            min(max(ends[0][1], ends[1][1]) + 5, h),
+                            max(min(ends[0][0], ends[1][0]) - 4, 0),
+                            min(max(ends[0][0], ends[1][0]) + 5, w)))
+        wall = np.zeros(mask.shape, bool)
+        wall[line_box] = cv2.dilate(cut[line_box], one) > 0
+        beside = np.zeros(mask.shape, bool)
+        beside[line_box] = cv2.dilate(cut[line_box], np.ones((5, 5), np.uint8)) > 0
         # The line's two sides: a half-plane drawn as a large quadrilateral.
         (ax, ay), (bx, by) = ends
         length = max(np.hypot(bx - ax, by - ay), 1e-9)
@@ -2812,42 +2844,113 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
             [ax - far * (ux + uy), ay + far * (ux - uy)]]).astype(np.int32), 1)
         side = side > 0
         rest = mask & ~wall
-        part = side if np.count_nonzero(rest & side) >= np.count_nonzero(rest & ~side) \
-            else ~side
-        if (rest & ~part).any():
-            count, labels, stats = _components(rest.astype(np.uint8), connectivity=4)
-            near_side = np.bincount(labels[rest & part], minlength=count)
-            at_edge = np.bincount(labels[edge & rest], minlength=count) > 0
-            at_wall = np.zeros(count, bool)
-            at_wall[labels[beside & rest]] = True
-            chosen = np.flatnonzero((stats[:, cv2.CC_STAT_AREA] <= max_share * area)
-                                    & (near_side <= 0.1 * stats[:, cv2.CC_STAT_AREA])
-                                    & at_edge & at_wall)
-            chosen = chosen[chosen > 0]
-            if chosen.size:
-                drop = _chosen(labels, count, chosen)
+        on_side, total = np.count_nonzero(rest & side), np.count_nonzero(rest)
+        part = side if on_side >= total - on_side else ~side
+        beyond = rest & ~part
+        if beyond.any():
+            drop = _pieces_beyond(rest, part, beyond, beside, inside, max_share * area)
+            if drop is not None:
+                drop_box, drop = drop
                 # With the line's pixels on the far side.
-                drop |= wall & ~part & (cv2.dilate(drop.astype(np.uint8),
-                                                   np.ones((5, 5), np.uint8)) > 0)
-                mask = mask & ~drop
+                drop |= wall[drop_box] & ~part[drop_box] & (cv2.dilate(
+                    drop.view(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+                mask[drop_box] &= ~drop
         filled, contours = _holes_filled(mask)
         if not contours:
             continue
         hull = np.zeros(mask.shape, np.uint8)
         cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(
             list(contours) + [points.astype(np.int32).reshape(-1, 1, 2)])), 1)
-        free = clipped & (hull > 0) & (filled == 0) & part & ~wall
+        free = clipped[clip_box] & (hull[clip_box] > 0) & (filled[clip_box] == 0) & \
+            part[clip_box] & ~wall[clip_box]
         if not free.any():
             continue
-        count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
+        # On the added pixels' box, with room for the line's dilation and their growth.
+        f0, f1, g0, g1 = _box(free, 2)
+        free = free[f0:f1, g0:g1]
+        top, left = clip_box[0].start + f0, clip_box[1].start + g0
+        box = _slices((top, top + f1 - f0, left, left + g1 - g0))
+        count, labels, stats = _components(free.view(np.uint8), connectivity=4)
         at_wall = np.zeros(count, bool)
-        at_wall[labels[(cv2.dilate(wall.astype(np.uint8), one) > 0) & free]] = True
+        at_wall[labels[(cv2.dilate(wall[box].view(np.uint8), one) > 0) & free]] = True
         chosen = np.flatnonzero(at_wall & (stats[:, cv2.CC_STAT_AREA] >= min_share * area))
         chosen = chosen[chosen > 0]
         if chosen.size:
-            grown = cv2.dilate(_chosen(labels, count, chosen).astype(np.uint8), one) > 0
-            mask = mask | grown & inside & (part | wall)
+            grown = cv2.dilate(_chosen(labels, count, chosen).view(np.uint8), one) > 0
+            mask[box] |= grown & inside[box] & (part[box] | wall[box])
     return mask
+
+
+def _carried_end(x, y, dx, dy, steps, inside, lines, piece):
+    # ``_clipped_outlines``' line carried on from (x, y) by (dx, dy) a step (float32, as
+    # ``steps``, 1 to H + W - 1): the last pixel (x, y) on the polygon before it leaves it
+    # or the image, or the first after 3 steps on a rim piece other than ``piece``.
+    h, w = inside.shape
+    xs = np.rint(x + dx * steps).astype(np.intp)
+    ys = np.rint(y + dy * steps).astype(np.intp)
+    on = (xs >= 0) & (ys >= 0) & (xs < w) & (ys < h)
+    on[on] = inside[ys[on], xs[on]]
+    stop = int(np.argmin(on)) if not on.all() else on.size
+    xs, ys = xs[:stop], ys[:stop]
+    hit = lines.rim[ys, xs] & (lines.labels[ys, xs] != piece)
+    hit[:3] = False
+    last = int(np.argmax(hit)) if hit.any() else stop - 1
+    if last < 0:
+        return int(round(x)), int(round(y))
+    return int(xs[last]), int(ys[last])
+
+
+def _pieces_beyond(rest, part, beyond, beside, inside, max_area):
+    # ``_clipped_outlines``' pieces of ``rest`` (H x W bool, the mask off the line) to drop:
+    # at most ``max_area`` pixels, under 0.1 of them on ``part``, touching the polygon's
+    # edge and ``beside`` (the line's 5 x 5 dilation). Returns (the box, as slices, grown by
+    # 2; the pieces on it, bool) or None. Labelled on the box of ``beyond`` (rest off part)
+    # grown by one: a piece there that does not reach the box's edge is a whole one; one
+    # that does, but for the image's border, may go on outside, on ``part`` only, and is
+    # taken for none when more than 0.1 of it is on ``part`` already (a union of such
+    # pieces and more of ``part`` is then more than 0.1 on it too); otherwise all is
+    # labelled on the whole crop.
+    h, w = rest.shape
+    y0, y1, x0, x1 = _box(beyond, 1)
+    box = _slices((y0, y1, x0, x1))
+    count, labels, stats = _components(rest[box].view(np.uint8), connectivity=4)
+    near_side = np.bincount(labels[rest[box] & part[box]], minlength=count)
+    sizes = stats[:, cv2.CC_STAT_AREA]
+    left, top = stats[:, 0], stats[:, 1]
+    right, bottom = left + stats[:, 2], top + stats[:, 3]
+    cut_off = ((left == 0) & (x0 > 0)) | ((top == 0) & (y0 > 0)) | \
+        ((right == x1 - x0) & (x1 < w)) | ((bottom == y1 - y0) & (y1 < h))
+    cut_off[0] = False
+    if (cut_off & (near_side <= 0.1 * sizes)).any():
+        y0, y1, x0, x1 = 0, h, 0, w
+        box = _slices((y0, y1, x0, x1))
+        count, labels, stats = _components(rest.view(np.uint8), connectivity=4)
+        near_side = np.bincount(labels[rest & part], minlength=count)
+        sizes = stats[:, cv2.CC_STAT_AREA]
+        cut_off = np.zeros(count, bool)
+    # The polygon's edge on the box: its erosion on the box grown by one.
+    e0, e1, f0, f1 = max(y0 - 1, 0), min(y1 + 1, h), max(x0 - 1, 0), min(x1 + 1, w)
+    in8 = inside[e0:e1, f0:f1].view(np.uint8)
+    edge = (inside[box] & ~(cv2.erode(in8, np.ones((3, 3), np.uint8)) > 0)[
+        y0 - e0:y1 - e0, x0 - f0:x1 - f0]) & rest[box]
+    at_edge = np.bincount(labels[edge], minlength=count) > 0
+    at_wall = np.zeros(count, bool)
+    at_wall[labels[beside[box] & rest[box]]] = True
+    chosen = np.flatnonzero((sizes <= max_area) & (near_side <= 0.1 * sizes) & at_edge
+                            & at_wall & ~cut_off)
+    chosen = chosen[chosen > 0]
+    if not chosen.size:
+        return None
+    out_box = (max(y0 - 2, 0), min(y1 + 2, h), max(x0 - 2, 0), min(x1 + 2, w))
+    drop = np.zeros((out_box[1] - out_box[0], out_box[3] - out_box[2]), bool)
+    drop[y0 - out_box[0]:y1 - out_box[0], x0 - out_box[2]:x1 - out_box[2]] = \
+        _chosen(labels, count, chosen)
+    return _slices(out_box), drop
+
+
+def _slices(box):
+    # (rows, columns) slices of a (y0, y1, x0, x1) box.
+    return slice(box[0], box[1]), slice(box[2], box[3])
 
 
 def _lightness(image) -> np.ndarray:
