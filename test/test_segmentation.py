@@ -1056,6 +1056,75 @@ def test_no_outline_drawn_in_a_clipped_area_without_a_line():
     assert np.array_equal(seg._clipped_outlines(img, mask, lines, inside, 0.25), mask)
 
 
+def _pieces_beyond_on_the_whole_crop(rest, part, beside, inside, max_area):
+    # ``_pieces_beyond``'s pieces labelled on the whole crop, as ``_clipped_outlines`` had.
+    count, labels, stats = seg._components(rest.astype(np.uint8), connectivity=4)
+    sizes = stats[:, cv2.CC_STAT_AREA]
+    near_side = np.bincount(labels[rest & part], minlength=count)
+    edge = inside & ~(cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    at_edge = np.bincount(labels[edge & rest], minlength=count) > 0
+    at_wall = np.zeros(count, bool)
+    at_wall[labels[beside & rest]] = True
+    chosen = np.flatnonzero((sizes <= max_area) & (near_side <= 0.1 * sizes) & at_edge & at_wall)
+    return np.isin(labels, chosen[chosen > 0])
+
+
+def _pieces_beyond_full(rest, part, beside, inside, max_area):
+    out = np.zeros(rest.shape, bool)
+    found = seg._pieces_beyond(rest, part, rest & ~part, beside, inside, max_area)
+    if found is not None:
+        out[found[0]] = found[1]
+    return out
+
+
+def test_the_pieces_beyond_a_line_are_those_labelled_on_the_whole_crop():
+    rng = np.random.default_rng(5)
+    h, w = 120, 140
+    inside = np.zeros((h, w), bool)
+    inside[5:115, 8:130] = True
+    for _ in range(60):
+        blobs = cv2.GaussianBlur(rng.random((h, w)), (0, 0), 3.0)
+        rest = (blobs > np.quantile(blobs, rng.uniform(0.3, 0.7))) & inside
+        column = int(rng.integers(20, 120))
+        part = np.zeros((h, w), bool)
+        part[:, :column] = True
+        beside = np.zeros((h, w), bool)
+        beside[:, column - 2:column + 3] = True
+        for max_area in (50, 5000):
+            assert np.array_equal(_pieces_beyond_full(rest, part, beside, inside, max_area),
+                                  _pieces_beyond_on_the_whole_crop(rest, part, beside, inside,
+                                                                   max_area))
+
+
+def test_a_piece_beyond_that_goes_on_outside_its_box_is_labelled_whole():
+    # Beyond the line (x >= 60) the piece lies in rows 40 to 59; on the near side a thin
+    # tail takes it up to row 10: under 0.1 of it, so it is one piece to drop, whole.
+    h, w = 100, 100
+    inside = np.zeros((h, w), bool)
+    inside[5:95, 5:98] = True
+    part = np.zeros((h, w), bool)
+    part[:, :60] = True
+    beside = np.zeros((h, w), bool)
+    beside[:, 58:63] = True
+    rest = np.zeros((h, w), bool)
+    rest[40:60, 60:98] = True            # beyond, at the polygon's edge
+    rest[10:41, 59] = True               # the tail
+    rest[10:90, 20:50] = True            # the part's side, apart
+    out = _pieces_beyond_full(rest, part, beside, inside, 5000)
+    assert out[10, 59] and out[50, 80] and not out[50, 30]
+    assert np.array_equal(out, _pieces_beyond_on_the_whole_crop(rest, part, beside, inside,
+                                                                5000))
+
+
+def test_median_is_numpys():
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 3, 10, 11, 1000, 1001):
+        for values in (rng.random(n), np.round(rng.random(n) * 8) / 4):
+            values = values.astype(np.float32)
+            assert seg._median(values) == np.median(values)
+            assert seg._median(values).dtype == np.float32
+
+
 def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
     # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
     # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.
@@ -1162,7 +1231,7 @@ def test_lines_across_a_table_of_another_hue_enclose_no_face():
     seeds[:, :30] = True
     faces = np.zeros((40, 90), bool)
     faces[5:35, 35:55] = faces[5:35, 65:85] = True
-    band = seg._chroma_histogram(lab[:, 60:], np.ones((40, 30), bool))
+    band = seg._lab_histograms(lab[:, 60:], np.ones((40, 30), bool))[1]
     kept = seg._unlike_surroundings(faces, lab, seeds, band)
     assert kept[5:35, 35:55].all() and not kept[:, 60:].any()
 
@@ -1299,8 +1368,8 @@ def test_colour_histogram_counts_the_joint_bins_of_the_pixels_chosen():
     q = (lab // (256 // seg.SURROUND_BINS)).astype(np.int32)
     bins = ((q[..., 0] * seg.SURROUND_BINS + q[..., 1]) * seg.SURROUND_BINS + q[..., 2])[where]
     expected = np.bincount(bins, minlength=seg.SURROUND_BINS ** 3) / bins.size
-    assert seg._lab_histogram(lab, where).tobytes() == expected.tobytes()
-    assert not seg._lab_histogram(lab, np.zeros((70, 90), bool)).any()
+    assert seg._lab_histograms(lab, where)[0].tobytes() == expected.tobytes()
+    assert not any(h.any() for h in seg._lab_histograms(lab, np.zeros((70, 90), bool)))
     given, own = seg._rim_lines(img, 4.0, 7, lab), seg._rim_lines(img, 4.0, 7)
     for a, b in zip(given, own):
         np.testing.assert_array_equal(a, b)
@@ -1431,10 +1500,9 @@ def test_chroma_kernels_are_numpys():
     step = 256 // seg.CHROMA_BINS
     bins = (lab[..., 1] // step).astype(np.int32) * seg.CHROMA_BINS + lab[..., 2] // step
     counts = np.bincount(bins[where], minlength=seg.CHROMA_BINS ** 2)
-    own = seg._chroma_histogram(lab, where)
+    own = seg._lab_histograms(lab, where)[1]
     assert np.array_equal(own, counts / counts.sum())
-    assert not seg._chroma_histogram(lab, np.zeros((37, 53), bool)).any()
-    there = seg._chroma_histogram(lab, ~where)
+    there = seg._lab_histograms(lab, ~where)[1]
     theirs = (there[bins] >= seg.SURROUND_LEAST) & (there[bins] > seg.SURROUND_RATIO * own[bins])
     assert theirs.any() and np.array_equal(
         seg._likelier_there(lab, there, own, seg.CHROMA_BINS, 1), theirs)

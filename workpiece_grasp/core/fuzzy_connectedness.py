@@ -123,21 +123,32 @@ def _flood_from(levels, seeds, allowed, start):
     directions, h, w = levels.shape
     n = h * w
     strength = start.reshape(n)
-    done = np.zeros(n, dtype=np.bool_)
+    stored = levels.reshape(directions, n)
+    # Done, or outside ``allowed``: one test a neighbour instead of two.
+    closed = np.empty(n, dtype=np.bool_)
+    for p in range(n):
+        closed[p] = not allowed.flat[p]
     # Bucket queue as singly linked stacks, one per level; an entry per push (lazy deletion:
-    # a pixel is pushed again whenever its strength rises).
-    head = np.full(LEVELS + 1, -1, dtype=np.int64)
+    # a pixel is pushed again whenever its strength rises). 32-bit entries: 9 n of them
+    # fit, and the queue's memory traffic halves.
+    head = np.full(LEVELS + 1, -1, dtype=np.int32)
     cap = n * (2 * directions + 1)
-    nxt = np.empty(cap, dtype=np.int64)
-    pix = np.empty(cap, dtype=np.int64)
+    nxt = np.empty(cap, dtype=np.int32)
+    pix = np.empty(cap, dtype=np.int32)
     used = 0
     for p in range(n):
-        if seeds.flat[p] and allowed.flat[p]:
+        if seeds.flat[p] and not closed[p]:
             strength[p] = LEVELS
             pix[used] = p
             nxt[used] = head[LEVELS]
             head[LEVELS] = used
             used += 1
+    # Each undirected edge: forward (stored at p) and backward (stored at q), as steps in
+    # row-major order; a pixel off the border has all its neighbours in the image.
+    offset = np.empty(2 * directions, dtype=np.int64)
+    for k in range(directions):
+        offset[k] = FORWARD_OFFSETS[k, 0] * w + FORWARD_OFFSETS[k, 1]
+        offset[directions + k] = -offset[k]
     level = LEVELS
     while level > 0:
         e = head[level]
@@ -146,30 +157,25 @@ def _flood_from(levels, seeds, allowed, start):
             continue
         head[level] = nxt[e]
         p = pix[e]
-        if done[p]:
+        if closed[p]:
             continue
-        done[p] = True
+        closed[p] = True
         py = p // w
         px = p - py * w
-        # Each undirected edge: forward (stored at p) and backward (stored at q).
+        border = py == 0 or py == h - 1 or px == 0 or px == w - 1
         for k in range(2 * directions):
-            if k < directions:
-                dy = FORWARD_OFFSETS[k, 0]
-                dx = FORWARD_OFFSETS[k, 1]
-            else:
-                dy = -FORWARD_OFFSETS[k - directions, 0]
-                dx = -FORWARD_OFFSETS[k - directions, 1]
-            qy = py + dy
-            qx = px + dx
-            if qy < 0 or qy >= h or qx < 0 or qx >= w:
+            if border:
+                forward = FORWARD_OFFSETS[k % directions]
+                sign = 1 if k < directions else -1
+                qy = py + sign * forward[0]
+                qx = px + sign * forward[1]
+                if qy < 0 or qy >= h or qx < 0 or qx >= w:
+                    continue
+            q = p + offset[k]
+            if closed[q]:
                 continue
-            q = qy * w + qx
-            if done[q] or not allowed[qy, qx]:
-                continue
-            if k < directions:
-                a = np.int64(levels[k, py, px])
-            else:
-                a = np.int64(levels[k - directions, qy, qx])
+            a = np.int64(stored[k, p]) if k < directions \
+                else np.int64(stored[k - directions, q])
             cand = min(level, a)
             if cand > strength[q]:
                 strength[q] = cand

@@ -1277,8 +1277,7 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
             b0, b1, c0, c1 = _background_band(inside_full, roi)
             band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
             band = ~inside_full[b0:b1, c0:c1]
-            surround = _lab_histogram(band_lab, band)
-            surround_chroma = _chroma_histogram(band_lab, band)
+            surround, surround_chroma = _lab_histograms(band_lab, band)
             # The region of interest lies in the band's box: its CIELAB is converted already.
             lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
@@ -1548,8 +1547,8 @@ BK_LOOK_AHEAD_RATIO = 1.5
 def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
     exact cut in a band around its boundary at full resolution. surround, surround_chroma:
-    the colour and the a*, b* histograms of the band round the polygon (``_lab_histogram``,
-    ``_chroma_histogram``) or None. lab: optional, the crop's 8-bit CIELAB (cv2) when
+    the colour and the a*, b* histograms of the band round the polygon
+    (``_lab_histograms``) or None. lab: optional, the crop's 8-bit CIELAB (cv2) when
     converted already."""
     timings = {}
     factor = int(params.scale)
@@ -2092,7 +2091,7 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
     if count <= 1:
         return faces
-    theirs = _likelier_there(lab, surround_chroma, _chroma_histogram(lab, seeds), CHROMA_BINS,
+    theirs = _likelier_there(lab, surround_chroma, _lab_histograms(lab, seeds)[1], CHROMA_BINS,
                              1)
     share = np.bincount(labels[theirs], minlength=count) / np.maximum(
         np.bincount(labels.ravel(), minlength=count), 1)
@@ -2101,17 +2100,10 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     return keep[labels]
 
 
-def _chroma_histogram(lab, where) -> np.ndarray:
-    # Normalised joint a*, b* histogram (CHROMA_BINS levels each, CHROMA_BINS ** 2 bins, 0
-    # if none) of the 8-bit CIELAB pixels (H x W x 3 uint8) ``where`` (H x W bool).
-    counts = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool), CHROMA_BINS, 1)
-    return counts / max(int(counts.sum()), 1)
-
-
 @numba.njit(cache=True)
 def _likelier_there(lab, there, own, bins, first):
     # H x W bool: the pixels of 8-bit CIELAB ``lab`` whose joint bin of channels ``first``
-    # to 2 (``bins`` levels each, as ``_joint_bin_counts``) is at least SURROUND_LEAST of
+    # to 2 (``bins`` levels each, as ``_lab_histograms``) is at least SURROUND_LEAST of
     # the histogram ``there`` and over SURROUND_RATIO times its share in ``own`` (the same
     # float64 comparisons as on the gathered bin values).
     step = 256 // bins
@@ -3355,15 +3347,18 @@ def _hull_discs(rims, mask, max_area) -> np.ndarray:
 @numba.njit(cache=True, nogil=True)
 def _upscaled(small_mask, factor, inside):
     # The coarse mask at full resolution (each block's label on its pixels), inside only.
-    # Block by block along each row: no division a pixel.
+    # Each row of blocks spread once to a full-resolution row, then and-ed with ``inside``
+    # row by row: a plain pass over both that compiles to vector operations.
     h, w = inside.shape
     out = np.empty((h, w), dtype=np.bool_)
-    for y in range(h):
-        row = small_mask[y // factor]
+    spread = np.empty(w, dtype=np.bool_)
+    for by in range((h + factor - 1) // factor):
+        row = small_mask[by]
         for bx in range((w + factor - 1) // factor):
-            label = row[bx]
-            for x in range(bx * factor, min(bx * factor + factor, w)):
-                out[y, x] = label and inside[y, x]
+            spread[bx * factor:min(bx * factor + factor, w)] = row[bx]
+        for y in range(by * factor, min(by * factor + factor, h)):
+            for x in range(w):
+                out[y, x] = spread[x] & inside[y, x]
     return out
 
 
@@ -3532,30 +3527,34 @@ SURROUND_OWN = 0.9        # the object's colours: its seeds' and those connected
 CHROMA_BINS = 16          # hue histograms (faces along lines): 16 levels of a*, of b*
 
 
-def _lab_histogram(lab, where) -> np.ndarray:
-    """Normalised joint histogram (SURROUND_BINS ** 3 float64, sums to 1, or 0 when
-    ``where`` is empty) of an image's 8-bit CIELAB colours (H x W x 3 uint8, cv2) at the
-    H x W bool ``where``: the counts of the pixels' joint bins (``_joint_bin_counts``) by a
-    kernel, over their number."""
-    counts = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool), SURROUND_BINS, 0)
-    return counts / max(int(counts.sum()), 1)
+def _lab_histograms(lab, where):
+    """The normalised histograms (float64, each sums to 1, or 0 when ``where`` is empty) of
+    an image's 8-bit CIELAB colours (H x W x 3 uint8, cv2) at the H x W bool ``where``:
+    (the joint L*, a*, b* one, SURROUND_BINS ** 3 bins; the joint a*, b* one, CHROMA_BINS ** 2
+    bins), channel 2 the fastest in each: the counts of the pixels' joint bins
+    (``_joint_bin_counts``) by a kernel, over their number."""
+    colour, chroma = _joint_bin_counts(lab, np.ascontiguousarray(where, dtype=bool))
+    count = max(int(colour.sum()), 1)
+    return colour / count, chroma / count
 
 
 @numba.njit(cache=True)
-def _joint_bin_counts(lab, where, bins, first):
-    # How many of the ``where`` pixels fall in each joint bin of channels ``first`` to 2
-    # (``bins`` levels each: bins ** (3 - first) bins, channel 2 the fastest), int64; one
-    # pass, no bin image and no gathered copy.
-    step = 256 // bins
-    counts = np.zeros(bins ** (3 - first), dtype=np.int64)
+def _joint_bin_counts(lab, where):
+    # How many of the ``where`` pixels fall in each joint bin of ``_lab_histograms``' two
+    # (int64), in one pass: no bin image and no gathered copy. The bin widths are constants
+    # here, so the divisions compile to shifts: with the levels and the channels as
+    # arguments, two passes took 5 to 10 ms each on a 1280 x 1024 band, this one 1.5.
+    colour_step, chroma_step = 256 // SURROUND_BINS, 256 // CHROMA_BINS
+    colour = np.zeros(SURROUND_BINS ** 3, dtype=np.int64)
+    chroma = np.zeros(CHROMA_BINS ** 2, dtype=np.int64)
     for y in range(lab.shape[0]):
         for x in range(lab.shape[1]):
             if where[y, x]:
-                index = 0
-                for c in range(first, 3):
-                    index = index * bins + lab[y, x, c] // step
-                counts[index] += 1
-    return counts
+                lightness, a, b = lab[y, x, 0], lab[y, x, 1], lab[y, x, 2]
+                colour[((lightness // colour_step) * SURROUND_BINS + a // colour_step)
+                       * SURROUND_BINS + b // colour_step] += 1
+                chroma[(a // chroma_step) * CHROMA_BINS + b // chroma_step] += 1
+    return colour, chroma
 
 
 def _surround_seeds(image, inside, seeds, surround, overlap: float):
@@ -3569,7 +3568,7 @@ def _surround_seeds(image, inside, seeds, surround, overlap: float):
     if not seeds.any() or not surround.any():
         return None
     lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
-    own = _lab_histogram(lab, seeds)
+    own = _lab_histograms(lab, seeds)[0]
     if float(np.sum(np.sqrt(own * surround))) >= overlap:
         return None
     return inside & ~seeds & _likelier_there(lab, surround, own, SURROUND_BINS, 0)
