@@ -96,3 +96,21 @@ def test_keyboard_interrupt_through_pyrun_string_exits_0(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-1500:]
     assert 'Traceback' not in done.stderr, done.stderr[-1500:]
+
+
+@pytest.mark.usefixtures('ros_domain')
+@pytest.mark.parametrize('cause, code', [('KeyboardInterrupt', 0), ('ValueError', 1)])
+def test_an_interrupt_wrapped_in_a_system_error_is_the_stop(cause, code):
+    # A SIGINT that lands while a numba dispatcher loads its compiled code surfaces as a
+    # SystemError ("returned a result with an exception set") caused by KeyboardInterrupt:
+    # the stop, exit 0 without a traceback. A SystemError from anything else stays a fault.
+    program = ('import sys\nfrom workpiece_grasp.nodes.common import run_node\n'
+               'def planning():\n'
+               f'    try:\n        raise {cause}()\n'
+               '    except BaseException as exc:\n'
+               '        raise SystemError("returned a result with an exception set") from exc\n'
+               'sys.exit(run_node(planning))')
+    done = subprocess.run([sys.executable, '-c', program], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == code, done.stderr[-1500:]
+    assert ('Traceback' in done.stderr) == (code != 0), done.stderr[-1500:]

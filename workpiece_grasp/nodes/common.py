@@ -163,6 +163,13 @@ def run_node(node_factory, args=None, executor_factory=None):
         # has not been called"): that is the shutdown, not a fault.
         if rclpy.ok():
             raise
+    except SystemError as exc:
+        # A SIGINT that lands while a numba function loads its compiled code (its first call
+        # in the process) raises KeyboardInterrupt inside the dispatcher, which reports it as
+        # "returned a result with an exception set": the stop again (a grasp node stopped
+        # while it planned exited 1 so, 1 full test run in 2 on a fresh machine).
+        if not _from_interrupt(exc):
+            raise
     finally:
         if node is not None:
             node.destroy_node()
@@ -173,6 +180,17 @@ def run_node(node_factory, args=None, executor_factory=None):
         _forget_caught_keyboard_interrupt()
         gc.freeze()
     return 0
+
+
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt lies in ``exc``'s chain of causes and contexts."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _forget_caught_keyboard_interrupt():
