@@ -1585,3 +1585,18 @@ def test_no_tint_face_behind_a_wall():
     args = (lab, plate & ~lost, inside, 3.0, 0.35, 0.07)
     assert seg._by_tint(*args, strength=np.zeros_like(strength))[1].any()
     assert not seg._by_tint(*args, strength=strength)[1].any()
+
+
+def test_a_wide_local_mean_is_the_gaussian_one_at_half_size():
+    # A lightness-like field (shading, a sharp step, noise): the half-size mean stays within
+    # 0.5 % of the field's range of the full Gaussian; narrow means are the Gaussian itself.
+    rng = np.random.default_rng(3)
+    y, x = np.mgrid[0:301, 0:257].astype(np.float32)
+    field = 40 + 0.1 * x + 20 * (y > 150) + rng.normal(0, 2, y.shape).astype(np.float32)
+    field = field.astype(np.float32)
+    for sigma in (4.0, 8.0, 11.0):
+        full = cv2.GaussianBlur(field, (0, 0), sigma)
+        half = seg._local_mean(field, sigma)
+        assert half.shape == field.shape and half.dtype == np.float32
+        assert np.abs(half - full).max() <= 0.005 * np.ptp(field)
+    assert np.array_equal(seg._local_mean(field, 2.0), cv2.GaussianBlur(field, (0, 0), 2.0))

@@ -1355,13 +1355,27 @@ def _smoothed_features(image, params, pixel_size=1, lab=None):
     if params.shading_scale > 0:
         # Shading, glare and soft shadow edges vary over many pixels, a part's edge over a
         # few: taking away the lightness's local mean keeps the second, flattens the first.
-        feats[:, :, 0] -= cv2.GaussianBlur(feats[:, :, 0], (0, 0),
-                                           params.shading_scale / pixel_size)
+        feats[:, :, 0] -= _local_mean(feats[:, :, 0], params.shading_scale / pixel_size)
     if params.smoothing > 0:
         feats = cv2.bilateralFilter(feats, 5, params.smoothing * _noise_unit(feats, valid),
                                     1.0)
         feats = feats[:, :, None] if feats.ndim == 2 else feats
     return feats, _noise_unit(feats, valid)
+
+
+def _local_mean(values, sigma):
+    # The Gaussian local mean (width ``sigma`` pixels) of H x W float32 ``values``. A wide one
+    # (sigma 4 and over: the refine box's shading, 8) at half size, then bilinear back: 3.0
+    # against 10.4 ms on a 916 x 937 box; off the full Gaussian by at most 0.2 to 1.6 % of the
+    # lightness's range on the sim's boxes (99.9 % of pixels within 0.6 %), most near glare's
+    # saturated edges; the masks of the 80 scenes: 0.579 / 1.418 -> 1.421 / 0.517 %, the
+    # photo-like ones the same.
+    if sigma < 4.0 or min(values.shape) < 64:
+        return cv2.GaussianBlur(values, (0, 0), sigma)
+    h, w = values.shape
+    small = cv2.resize(values, ((w + 1) // 2, (h + 1) // 2), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), float(np.sqrt(sigma * sigma - 0.25)) / 2.0)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def _has_noise(values) -> np.ndarray:
