@@ -496,6 +496,21 @@ Choices of ours (METHOD.md marks them **(ours)**):
   both threads' Python holds the GIL); with the holes and the gradients on this thread in
   the rim check instead, the refine 1.7 ms faster and the rim check 1.8 slower (the same
   totals at load 3, 1 to 2 % slower at load 5 to 6).
+  An eighth round, first with the same masks on the 80 scenes: the clipped outlines' work
+  per line on the boxes it can reach, the tint rule's medians by selection,
+  the arc bays' disc tests on their box; the floods' queues in 32-bit entries with one
+  closed test a neighbour; both CIELAB histograms of a band in one pass; the upscaled mask
+  row by row. Interleaved with 9809b76, best of 3 on the 50 tuning scenes, load 1.7 to 1.9:
+  median 128.9 -> 112.1 ms, mean 140.7 -> 122.4, max 243 -> 208 (over 150 ms 17 -> 11).
+  Then the refine box's shading mean at half size (``_local_mean``: 3.0 against 10.4 ms on
+  a 916 x 937 box; errors 0.579 / 1.418 -> 1.421 / 0.517 %, the photo-like scenes the
+  same): sum 0.96 of the time. Tried and dropped: the refine's features on the whole crop,
+  on the second thread during BK's cuts (1.02 of the time: BK holds the GIL, and the crop
+  is larger than the band's box; held out 1.421 -> 1.449 %); BK's later K reusing the search
+  trees (PyMaxflow's reuse_trees, every node marked: the same masks, the BK scenes' cuts
+  1.02 of the time); the Gaussian blur's 2.3 x slowdown at row pitches near 4 KiB (width
+  961 to 1024 float32: OpenCV's column pass) worked round by padding (exact only with the
+  last width % 8 columns redone: rare widths, no longer on the hot path).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -1342,7 +1357,8 @@ def _smoothed_features(image, params, pixel_size=1, lab=None):
     """Features of ``image`` (H x W x C float32) and their noise unit (``_noise_unit``, in
     feature units, measured on the returned features). With ``shading_scale`` > 0 the
     lightness (channel 0) less its Gaussian local mean of that width (full-resolution pixels;
-    ``pixel_size`` is the image's pixel in them). With ``smoothing`` > 0 the features are
+    ``pixel_size`` is the image's pixel in them; ``_local_mean``: at half size from 4 of the
+    image's pixels). With ``smoothing`` > 0 the features are
     then bilateral-filtered (range width ``smoothing`` noise units of the unfiltered
     features, spatial width 1 pixel), so that noise no longer drowns the edge steps. The
     unit counts only pixels that are neither saturated nor black. lab: optional, the image's
