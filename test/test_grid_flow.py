@@ -27,6 +27,23 @@ def test_same_mask_as_boykov_kolmogorov(directions, case):
         assert not mask[hard].any()
 
 
+def test_no_flow_wraps_around_a_row():
+    # The kernels find a neighbour by its flat index: the arc from a row's last pixel
+    # rightwards would land on the next row's first. Source capacity on the right column, sink
+    # capacity on the left one: a wrapped arc would let the flow bypass the grid. Every column
+    # boundary cuts the same weight (exact in binary fractions): the minimal sink side is the
+    # left column alone, as BK finds.
+    h, w = 12, 9
+    pw = np.full((4, h, w), 0.25)
+    source, sink = np.zeros((h, w)), np.zeros((h, w))
+    source[:, -1], sink[:, 0] = 4.0, 4.0
+    flow = GridFlow(pw)
+    flow.add_terminals(source, sink)
+    mask = flow.min_cut()
+    assert np.array_equal(mask, min_cut(sink, source, pw, np.zeros((h, w), bool)))
+    assert mask[:, 1:].all() and not mask[:, 0].any()
+
+
 def _flat_square(size):
     # A flat size x size grid (all n-links 1, 8-neighbourhood) with a hard background border
     # and a source capacity of 0.01 everywhere: the whole of it must cross the grid to the

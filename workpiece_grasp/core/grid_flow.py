@@ -17,9 +17,16 @@ only (the residual graph's exact distances). With that and the relabelling every
 relabels rather than n, the three K of the 29 push-relabel scenes of the 80 take 0.66 of the
 time (1645 -> 1092 ms, the same masks; the first alone 0.84; with it every n / 2, n / 3, n / 6,
 n / 8, n / 16, 2 n relabels: 0.72, 0.69, 0.68, 0.73, 0.90, 1.13; the queue after a search
-nearest to the sink first rather than farthest: 0.92 against 0.84). Where the cut follows the
-unaries the paths are short and BK is the faster (segmentation's ``_smoothness_dominates``
-chooses).
+nearest to the sink first rather than farthest: 0.92 against 0.84). The kernels' loops over a
+constant number of arcs (unrolled), the search's neighbours by flat offsets without a division
+and queue membership read from the excess (the same pushes in the same order): 0.82 of the
+time on the 37 push-relabel graphs of the 50 tuning scenes (best of 5, interleaved: 1107 ->
+904 ms; the 7 slowest scenes 476 -> 390 ms). Tried and dropped: highest-label selection with
+bucket lists (29 x the time; with a gap test in O(1) from per-level counts, the node relabelled
+out of an emptied level sent to n: 2.0 x), that gap test in FIFO (0.94 against 0.90 without
+it), a relabelled node sent to the queue's end rather than discharged on (0.95 against 0.90).
+Where the cut follows the unaries the paths are short and BK is the faster (segmentation's
+``_smoothness_dominates`` chooses).
 
 Exactness: the returned cut is the one whose sink side is the set of nodes that can still
 reach the sink in the residual graph. At the end of push-relabel's first phase (no active
@@ -40,14 +47,23 @@ from workpiece_grasp.core.fuzzy_connectedness import FORWARD_OFFSETS
 __all__ = ['GridFlow']
 
 
+# Arcs per node: the 4 forward directions and their reverses (2 directions are padded with
+# zero weights to 4, which adds no arc and no sink capacity). A constant, so that numba unrolls
+# the arc loops: with it 0.97 of the kernels' time on the push-relabel graphs of the 50.
+ARCS = 2 * len(FORWARD_OFFSETS)
+
+
 @numba.njit(cache=True, nogil=True)
 def _sink_distances(res, sink, h, w, offsets, label, order):
     # Breadth-first search backwards from the sink over arcs with residual capacity: label[i]
     # is the length of i's shortest residual path to the sink, n where there is none.
-    # Returns how many nodes were reached (their order in ``order``).
+    # Returns how many nodes were reached (their order in ``order``). An arc j -> i between
+    # grid neighbours has j = i + the flat offset of i's arc k and is j's arc k + ARCS / 2
+    # (mod ARCS); where that wraps to another row the arc leaves the grid and has no residual
+    # capacity, so only the flat index's range is tested (no division: 0.89 of the kernels'
+    # time with the ``queued`` array's removal in _push_relabel, the same flows).
     n = h * w
-    arcs = res.shape[1]
-    half = arcs // 2
+    step = offsets[:, 0] * w + offsets[:, 1]
     label[:] = n
     m = 0
     for i in range(n):
@@ -59,17 +75,13 @@ def _sink_distances(res, sink, h, w, offsets, label, order):
     while head < m:
         i = order[head]
         head += 1
-        iy = i // w
-        ix = i - iy * w
-        for k in range(arcs):
-            jy = iy + offsets[k, 0]
-            jx = ix + offsets[k, 1]
-            if jy < 0 or jy >= h or jx < 0 or jx >= w:
+        there = label[i] + 1
+        for k in range(ARCS):
+            j = i + step[k]
+            if j < 0 or j >= n:
                 continue
-            j = jy * w + jx
-            back = k + half if k < half else k - half
-            if label[j] == n and res[j, back] > 0:
-                label[j] = label[i] + 1
+            if label[j] == n and res[j, (k + ARCS // 2) % ARCS] > 0:
+                label[j] = there
                 order[m] = j
                 m += 1
     return m
@@ -83,16 +95,12 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
     # ``cancelled[0]`` is set (checked before each breadth-first search and discharge).
     # An arc with residual capacity joins two grid neighbours, so its far end is the node
     # index plus the arc's flat offset (no bounds test); the queue wraps without a division.
+    # A node that can reach the sink (label < n) is in the queue exactly when it has excess
+    # (or is the one being discharged): a push enqueues its target when that had none.
     n = h * w
-    arcs = res.shape[1]
-    half = arcs // 2
     step = offsets[:, 0] * w + offsets[:, 1]
-    back = np.empty(arcs, dtype=np.int64)
-    back[:half] = np.arange(half, arcs)
-    back[half:] = np.arange(half)
     order = np.empty(n, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
-    queued = np.zeros(n, dtype=np.bool_)
     if cancelled[0]:
         return False
     # A node's own sink capacity takes its excess first: then the search below starts only
@@ -112,7 +120,6 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
             i = order[t]
             if excess[i] > 0:
                 queue[count] = i
-                queued[i] = True
                 count += 1
         if count == 0:
             return True
@@ -125,7 +132,6 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
             if head == n:
                 head = 0
             count -= 1
-            queued[i] = False
             e = excess[i]
             if sink[i] > 0:
                 d = min(e, sink[i])
@@ -134,7 +140,7 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
             while e > 0 and label[i] < n:
                 here = label[i]
                 low = n
-                for k in range(arcs):
+                for k in range(ARCS):
                     if res[i, k] <= 0:
                         continue
                     j = i + step[k]
@@ -142,14 +148,13 @@ def _push_relabel(res, excess, sink, h, w, offsets, label, cancelled):
                     if there == here - 1:
                         d = min(e, res[i, k])
                         res[i, k] -= d
-                        res[j, back[k]] += d
-                        excess[j] += d
+                        res[j, (k + ARCS // 2) % ARCS] += d
                         e -= d
-                        if not queued[j]:
+                        if excess[j] == 0:
                             tail = head + count
                             queue[tail - n if tail >= n else tail] = j
-                            queued[j] = True
                             count += 1
+                        excess[j] += d
                         if e <= 0:
                             break
                     elif there + 1 < low:
@@ -201,18 +206,19 @@ class GridFlow:
         if not (pw >= 0).all() or not np.isfinite(pw).all():
             raise ValueError('pair weights must be non-negative numbers')
         d, h, w = pw.shape
+        if d < len(FORWARD_OFFSETS):
+            pw = np.concatenate([pw, np.zeros((len(FORWARD_OFFSETS) - d, h, w))])
         free = np.ones((h, w), dtype=bool) if hard_background is None \
             else ~np.asarray(hard_background, dtype=bool)
         if free.shape != (h, w):
             raise ValueError(f'hard background must be {h} x {w}, got {free.shape}')
-        res, sink = _grid_arcs(pw, free, FORWARD_OFFSETS[:d])
+        res, sink = _grid_arcs(pw, free, FORWARD_OFFSETS)
         self.shape, self.free = (h, w), free
-        self.res = res.reshape(h * w, 2 * d)
+        self.res = res.reshape(h * w, ARCS)
         self.sink = sink.ravel()
         self.excess = np.zeros(h * w)
         self.cancelled = np.zeros(1, dtype=bool)
-        self.offsets = np.ascontiguousarray(
-            np.concatenate([FORWARD_OFFSETS[:d], -FORWARD_OFFSETS[:d]]))
+        self.offsets = np.ascontiguousarray(np.concatenate([FORWARD_OFFSETS, -FORWARD_OFFSETS]))
 
     def add_terminals(self, source, sink):
         """Add H x W non-negative capacities from the source and to the sink (free pixels)."""
