@@ -1600,3 +1600,67 @@ def test_a_wide_local_mean_is_the_gaussian_one_at_half_size():
         assert half.shape == field.shape and half.dtype == np.float32
         assert np.abs(half - full).max() <= 0.005 * np.ptp(field)
     assert np.array_equal(seg._local_mean(field, 2.0), cv2.GaussianBlur(field, (0, 0), 2.0))
+
+
+def _random_blobs(rng, h, w):
+    # An H x W bool mask of blobs with holes, some at the image's edge.
+    blobs = cv2.GaussianBlur(rng.random((h, w)), (0, 0), float(rng.uniform(2.0, 6.0)))
+    return blobs > np.quantile(blobs, rng.uniform(0.3, 0.8))
+
+
+def test_the_mask_facts_are_those_measured_on_the_mask():
+    # ``_MaskFacts``: the box at any pad, the pixel count and the filled mask (on the whole
+    # image, and on the 7-pixel box as the step and soft holes read it) as measured afresh.
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(20, 120, 2))
+        mask = _random_blobs(rng, h, w)
+        if rng.random() < 0.3:   # (one blob away from the edges)
+            mask[:] = False
+            mask[h // 4:h // 2, w // 4:w // 2] = True
+            mask[h // 3, w // 3] = False
+        facts = seg._MaskFacts(mask)
+        for pad in (0, 2, 7, 9):
+            assert facts.box(pad) == seg._box(mask, pad)
+        assert facts.area() == int(mask.sum())
+        filled, contours = seg._holes_filled(mask)
+        assert np.array_equal(facts.filled()[0], filled)
+        assert all(np.array_equal(a, b) for a, b in zip(facts.filled()[1], contours)) and \
+            len(facts.filled()[1]) == len(contours)
+        y0, y1, x0, x1 = facts.box(7)
+        assert np.array_equal(facts.filled()[0][y0:y1, x0:x1],
+                              seg._holes_filled(mask[y0:y1, x0:x1])[0])
+        # Facts are those of the array they were made for, not of an equal copy's.
+        assert seg._facts(facts, mask) is facts and seg._facts(facts, mask.copy()) is not facts
+    empty = seg._MaskFacts(np.zeros((5, 6), bool))
+    assert empty.box(3) is None and empty.area() == 0
+
+
+def _unlike_surroundings_on_the_whole_crop(faces, lab, seeds, surround_chroma):
+    # ``_unlike_surroundings`` as it was, on the whole crop.
+    count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return faces
+    theirs = seg._likelier_there(lab, surround_chroma, seg._lab_histograms(lab, seeds)[1],
+                                 seg.CHROMA_BINS, 1)
+    share = np.bincount(labels[theirs], minlength=count) / np.maximum(
+        np.bincount(labels.ravel(), minlength=count), 1)
+    keep = share <= 0.5
+    keep[0] = False
+    return keep[labels]
+
+
+def test_the_faces_unlike_their_surroundings_are_those_found_on_the_whole_crop():
+    rng = np.random.default_rng(12)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(20, 100, 2))
+        # Two hues in patches, the seeds on one of them, faces anywhere.
+        hue = _random_blobs(rng, h, w)
+        lab = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        lab[..., 1] = np.where(hue, 150, 100) + rng.integers(0, 8, (h, w))
+        lab[..., 2] = np.where(hue, 110, 160) + rng.integers(0, 8, (h, w))
+        seeds = hue & (rng.random((h, w)) < 0.5)
+        band = seg._lab_histograms(lab, ~hue)[1]
+        faces = _random_blobs(rng, h, w) & (rng.random() < 0.9)
+        assert np.array_equal(seg._unlike_surroundings(faces, lab, seeds, band),
+                              _unlike_surroundings_on_the_whole_crop(faces, lab, seeds, band))

@@ -1248,6 +1248,43 @@ def _box(mask, pad: int):
             min(cols[-1] + pad + 1, w))
 
 
+class _MaskFacts:
+    """What several of the rim check's rules measure on the same mask (H x W bool), once:
+    its box (``_box``), its pixel count and its holes filled (``_holes_filled``). The rules
+    mostly leave the mask as it is, so the next one gets the same array and these facts
+    (each took 0.1 to 1.2 ms on the slowest scenes' crops, six rules an image). Filled on
+    a box (``_step_holes``, ``_soft_holes``: 7 pixels round the mask or to the crop's edge)
+    is this filled mask on that box."""
+
+    def __init__(self, mask):
+        self.mask = mask
+        self._bounds = self._filled = self._area = None
+
+    def box(self, pad: int):
+        if self._bounds is None:
+            self._bounds = (_box(self.mask, 0),)
+        if self._bounds[0] is None:
+            return None
+        y0, y1, x0, x1 = self._bounds[0]
+        h, w = self.mask.shape
+        return max(y0 - pad, 0), min(y1 + pad, h), max(x0 - pad, 0), min(x1 + pad, w)
+
+    def area(self) -> int:
+        if self._area is None:
+            self._area = int(np.count_nonzero(self.mask))
+        return self._area
+
+    def filled(self):
+        if self._filled is None:
+            self._filled = _holes_filled(self.mask)
+        return self._filled
+
+
+def _facts(facts, mask) -> _MaskFacts:
+    # ``facts`` when made for ``mask`` (the same array), else new ones for it.
+    return facts if facts is not None and facts.mask is mask else _MaskFacts(mask)
+
+
 def _histogram_costs(features, samples_a, samples_b, bins):
     # -log of the smoothed, normalised histograms of two sample sets, looked up per pixel.
     lo = np.minimum(samples_a.min(axis=0), samples_b.min(axis=0))
@@ -1636,9 +1673,13 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             _face_barriers, lines.rim, outline.result()[0], inside)
         hole_rims = _LOOK_AHEAD.submit(_reach_holes, cutting, mask, inside,
                                        params.band_radius if refining else 0, params)
-        # And the soft edges' gradients.
+        # And the soft edges' gradients, and the tint rule's blurred tints.
         gradients = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_gradients, lines.lightness)
+        tints = None if params.hole_tint <= 0 and params.face_tint <= 0 else \
+            _LOOK_AHEAD.submit(_tint_frame, lines.lab, inside)
+        clipping = None if params.bay_share <= 0 else _LOOK_AHEAD.submit(
+            _clipping, crop, lines.lab, inside)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1663,13 +1704,20 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             soft = Future()
             soft.set_result(_soft_edges(lines.lightness, refined, params.hole_soft,
                                         gradients.result()))
+        # The rules mostly leave the mask as it is: then the next one gets the same array
+        # and what they measure on it (``_MaskFacts``).
+        facts = None
         if params.hole_step > 0:
-            mask = mask & ~_step_holes(crop, mask, params.hole_step, params.hole_step_share,
-                                       lines.lightness, early=steps)
+            facts = _facts(facts, mask)
+            drop = _step_holes(crop, mask, params.hole_step, params.hole_step_share,
+                               lines.lightness, early=steps, facts=facts)
+            if drop.any():
+                mask = mask & ~drop
         if params.face_level > 0:
+            facts = _facts(facts, mask)
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
                                     params.face_contrast, carried=outline.result()[0],
-                                    barriers=barriers.result())
+                                    barriers=barriers.result(), facts=facts)
             if separable is not None and faces.any():
                 faces = _unlike_surroundings(faces, lines.lab, _upscaled(seeds, factor, inside),
                                              surround_chroma)
@@ -1678,27 +1726,39 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         if params.hole_soft > 0:
             # After the faces: a face added above can close the mask round a hole by its
             # outline.
-            mask = mask & ~_soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
-                                       arc_deg=params.hole_soft_arc, edges=soft.result())
+            facts = _facts(facts, mask)
+            drop = _soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
+                               arc_deg=params.hole_soft_arc, edges=soft.result(), facts=facts)
+            if drop.any():
+                mask = mask & ~drop
         if params.bay_share > 0:
-            mask = mask & ~_bays(mask, lines, None if soft is None else soft.result(),
-                                 params.face_level if params.face_level > 0 else 8.0,
-                                 params.bay_share)
+            facts = _facts(facts, mask)
+            drop = _bays(mask, lines, None if soft is None else soft.result(),
+                         params.face_level if params.face_level > 0 else 8.0,
+                         params.bay_share, facts=facts)
+            if drop.any():
+                mask = mask & ~drop
             # A bay whose wall shows on a short arc only.
-            mask = mask & ~_arc_bays(mask, lines, inside, params.face_level
-                                     if params.face_level > 0 else 8.0, params.bay_share)
+            drop = _arc_bays(mask, lines, inside, params.face_level
+                             if params.face_level > 0 else 8.0, params.bay_share)
+            if drop.any():
+                mask = mask & ~drop
             # A clipped area's straight dark lines: the outline it hides.
-            mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share)
+            mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share,
+                                     clipping=clipping.result())
         if (params.patch_straight > 0 or params.patch_thin > 0) and separable is None:
             # After the soft holes: a patch taken back here is no hole of theirs.
-            mask = mask | _rimless_patches(lines, mask, params.patch_straight,
-                                           params.patch_thin)
+            facts = _facts(facts, mask)
+            patches = _rimless_patches(lines, mask, params.patch_straight, params.patch_thin,
+                                       facts=facts)
+            if patches.any():
+                mask = mask | patches
         if params.hole_tint > 0 or params.face_tint > 0:
             # After the patches (a hole dropped here is no patch of theirs to take back).
             holes, faces = _by_tint(lines.lab, mask, inside, params.hole_tint,
                                     params.face_tint, params.hole_step_share,
                                     strength=lines.strength, wall=params.face_level
-                                    if params.face_level > 0 else 8.0)
+                                    if params.face_level > 0 else 8.0, frame=tints.result())
             mask = (mask & ~holes) | faces
         # The outline's dark line is the sheet's cut edge (its flank) and the edge's shadow:
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
@@ -1841,10 +1901,15 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
     if holes is None or share * np.count_nonzero(mask) > holes.max_area or \
             (mask & ~holes.reach).any():
         holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover, mask)
+    # (The pixel counts by count_nonzero: the same as mask.sum()'s, a tenth of its time.)
     if hole_arc > 0:
-        mask = mask & ~_round_discs(holes.round, mask, share * mask.sum())
+        discs = _round_discs(holes.round, mask, share * np.count_nonzero(mask))
+        if discs.any():
+            mask = mask & ~discs
     if hole_cover > 0:
-        mask = mask & ~_hull_discs(holes.hull, mask, share * mask.sum())
+        discs = _hull_discs(holes.hull, mask, share * np.count_nonzero(mask))
+        if discs.any():
+            mask = mask & ~discs
     box = _box(mask, 2)
     if box is None:
         return mask
@@ -1984,7 +2049,7 @@ def _carried_ends(segments, rim, labels, inside):
 
 def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
                     contrast: float = 0.0, min_share: float = 0.01, carried=None,
-                    barriers=None):
+                    barriers=None, facts=None):
     """H x W bool: the regions a cast shadow cut off the mask that the part's own outline
     encloses. inside: H x W bool polygon; mask: H x W bool, the cut's. The rim lines
     (``_rim_lines``) with their straight pieces carried on (``_outline_extensions``) part the
@@ -2001,16 +2066,18 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     sides; a patch of the part in shadow, inside the hull, is not the table beyond the
     outline). Each region is grown by a pixel up to the lines. carried: optional
     ``_outline_extensions(lines, inside)``, when computed already; barriers: optional
-    ``_face_barriers(lines.rim, carried, inside)``, when computed already."""
+    ``_face_barriers(lines.rim, carried, inside)``, when computed already. facts: optional
+    ``_MaskFacts`` (used when of this mask)."""
     out = np.zeros(mask.shape, bool)
-    area = np.count_nonzero(mask)
+    facts = _facts(facts, mask)
+    area = facts.area()
     if area == 0:
         return out
     rim, lightness, strength, noise = lines.rim, lines.lightness, lines.strength, lines.noise
     one = np.ones((3, 3), np.uint8)
     carried = _outline_extensions(lines, inside) if carried is None else carried
     barrier, edge = _face_barriers(rim, carried, inside) if barriers is None else barriers
-    filled, contours = _holes_filled(mask)
+    filled, contours = facts.filled()
     free = inside & ~barrier & (filled == 0)
     count, labels, stats = _components(free.astype(np.uint8), connectivity=4)
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
@@ -2048,7 +2115,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
 
 def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
                      min_share: float = 0.003, rim_share: float = 0.1,
-                     min_length: int = 30) -> np.ndarray:
+                     min_length: int = 30, facts=None) -> np.ndarray:
     """H x W bool: the holes of ``mask`` (H x W bool) that are patches of light or shadow on
     the part, not holes: no rim line (``lines.rim``, grown by 2 pixels) on more than
     ``rim_share`` of the pixels round it (a hole's wall images as a dark line on its shaded
@@ -2056,13 +2123,15 @@ def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
     outline on straight pieces of ``min_length`` pixels or more (a patch that straight edges
     cast; holes of sheet parts are round or slotted, and a punched square hole shows its
     wall) or, with ``thin`` > 0, at most ``thin`` pixels from its outline everywhere and
-    less than 0.75 of its convex hull (a sliver along a shadow's edge)."""
+    less than 0.75 of its convex hull (a sliver along a shadow's edge). facts: optional
+    ``_MaskFacts`` (used when of this mask)."""
     out = np.zeros(mask.shape, bool)
-    area = np.count_nonzero(mask)
+    facts = _facts(facts, mask)
+    area = facts.area()
     if area == 0:
         return out
     one = np.ones((3, 3), np.uint8)
-    filled, _ = _holes_filled(mask)
+    filled, _ = facts.filled()
     holes = (filled > 0) & ~mask
     count, labels, stats = _components(holes.astype(np.uint8), connectivity=8)
     h, w = mask.shape
@@ -2117,17 +2186,26 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     object ``seeds`` and of the band round the polygon, ``surround_chroma``): lines that
     enclose a region of the table's hue are the table's own (tiles, seams, the edges of
     other things), not an outline; a face of the part in shadow is darker, not of another
-    hue. lab: H x W x 3 uint8 CIELAB of the region; seeds: H x W bool."""
-    count, labels = cv2.connectedComponents(faces.astype(np.uint8), connectivity=8)
+    hue. lab: H x W x 3 uint8 CIELAB of the region; seeds: H x W bool. The regions and
+    the pixels' test on the faces' box only (the same regions; on scene 48's crop the test
+    and the counts took 12 ms, where the faces are a tenth of it)."""
+    where = _box(faces, 1)
+    if where is None:
+        return faces
+    y0, y1, x0, x1 = where
+    count, labels = cv2.connectedComponents(faces[y0:y1, x0:x1].astype(np.uint8),
+                                            connectivity=8)
     if count <= 1:
         return faces
-    theirs = _likelier_there(lab, surround_chroma, _lab_histograms(lab, seeds)[1], CHROMA_BINS,
-                             1)
+    theirs = _likelier_there(lab[y0:y1, x0:x1], surround_chroma, _lab_histograms(lab, seeds)[1],
+                             CHROMA_BINS, 1)
     share = np.bincount(labels[theirs], minlength=count) / np.maximum(
         np.bincount(labels.ravel(), minlength=count), 1)
     keep = share <= 0.5
     keep[0] = False
-    return keep[labels]
+    out = np.zeros(faces.shape, bool)
+    out[y0:y1, x0:x1] = keep[labels]
+    return out
 
 
 @numba.njit(cache=True)
@@ -2249,7 +2327,7 @@ def _lightness_steps(lightness, level: float) -> np.ndarray:
 
 
 def _step_holes(image, mask, level: float, max_share: float, lightness=None,
-                min_area: int = 150, early=None):
+                min_area: int = 150, early=None, facts=None):
     """H x W bool: the regions of ``mask`` (H x W bool) that steps of lightness ring all
     round, each with its ring, when smaller than ``max_share`` of the mask and at least
     ``min_area`` pixels (smaller ones are noise between edges). image: H x W x 3 uint8 RGB
@@ -2259,9 +2337,11 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
     image, saturated and black pixels left out), grown by a pixel. Ringed all round: the
     region grown by 6 pixels stays inside the mask with its holes filled (a corner that a
     shadow's edge cuts off reaches the mask's outline and is kept). early: optional (box,
-    future of its steps) from ``_early_steps``, used when the box is this mask's."""
+    future of its steps) from ``_early_steps``, used when the box is this mask's. facts:
+    optional ``_MaskFacts`` (used when of this mask)."""
     out = np.zeros(mask.shape, bool)
-    where = _box(mask, 7)
+    facts = _facts(facts, mask)
+    where = facts.box(7)
     if where is None:
         return out
     y0, y1, x0, x1 = where
@@ -2277,9 +2357,9 @@ def _step_holes(image, mask, level: float, max_share: float, lightness=None,
         (box & ~steps).astype(np.uint8), connectivity=4)
     bh, bw = box.shape
     # The mask with its holes filled: a hole next to one dropped before is still inside.
-    filled, _ = _holes_filled(box)
+    filled = facts.filled()[0][y0:y1, x0:x1]
     area = stats[1:, cv2.CC_STAT_AREA]
-    for i in np.flatnonzero((area >= min_area) & (area < max_share * mask.sum())) + 1:
+    for i in np.flatnonzero((area >= min_area) & (area < max_share * facts.area())) + 1:
         c, r, cw, ch = stats[i, :4]
         r0, c0, r1, c1 = r - 7, c - 7, r + ch + 7, c + cw + 7
         if r0 < 0 or c0 < 0 or r1 > bh or c1 > bw:
@@ -2316,7 +2396,7 @@ def _soft_gradients(lightness):
 
 def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
                 min_area: int = 150, thick: float = 4.0, solid: float = 0.8,
-                arc_deg: float = 0.0, arc_width: int = 5, edges=None):
+                arc_deg: float = 0.0, arc_width: int = 5, edges=None, facts=None):
     """H x W bool: the regions of ``mask`` (H x W bool) that soft edges ring all round, each
     with its ring (2 pixels), when smaller than ``max_share`` of the mask, at least
     ``min_area`` pixels, at least ``thick`` pixels from their own outline somewhere (not a
@@ -2334,9 +2414,10 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     of at least 20 pixels that ``_round_holes`` takes for a round hole's rim (around
     ``arc_deg`` degrees, in the mask with its holes filled, under ``max_share`` of it,
     fewer than 3 ``arc_width`` other edge pixels inside: the table's texture seen through
-    a hole draws a few)."""
+    a hole draws a few). facts: optional ``_MaskFacts`` (used when of this mask)."""
     out = np.zeros(mask.shape, bool)
-    where = _box(mask, 7)
+    facts = _facts(facts, mask)
+    where = facts.box(7)
     if where is None:
         return out
     y0, y1, x0, x1 = where
@@ -2351,8 +2432,8 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
     edges = cv2.dilate(edges, np.ones((3, 3), np.uint8)) > 0
     free = (box & ~edges).astype(np.uint8)
     bh, bw = box.shape
-    filled, _ = _holes_filled(box)
-    largest = max_share * np.count_nonzero(mask)
+    filled = facts.filled()[0][y0:y1, x0:x1]
+    largest = max_share * facts.area()
     # The regions by their outer outlines (RETR_CCOMP puts every region's at the top level;
     # the grown edges are 3 pixels thick, so that their 8-connectivity and 4-connectivity
     # part the same regions but where a gap opens): far cheaper than labelling the box.
@@ -2412,7 +2493,8 @@ def _soft_holes(image, mask, level: float, max_share: float, lightness=None,
 
 
 def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int = 5,
-          min_size: int = 60, arm: int = 25, side_share: float = 0.5) -> np.ndarray:
+          min_size: int = 60, arm: int = 25, side_share: float = 0.5,
+          facts=None) -> np.ndarray:
     """H x W bool: the bays (notches open to the part's side) that the cut gave to the part.
     mask: H x W bool; lines: ``_rim_lines``; edges: H x W, nonzero on the soft edges
     (``_soft_edges``) or None. A bay's curved wall shows as a rim line or a soft edge with
@@ -2430,15 +2512,17 @@ def _bays(mask, lines, edges, level: float, max_share: float, turn_sectors: int 
     a part's side is a dark line, a bay's mouth the table); the part lies beside the mouth
     (at least ``side_share`` of the pixels beside the rays' strip, 2 to 8 pixels out, on one
     side, mask); and the hull with the rays' pixels is at most ``max_share`` of the mask.
-    Then those pixels (less the rim) are the bay."""
+    Then those pixels (less the rim) are the bay. facts: optional ``_MaskFacts`` (used when
+    of this mask)."""
     out = np.zeros(mask.shape, bool)
-    area = np.count_nonzero(mask)
+    facts = _facts(facts, mask)
+    area = facts.area()
     if area == 0:
         return out
     sources = [lines.rim] + ([] if edges is None else [edges > 0])
     # The rays leave the mask through its outer outline (a hole's rim opens into the hole).
-    filled, _ = _holes_filled(mask)
-    y0, y1, x0, x1 = _box(mask, 0)
+    filled, _ = facts.filled()
+    y0, y1, x0, x1 = facts.box(0)
     box = (slice(y0, y1), slice(x0, x1))
     for source in sources:
         # The pieces by their outlines (thin curves, or lines a few pixels wide: the
@@ -2587,7 +2671,7 @@ def _bay_frame(m, r0, c0, a0, a1, inverse, chord, depth, run):
 def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: float,
              min_share: float = 0.003, face_share: float = 0.005, least: float = 0.8,
              convex: float = 0.8, most_spread: float = 0.3, margin: int = 3, strength=None,
-             wall: float = 8.0):
+             wall: float = 8.0, frame=None):
     """(holes, faces), H x W bool each: the holes of the mask and the faces lost off it that
     only their tint shows. lab: H x W x 3 uint8 CIELAB (cv2); mask, inside: H x W bool, the
     mask and the polygon. On the polygon's box at half size (block means; the pixel counts
@@ -2605,21 +2689,15 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
     the polygon all round (the table under a loose polygon reaches its edge), of at least
     ``face_share`` of the mask, and, with ``strength`` (H x W float32, the rim lines'
     black-hat in noise units), no line of ``wall`` units or more where it meets the mask
-    (``_no_wall``: a hole's or a bay's wall): the part, grown by a pixel."""
+    (``_no_wall``: a hole's or a bay's wall): the part, grown by a pixel. frame: optional
+    ``_tint_frame(lab, inside)``, when computed already."""
     holes = np.zeros(mask.shape, bool)
     faces = np.zeros(mask.shape, bool)
-    where = _box(inside, 0)
-    if where is None or not mask.any():
+    frame = _tint_frame(lab, inside) if frame is None else frame
+    if frame is None or not mask.any():
         return holes, faces
-    y0, y1, x0, x1 = where
-    h, w = (y1 - y0) // 2, (x1 - x0) // 2
-    if h < 8 or w < 8:
-        return holes, faces
+    (y0, x0, h, w), tint, lit, in8 = frame
     rows, cols = slice(y0, y0 + 2 * h), slice(x0, x0 + 2 * w)
-    # Block means of the 8-bit channels (rounded: a quarter level, which the blur averages).
-    small = cv2.resize(lab[rows, cols], (w, h), interpolation=cv2.INTER_AREA)
-    tint = cv2.GaussianBlur(small[..., 1:3].astype(np.float32), (0, 0), 1.5)
-    lit = small[..., 0] < 250
     m = cv2.resize(mask.view(np.uint8)[rows, cols], (w, h), interpolation=cv2.INTER_AREA) > 0
     m8 = m.view(np.uint8)
     five = np.ones((5, 5), np.uint8)
@@ -2676,8 +2754,6 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
             window = slice(top, top + big.shape[0]), slice(left, left + big.shape[1])
             holes[window] |= big & mask[window]
     if face_level > 0:
-        in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h),
-                         interpolation=cv2.INTER_NEAREST)
         candidates = (t < face_level) & (in8 > 0) & (filled == 0) & lit
         count, labels, stats = _components(candidates.view(np.uint8), connectivity=4) \
             if np.count_nonzero(candidates) >= face_share * area else (1, None, np.zeros((1, 5)))
@@ -2698,6 +2774,28 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
             big = cv2.resize(grown, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST) > 0
             faces[rows, cols] = big & inside[rows, cols] & ~mask[rows, cols]
     return holes, faces
+
+
+def _tint_frame(lab, inside):
+    # ``_by_tint``'s part that does not look at the mask, on the second thread during the
+    # refine (OpenCV's, without the GIL: 3 to 4 ms of the slowest scenes' rim check): ((y0,
+    # x0, h, w): the polygon's box's corner and half size; the blurred a*, b* block means,
+    # h x w x 2 float32; the unsaturated blocks, the polygon's, h x w bool and uint8), or
+    # None for a polygon under 16 pixels across.
+    where = _box(inside, 0)
+    if where is None:
+        return None
+    y0, y1, x0, x1 = where
+    h, w = (y1 - y0) // 2, (x1 - x0) // 2
+    if h < 8 or w < 8:
+        return None
+    rows, cols = slice(y0, y0 + 2 * h), slice(x0, x0 + 2 * w)
+    # Block means of the 8-bit channels (rounded: a quarter level, which the blur averages).
+    small = cv2.resize(lab[rows, cols], (w, h), interpolation=cv2.INTER_AREA)
+    tint = cv2.GaussianBlur(small[..., 1:3].astype(np.float32), (0, 0), 1.5)
+    lit = small[..., 0] < 250
+    in8 = cv2.resize(inside.view(np.uint8)[rows, cols], (w, h), interpolation=cv2.INTER_NEAREST)
+    return (y0, x0, h, w), tint, lit, in8
 
 
 @numba.njit(cache=True, nogil=True)
@@ -2924,7 +3022,7 @@ def _arc_bays(mask, lines, inside, level: float, max_share: float, min_run: int 
 
 
 def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: int = 40,
-                      min_share: float = 0.01) -> np.ndarray:
+                      min_share: float = 0.01, clipping=None) -> np.ndarray:
     """The mask (H x W bool) with the outline that a clipped (saturated) area hides drawn
     from the straight dark lines seen in it. crop: H x W x 3 uint8; lines: ``_rim_lines``;
     inside: H x W bool polygon. Where at least ``min_share`` of the mask's area of the
@@ -2936,16 +3034,14 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
     touching the polygon's edge, are dropped, and the clipped pixels of the convex hull of
     what is left and of the line's own pixels, on the mask's side, off the mask with its
     holes filled, in regions that border the line (at least ``min_share`` of the mask), are
-    added."""
+    added. clipping: optional ``_clipping(crop, lines.lab, inside)``, when computed
+    already."""
     area = np.count_nonzero(mask)
     if area == 0:
         return mask
-    # Cheaply first: every channel at 254 or more makes L* (cv2's 8 bits) 254 or more.
-    if cv2.countNonZero(cv2.compare(cv2.extractChannel(lines.lab, 0), 253, cv2.CMP_GT)) \
-            < min_share * area:
+    bright, clipped = _clipping(crop, lines.lab, inside) if clipping is None else clipping
+    if bright < min_share * area:
         return mask
-    clipped = inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
-        crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
     if np.count_nonzero(clipped & ~mask) < min_share * area:
         return mask
     # Each line's work is done on boxes that hold all it can reach, the same pixels as on
@@ -3032,6 +3128,16 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
             grown = cv2.dilate(_chosen(labels, count, chosen).view(np.uint8), one) > 0
             mask[box] |= grown & inside[box] & (part[box] | wall[box])
     return mask
+
+
+def _clipping(crop, lab, inside):
+    # ``_clipped_outlines``' part that does not look at the mask, on the second thread during
+    # the refine (OpenCV's, without the GIL): how many pixels have L* (cv2's 8 bits) over 253
+    # (the cheap test first: every channel at 254 or more makes L* 254 or more), and the
+    # polygon's pixels with every channel 254 or more (H x W bool).
+    bright = cv2.countNonZero(cv2.compare(cv2.extractChannel(lab, 0), 253, cv2.CMP_GT))
+    return bright, inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
+        crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
 
 
 def _carried_end(x, y, dx, dy, steps, inside, lines, piece):
