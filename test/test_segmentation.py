@@ -659,6 +659,21 @@ def test_largest_labels_are_those_of_at_least_a_share_of_the_largest():
     np.testing.assert_array_equal(seg._largest_labels(labels, 4, 0.4), labels > 0)
 
 
+def test_largest_labels_counted_by_runs_are_those_counted_by_pixels():
+    rng = np.random.default_rng(13)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(1, 90, 2))
+        count, labels = cv2.connectedComponents(_random_blobs(rng, h, w).astype(np.uint8),
+                                                connectivity=4)
+        if count < 2:
+            continue
+        area = np.bincount(labels.ravel(), minlength=count)
+        for share in (0.0, 0.3, 0.5, 1.0):
+            keep = area >= share * area[1:].max()
+            keep[0] = False
+            np.testing.assert_array_equal(seg._largest_labels(labels, count, share), keep[labels])
+
+
 def test_rim_check_keeps_the_plate_under_a_dark_line_that_is_no_circle():
     # A cast shadow's corner: an L of dark lines inside the plate is not a hole's rim.
     img, plate, _ = _rimmed_plate()
@@ -1664,3 +1679,29 @@ def test_the_faces_unlike_their_surroundings_are_those_found_on_the_whole_crop()
         faces = _random_blobs(rng, h, w) & (rng.random() < 0.9)
         assert np.array_equal(seg._unlike_surroundings(faces, lab, seeds, band),
                               _unlike_surroundings_on_the_whole_crop(faces, lab, seeds, band))
+
+
+def test_the_outline_on_a_window_is_that_of_the_whole_mask():
+    rng = np.random.default_rng(14)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(3, 70, 2))
+        mask = _random_blobs(rng, h, w)
+        whole = mask & ~(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+        r0, r1 = sorted(int(v) for v in rng.integers(0, h + 1, 2))
+        c0, c1 = sorted(int(v) for v in rng.integers(0, w + 1, 2))
+        assert np.array_equal(seg._outline_on(mask, r0, r1, c0, c1), whole[r0:r1, c0:c1])
+
+
+def test_the_points_near_a_piece_are_those_on_its_dilated_image():
+    # ``_near_points``, which the bays read at their hulls' edge middles, against the
+    # piece's image dilated by 5 x 5 (as it was).
+    rng = np.random.default_rng(15)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(5, 60, 2))
+        piece = (rng.random((h, w)) < rng.uniform(0.005, 0.1)).astype(np.uint8)
+        ys, xs = np.nonzero(piece)
+        if xs.size == 0:
+            continue
+        near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
+        py, px = rng.integers(0, h, 50), rng.integers(0, w, 50)
+        np.testing.assert_array_equal(seg._near_points(xs, ys, px, py, 2), near[py, px])

@@ -1673,13 +1673,9 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             _face_barriers, lines.rim, outline.result()[0], inside)
         hole_rims = _LOOK_AHEAD.submit(_reach_holes, cutting, mask, inside,
                                        params.band_radius if refining else 0, params)
-        # And the soft edges' gradients, and the tint rule's blurred tints.
+        # And the soft edges' gradients.
         gradients = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_gradients, lines.lightness)
-        tints = None if params.hole_tint <= 0 and params.face_tint <= 0 else \
-            _LOOK_AHEAD.submit(_tint_frame, lines.lab, inside)
-        clipping = None if params.bay_share <= 0 else _LOOK_AHEAD.submit(
-            _clipping, crop, lines.lab, inside)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1695,6 +1691,12 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
             _early_steps(lines.lightness, mask, params.hole_step)
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft, gradients.result())
+        # Then what the tint rule and the clipped outlines measure apart from the mask
+        # (needed a dozen ms later: not ahead of the steps and the soft edges).
+        tints = None if params.hole_tint <= 0 and params.face_tint <= 0 else \
+            _LOOK_AHEAD.submit(_tint_frame, lines.lab, inside)
+        clipping = None if params.bay_share <= 0 else _LOOK_AHEAD.submit(
+            _clipping, crop, lines.lab, inside)
         refined = mask
         mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover,
                         hole_rims.result())
@@ -1764,9 +1766,13 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         # the cut stops on its inner side as often as not, a pixel short of the part. (Not
         # where colours part object and surroundings: that boundary is a step of colour,
         # and the dark lines next to it are texture.)
-        if separable is None:
-            mask = mask | (cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & \
-                lines.rim & inside
+        # (On the mask's box grown by the pixel: nothing is added beyond it.)
+        where = None if separable is not None else _facts(facts, mask).box(1)
+        if where is not None:
+            window = _slices(where)
+            mask = mask.copy()
+            mask[window] |= (cv2.dilate(mask[window].view(np.uint8), np.ones((3, 3), np.uint8))
+                             > 0) & lines.rim[window] & inside[window]
         timings['rim'] = time.perf_counter() - t
     if params.bend_width > 0:
         mask = mask | _bend_channels(mask, inside, int(params.bend_width))
@@ -1965,11 +1971,19 @@ def _reach_holes(lines, coarse, inside, band_radius, params) -> _RimHoles:
 @numba.njit(cache=True, nogil=True)
 def _largest_labels(labels, count, share):
     # H x W bool: the pixels of the labels in [1, count) whose pixel count is at least
-    # ``share`` of the largest's (one pass to count, one to look up).
+    # ``share`` of the largest's (one pass to count, one to look up). Counted run by run
+    # along the rows (a pixel at a time, each count waited for the last one's store: 2.0
+    # against 0.8 ms on scene 04's 910 x 930 box).
+    h, w = labels.shape
     area = np.zeros(count, np.int64)
-    for y in range(labels.shape[0]):
-        for x in range(labels.shape[1]):
-            area[labels[y, x]] += 1
+    for y in range(h):
+        x = 0
+        while x < w:
+            label, start = labels[y, x], x
+            x += 1
+            while x < w and labels[y, x] == label:
+                x += 1
+            area[label] += x - start
     largest = area[1:].max()
     keep = np.zeros(count, np.bool_)
     for label in range(1, count):
@@ -2083,9 +2097,9 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1
     if big.size == 0:
         return out
-    hull = np.zeros(mask.shape, np.uint8)   # the outer contours' hull: the mask's own
-    cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(contours)), 1)
-    outline = mask & ~(cv2.erode(mask.astype(np.uint8), one) > 0)
+    # The mask's hull and outline drawn when a region needs them (most are dropped at the
+    # polygon's edge), the outline on the region's window only.
+    hull = None
     h, w = mask.shape
     for i in big:
         x0, y0, bw, bh = stats[i, :4]
@@ -2095,6 +2109,9 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         face = labels[window] == i
         if (face & edge[window]).any():
             continue
+        if hull is None:   # the outer contours' hull: the mask's own
+            hull = np.zeros(mask.shape, np.uint8)
+            cv2.fillConvexPoly(hull, cv2.convexHull(np.vstack(contours)), 1)
         if np.count_nonzero(face & (hull[window] > 0)) > hull_share * stats[i, 4] and not (
                 contrast > 0 and _mouth_contrast(face, carried[window] & ~rim[window],
                                                  inside[window] & ~barrier[window]
@@ -2102,7 +2119,7 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
                 >= contrast * noise):
             continue
         near = cv2.dilate(face.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        meet = outline[window] & near
+        meet = _outline_on(mask, r0, r1, c0, c1) & near
         if not meet.any():
             continue
         lines_near = cv2.dilate(strength[window], np.ones((5, 5), np.uint8))
@@ -2111,6 +2128,17 @@ def _enclosed_faces(lines, inside, mask, level: float, hull_share: float,
         grown = cv2.dilate(face.astype(np.uint8), one) > 0
         out[window] |= grown & inside[window] & ~rim[window]
     return out
+
+
+def _outline_on(mask, r0, r1, c0, c1):
+    # The pixels of ``mask`` (H x W bool) whose 3 x 3 neighbourhood leaves it (OpenCV's
+    # erosion: off the image counts as mask), on the window [r0, r1) x [c0, c1): eroded on
+    # the window grown by a pixel, the same as on the whole mask.
+    h, w = mask.shape
+    a0, a1, b0, b1 = max(r0 - 1, 0), min(r1 + 1, h), max(c0 - 1, 0), min(c1 + 1, w)
+    grown = mask[a0:a1, b0:b1]
+    eroded = cv2.erode(grown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return (grown & ~eroded)[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
 
 
 def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
@@ -2132,15 +2160,19 @@ def _rimless_patches(lines, mask, straight: float, thin: float = 0.0,
         return out
     one = np.ones((3, 3), np.uint8)
     filled, _ = facts.filled()
-    holes = (filled > 0) & ~mask
-    count, labels, stats = _components(holes.astype(np.uint8), connectivity=8)
+    # The holes lie in the mask's box: labelled on it, with room for their windows (the
+    # same regions; a tenth to a third of the crop's pixels fewer).
+    wy, wy1, wx, wx1 = facts.box(4)
+    holes = (filled[wy:wy1, wx:wx1] > 0) & ~mask[wy:wy1, wx:wx1]
+    count, labels, stats = _components(holes.view(np.uint8), connectivity=8)
     h, w = mask.shape
     for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_share * area) + 1:
         x0, y0, bw, bh = stats[i, :4]
+        x0, y0 = x0 + wx, y0 + wy
         r0, c0 = max(y0 - 3, 0), max(x0 - 3, 0)
         r1, c1 = min(y0 + bh + 3, h), min(x0 + bw + 3, w)
         window = (slice(r0, r1), slice(c0, c1))
-        patch = (labels[window] == i).astype(np.uint8)
+        patch = (labels[r0 - wy:r1 - wy, c0 - wx:c1 - wx] == i).astype(np.uint8)
         ring = (cv2.dilate(patch, one) > 0) & (patch == 0)
         near = cv2.dilate(lines.rim[window].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         if np.count_nonzero(near & ring) > rim_share * np.count_nonzero(ring):
@@ -2560,21 +2592,22 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     h, w = mask.shape
     wx, wy = max(int(xs.min()) - 9, 0), max(int(ys.min()) - 9, 0)
     window = (slice(wy, min(int(ys.max()) + 10, h)), slice(wx, min(int(xs.max()) + 10, w)))
-    piece = np.zeros(mask[window].shape, np.uint8)
-    piece[ys - wy, xs - wx] = 1
-    near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
     hull = cv2.convexHull(np.column_stack([xs - wx, ys - wy]).astype(np.int32))[:, 0]
     if len(hull) < 3:
         return None
-    # The chord: the hull's longest edge whose middle is off the piece.
+    # The chord: the hull's longest edge whose middle is off the piece (not within 2
+    # pixels of it, the piece dilated by 5 x 5: read at the middles only, the piece's
+    # window undrawn for the half of the pieces that the turn test drops).
     p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
     mid = np.rint(0.5 * (p + q)).astype(int)
-    off = ~near[mid[:, 1], mid[:, 0]]
-    lengths = np.where(off, np.hypot(*(q - p).T), -1.0)
+    on = _near_points(xs - wx, ys - wy, mid[:, 0], mid[:, 1], 2)
+    lengths = np.where(~on, np.hypot(*(q - p).T), -1.0)
     k = int(np.argmax(lengths))
     chord = lengths[k]
-    if chord < 40 or _turn_sectors(hull, near) < turn_sectors:
+    if chord < 40 or _turn_sectors(hull, None, ok=on) < turn_sectors:
         return None
+    piece = np.zeros(mask[window].shape, np.uint8)
+    piece[ys - wy, xs - wx] = 1
     cup = np.zeros(piece.shape, np.uint8)
     cv2.fillConvexPoly(cup, hull.astype(np.int32), 1)
     if np.count_nonzero(mask[window] & (cup > 0)) < 0.5 * np.count_nonzero(cup):
@@ -2636,6 +2669,19 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     if max(sides[0, 1] / max(sides[0, 0], 1), sides[1, 1] / max(sides[1, 0], 1)) < side_share:
         return None
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_points(xs, ys, px, py, reach):
+    # Bool per point (px, py): whether a pixel (xs, ys) lies within ``reach`` of it in
+    # both coordinates (the pixels' image dilated by a 2 ``reach`` + 1 square, read there).
+    out = np.zeros(px.size, np.bool_)
+    for i in range(px.size):
+        for j in range(xs.size):
+            if abs(xs[j] - px[i]) <= reach and abs(ys[j] - py[i]) <= reach:
+                out[i] = True
+                break
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -2778,7 +2824,7 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
 
 def _tint_frame(lab, inside):
     # ``_by_tint``'s part that does not look at the mask, on the second thread during the
-    # refine (OpenCV's, without the GIL: 3 to 4 ms of the slowest scenes' rim check): ((y0,
+    # rim check (OpenCV's, without the GIL: 2 to 4 ms of the slowest scenes' rim check): ((y0,
     # x0, h, w): the polygon's box's corner and half size; the blurred a*, b* block means,
     # h x w x 2 float32; the unsaturated blocks, the polygon's, h x w bool and uint8), or
     # None for a polygon under 16 pixels across.
@@ -3039,7 +3085,8 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
     area = np.count_nonzero(mask)
     if area == 0:
         return mask
-    bright, clipped = _clipping(crop, lines.lab, inside) if clipping is None else clipping
+    bright, clipped = _clipping(crop, lines.lab, inside, min_share * area) \
+        if clipping is None else clipping
     if bright < min_share * area:
         return mask
     if np.count_nonzero(clipped & ~mask) < min_share * area:
@@ -3130,12 +3177,15 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
     return mask
 
 
-def _clipping(crop, lab, inside):
+def _clipping(crop, lab, inside, least=0.0):
     # ``_clipped_outlines``' part that does not look at the mask, on the second thread during
-    # the refine (OpenCV's, without the GIL): how many pixels have L* (cv2's 8 bits) over 253
-    # (the cheap test first: every channel at 254 or more makes L* 254 or more), and the
-    # polygon's pixels with every channel 254 or more (H x W bool).
+    # the rim check (OpenCV's, without the GIL): how many pixels have L* (cv2's 8 bits) over
+    # 253 (the cheap test first: every channel at 254 or more makes L* 254 or more), and the
+    # polygon's pixels with every channel 254 or more (H x W bool; None when that count is
+    # under ``least``).
     bright = cv2.countNonZero(cv2.compare(cv2.extractChannel(lab, 0), 253, cv2.CMP_GT))
+    if bright < least:
+        return bright, None
     return bright, inside & (cv2.min(cv2.min(cv2.extractChannel(crop, 0), cv2.extractChannel(
         crop, 1)), cv2.extractChannel(crop, 2)) >= 254)
 
@@ -3228,15 +3278,8 @@ def _rim_ellipse(xs, ys):
     sol, *_ = np.linalg.lstsq(design, xs * xs + ys * ys, rcond=None)
     cx, cy = sol[0] / 2.0, sol[1] / 2.0
     radius_sq = sol[2] + cx * cx + cy * cy
-    fits = []
-    if radius_sq > 0:
-        fits.append(((cx, cy), (np.sqrt(radius_sq),) * 2, 0.0))
-    if xs.size >= 6:
-        (ex, ey), (d1, d2), angle = cv2.fitEllipseDirect(
-            np.column_stack([xs, ys]).astype(np.float32))
-        if min(d1, d2) > 0 and max(d1, d2) <= 3.0 * min(d1, d2):
-            fits.append(((ex, ey), (d1 / 2.0, d2 / 2.0), angle))
-    for (cx, cy), (a, b), angle in fits:
+    for fit in _fits(xs, ys, cx, cy, radius_sq):
+        (cx, cy), (a, b), angle = fit
         t = np.deg2rad(angle)
         u = (xs - cx) * np.cos(t) + (ys - cy) * np.sin(t)
         v = -(xs - cx) * np.sin(t) + (ys - cy) * np.cos(t)
@@ -3245,6 +3288,18 @@ def _rim_ellipse(xs, ys):
         if np.sqrt(np.mean(((rho - 1.0) * size) ** 2)) <= max(1.5, 0.05 * size):
             return (cx, cy), (a, b), angle, rho, np.arctan2(v / b, u / a)
     return None
+
+
+def _fits(xs, ys, cx, cy, radius_sq):
+    # ``_rim_ellipse``'s circle (when its radius is real), then the ellipse (when it fits
+    # one of at most 3 to 1), drawn when wanted: the ellipse only if the circle does not do.
+    if radius_sq > 0:
+        yield (cx, cy), (np.sqrt(radius_sq),) * 2, 0.0
+    if xs.size >= 6:
+        (ex, ey), (d1, d2), angle = cv2.fitEllipseDirect(
+            np.column_stack([xs, ys]).astype(np.float32))
+        if min(d1, d2) > 0 and max(d1, d2) <= 3.0 * min(d1, d2):
+            yield (ex, ey), (d1 / 2.0, d2 / 2.0), angle
 
 
 def _round_holes(labels, stats, pieces, rim, mask, arc_deg, max_area, width, bins=36,
@@ -3342,14 +3397,16 @@ def _round_discs(rims, mask, max_area, within=0.97) -> np.ndarray:
     return out
 
 
-def _turn_sectors(hull, near, sectors=12):
+def _turn_sectors(hull, near, sectors=12, ok=None):
     """How many of ``sectors`` directions the outward normals of the convex polygon
     ``hull`` (M x 2 int, x y) take on its edges whose middle lies on ``near`` (bool image):
-    how far round the rim along it turns."""
+    how far round the rim along it turns. ok: optional, those edges (M bool; ``near`` read
+    at their rounded middles already, within its bounds)."""
     p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
     mid = 0.5 * (p + q)
-    ok = near[np.clip(np.round(mid[:, 1]).astype(int), 0, near.shape[0] - 1),
-              np.clip(np.round(mid[:, 0]).astype(int), 0, near.shape[1] - 1)]
+    if ok is None:
+        ok = near[np.clip(np.round(mid[:, 1]).astype(int), 0, near.shape[0] - 1),
+                  np.clip(np.round(mid[:, 0]).astype(int), 0, near.shape[1] - 1)]
     d = q - p
     normal = np.column_stack([d[:, 1], -d[:, 0]])
     normal *= np.where(np.sum(normal * (mid - hull.mean(0)), axis=1) < 0, -1.0, 1.0)[:, None]
