@@ -1705,3 +1705,26 @@ def test_the_points_near_a_piece_are_those_on_its_dilated_image():
         near = cv2.dilate(piece, np.ones((5, 5), np.uint8)) > 0
         py, px = rng.integers(0, h, 50), rng.integers(0, w, 50)
         np.testing.assert_array_equal(seg._near_points(xs, ys, px, py, 2), near[py, px])
+
+
+def test_pixels_stamped_with_a_kernel_are_their_dilation():
+    rng = np.random.default_rng(16)
+    kernels = [cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17)),
+               cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 5)),
+               np.ones((3, 5), np.uint8), cv2.getStructuringElement(cv2.MORPH_CROSS, (5, 5))]
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(1, 70, 2))
+        piece = (rng.random((h, w)) < rng.uniform(0.0, 0.05)).astype(np.uint8)
+        ys, xs = np.nonzero(piece)
+        for kernel in kernels:
+            np.testing.assert_array_equal(
+                seg._stamped(piece.shape, xs, ys, *seg._kernel_runs(kernel)),
+                cv2.dilate(piece, kernel) > 0)
+    # An asymmetric kernel (an L) is reflected as OpenCV's dilation does.
+    kernel = np.zeros((3, 3), np.uint8)
+    kernel[1, 1:] = kernel[2, 1] = 1
+    piece = np.zeros((9, 9), np.uint8)
+    piece[4, 4] = piece[0, 8] = 1
+    ys, xs = np.nonzero(piece)
+    np.testing.assert_array_equal(seg._stamped(piece.shape, xs, ys, *seg._kernel_runs(kernel)),
+                                  cv2.dilate(piece, kernel) > 0)

@@ -2596,8 +2596,8 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     if len(hull) < 3:
         return None
     # The chord: the hull's longest edge whose middle is off the piece (not within 2
-    # pixels of it, the piece dilated by 5 x 5: read at the middles only, the piece's
-    # window undrawn for the half of the pieces that the turn test drops).
+    # pixels of it, the piece dilated by 5 x 5: read at the middles only; the piece is not
+    # drawn, its ring below stamped from its pixels).
     p, q = hull.astype(float), np.roll(hull, -1, axis=0).astype(float)
     mid = np.rint(0.5 * (p + q)).astype(int)
     on = _near_points(xs - wx, ys - wy, mid[:, 0], mid[:, 1], 2)
@@ -2606,13 +2606,12 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     chord = lengths[k]
     if chord < 40 or _turn_sectors(hull, None, ok=on) < turn_sectors:
         return None
-    piece = np.zeros(mask[window].shape, np.uint8)
-    piece[ys - wy, xs - wx] = 1
-    cup = np.zeros(piece.shape, np.uint8)
+    shape = mask[window].shape
+    cup = np.zeros(shape, np.uint8)
     cv2.fillConvexPoly(cup, hull.astype(np.int32), 1)
     if np.count_nonzero(mask[window] & (cup > 0)) < 0.5 * np.count_nonzero(cup):
         return None
-    ring = (cv2.dilate(piece, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))) > 0) & \
+    ring = _stamped(shape, xs - wx, ys - wy, *_DISC_17) & \
         ~(cv2.dilate(cup, np.ones((5, 5), np.uint8)) > 0)
     if np.count_nonzero(ring & mask[window]) < 0.8 * max(np.count_nonzero(ring), 1):
         return None
@@ -2669,6 +2668,46 @@ def _bay(xs, ys, mask, filled, strength, level, turn_sectors, arm, side_share):
     if max(sides[0, 1] / max(sides[0, 0], 1), sides[1, 1] / max(sides[1, 0], 1)) < side_share:
         return None
     return (r0, r1, c0, c1), (strip | (cup > 0)) & m
+
+
+def _kernel_runs(kernel):
+    # A structuring element (odd sides, anchored at its centre) as what each pixel adds
+    # to its dilation: per kernel row with pixels, the row offset and the column offsets
+    # from and to (its row's pixels must be one run): int64 arrays.
+    kh, kw = kernel.shape
+    dy, lo, hi = [], [], []
+    for r in range(kh):
+        cols = np.flatnonzero(kernel[r])
+        if cols.size:
+            assert cols[-1] - cols[0] + 1 == cols.size
+            # OpenCV's dilation takes the maximum over the kernel's offsets from the anchor:
+            # a pixel reaches the places at minus those offsets.
+            dy.append(-(r - kh // 2))
+            lo.append(-(cols[-1] - kw // 2))
+            hi.append(-(cols[0] - kw // 2))
+    return np.array(dy, np.int64), np.array(lo, np.int64), np.array(hi, np.int64)
+
+
+# The bays' 17 x 17 ellipse: OpenCV's dilation of a piece's window took 1 to 4 ms for the
+# long pieces (900 pixels across: the outline), its pixels stamped 0.2 to 0.5.
+_DISC_17 = _kernel_runs(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _stamped(shape, xs, ys, dy, lo, hi):
+    # The pixels (xs, ys) dilated by the structuring element of ``_kernel_runs`` on an
+    # image of ``shape`` (off the image counts for nothing, as in OpenCV's): H x W bool.
+    h, w = shape
+    out = np.zeros((h, w), np.bool_)
+    for i in range(xs.size):
+        for r in range(dy.size):
+            y = ys[i] + dy[r]
+            if y < 0 or y >= h:
+                continue
+            x0, x1 = max(xs[i] + lo[r], 0), min(xs[i] + hi[r] + 1, w)
+            for x in range(x0, x1):
+                out[y, x] = True
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
