@@ -188,6 +188,44 @@ def test_edge_list_flood_of_several_seed_sets_is_each_ones():
     assert not np.array_equal(both[0], both[1])
 
 
+def graph_brute_force(count, first, second, levels, seeds):
+    """Max-min path strength (integer levels) on an edge list by a Floyd-Warshall closure."""
+    strength = np.zeros((count, count), dtype=np.int64)
+    for a, b, level in zip(first, second, levels.astype(np.int64)):
+        if a != b:
+            strength[a, b] = strength[b, a] = max(strength[a, b], level)
+    for k in range(count):
+        strength = np.maximum(strength, np.minimum(strength[:, k:k + 1], strength[k:k + 1, :]))
+    out = np.zeros((seeds.shape[0], count))
+    for s, chosen in enumerate(seeds):
+        if chosen.any():
+            out[s] = strength[chosen].max(axis=0)
+        out[s, chosen] = LEVELS
+    return (out * (1.0 / LEVELS)).astype(np.float32)
+
+
+@pytest.mark.parametrize('case', range(12))
+def test_edge_list_flood_equals_brute_force_on_random_graphs(case):
+    # The union-find strengths (edges by decreasing level) on random multigraphs: parallel
+    # edges, self-loops, many ties (2 to 65536 distinct levels), level-0 edges, isolated
+    # nodes, seed sets with no seed, one seed or many, and more than the 63 sets of one pass.
+    rng = np.random.default_rng(90 + case)
+    count = int(rng.integers(1, 40))
+    edges = int(rng.integers(0, 4 * count))
+    first, second = rng.integers(0, count, edges), rng.integers(0, count, edges)
+    top = [1, 3, 50, LEVELS][case % 4]
+    levels = rng.integers(0, top + 1, edges).astype(np.uint16)
+    sets = [1, 2, 5, 70][case % 4 if case < 8 else 3]
+    seeds = rng.random((sets, count)) < [0.02, 0.1, 0.4][case % 3]
+    seeds[0] = False
+    got = connectedness_on_edges(count, first, second, levels, seeds)
+    assert got.shape == (sets, count) and got.dtype == np.float32
+    assert np.array_equal(got, graph_brute_force(count, first, second, levels, seeds))
+    assert not got[0].any()
+    assert np.array_equal(connectedness_on_edges(count, first, second, levels, seeds[-1]),
+                          got[-1])
+
+
 @pytest.mark.parametrize('connectivity', [4, 8])
 @pytest.mark.parametrize('case', range(4))
 def test_flood_with_a_floor_equals_the_flood_from_both_seed_sets(connectivity, case):

@@ -16,9 +16,12 @@ strength can only fall along it. That is O(n + levels), about 4x faster than a b
 No relaxation sweeps, no approximation beyond the stated rounding.
 
 The flood may be confined to an ``allowed`` region: paths then never leave it, and pixels
-outside it get connectedness 0. Several seed sets on one graph (``connectedness_on_edges``)
-are flooded two at a time, on the calling thread and a second one (the kernel runs without
-the GIL; each flood is the one it would be alone). The connectedness to a union of seed sets
+outside it get connectedness 0. On a graph given by its edges (``connectedness_on_edges``,
+the refine's band) the same values come from Kruskal's order instead: the edges by
+decreasing level (a counting sort), joined by union-find, a component's pixels given the
+level of the edge that first joins them to a seed; one pass for all seed sets, on the
+calling thread (the refine's two sets: 4.1 to 5.9 ms where the two bucket floods, one on
+each thread, took 5.5 to 8.7). The connectedness to a union of seed sets
 is the larger of those to each: a flood from one set started on the second thread
 (``flood_later``) is the floor from which the other's goes on (``connectedness_with_floor``)
 only where it beats it, with the values of one flood from both.
@@ -288,69 +291,78 @@ def region_edges(allowed, features, connectivity: int = 4):
     return _region_edges(np.ascontiguousarray(allowed), f, directions)
 
 
-@numba.njit(cache=True)
-def _adjacency(count, first, second, levels):
-    # Compressed rows: node i's neighbours other[start[i]:start[i + 1]], with their levels.
-    start = np.zeros(count + 1, dtype=np.int64)
-    for e in range(first.size):
-        start[first[e] + 1] += 1
-        start[second[e] + 1] += 1
-    for i in range(count):
-        start[i + 1] += start[i]
-    fill = start[:-1].copy()
-    other = np.empty(2 * first.size, dtype=np.int64)
-    level = np.empty(2 * first.size, dtype=np.int64)
-    for e in range(first.size):
-        a, b = first[e], second[e]
-        other[fill[a]] = b
-        level[fill[a]] = levels[e]
-        fill[a] += 1
-        other[fill[b]] = a
-        level[fill[b]] = levels[e]
-        fill[b] += 1
-    return start, other, level
-
-
 @numba.njit(cache=True, nogil=True)
-def _flood_adjacency(start, other, level, seeds):
-    # _flood on compressed rows, the same bucket queue.
-    count = start.size - 1
-    strength = np.zeros(count, dtype=np.int64)
-    done = np.zeros(count, dtype=np.bool_)
-    head = np.full(LEVELS + 1, -1, dtype=np.int64)
-    cap = count + other.size
-    nxt = np.empty(cap, dtype=np.int64)
-    pix = np.empty(cap, dtype=np.int64)
-    used = 0
+def _union_strengths(count, first, second, levels, seeds):
+    # The max-min strengths from every seed set at once, Kruskal's way: the edges taken in
+    # decreasing level, each joining two components (union-find) sets the strength of every
+    # pixel of the one without a set's seed to the edge's level when the other has one: the
+    # highest level at which the pixel and a seed lie in one component, which is the widest
+    # path's bottleneck. The same values as the bucket-queue flood (exact on integer levels,
+    # whatever the order of ties), each pixel set once a seed set; the sort and the
+    # union-find serve all sets. Returns (S, count) float32, level / LEVELS as the floods'
+    # (the float64 product, then float32).
+    sets = seeds.shape[0]
+    strength = np.zeros((sets, count), dtype=np.float32)
+    # Counting sort by level, highest first, of the edges' ends and levels (read in order
+    # below, not through an index: 1.3 x faster); level-0 edges raise nothing.
+    bucket = np.zeros(LEVELS + 1, dtype=np.int64)
+    for e in range(levels.size):
+        bucket[LEVELS - np.int64(levels[e])] += 1
+    m = 0
+    for rank in range(LEVELS + 1):
+        c = bucket[rank]
+        bucket[rank] = m
+        m += c
+    taken = bucket[LEVELS]
+    ends = np.empty((taken, 2), dtype=np.int32)
+    value = np.empty(taken, dtype=np.uint16)
+    for e in range(levels.size):
+        rank = LEVELS - np.int64(levels[e])
+        if rank < LEVELS:
+            j = bucket[rank]
+            bucket[rank] += 1
+            ends[j, 0], ends[j, 1], value[j] = first[e], second[e], levels[e]
+    # Components: each node's row (its root, path halving; the component's size, union by
+    # size; its members as a linked list, the next one and the root's last), one cache line
+    # for the row: 1.15 x faster than an array each; and a bit per seed set that it holds
+    # a seed of (at most 63 sets).
+    node = np.empty((count, 4), dtype=np.int32)   # parent, size, next member, last member
+    held = np.zeros(count, dtype=np.int64)
     for p in range(count):
-        if seeds[p]:
-            strength[p] = LEVELS
-            pix[used] = p
-            nxt[used] = head[LEVELS]
-            head[LEVELS] = used
-            used += 1
-    current = LEVELS
-    while current > 0:
-        e = head[current]
-        if e < 0:
-            current -= 1
+        node[p, 0], node[p, 1], node[p, 2], node[p, 3] = p, 1, -1, p
+    for s in range(sets):
+        for p in range(count):
+            if seeds[s, p]:
+                held[p] |= np.int64(1) << s
+                strength[s, p] = 1.0
+    for i in range(taken):
+        u = ends[i, 0]
+        while node[u, 0] != u:
+            node[u, 0] = node[node[u, 0], 0]
+            u = node[u, 0]
+        v = ends[i, 1]
+        while node[v, 0] != v:
+            node[v, 0] = node[node[v, 0], 0]
+            v = node[v, 0]
+        if u == v:
             continue
-        head[current] = nxt[e]
-        p = pix[e]
-        if done[p]:
-            continue
-        done[p] = True
-        for a in range(start[p], start[p + 1]):
-            q = other[a]
-            if done[q]:
-                continue
-            cand = min(current, level[a])
-            if cand > strength[q]:
-                strength[q] = cand
-                pix[used] = q
-                nxt[used] = head[cand]
-                head[cand] = used
-                used += 1
+        hu, hv = held[u], held[v]
+        if hu != hv:
+            reached = np.float32(np.int64(value[i]) * (1.0 / LEVELS))
+            for root, gain in ((v, hu & ~hv), (u, hv & ~hu)):
+                p = root if gain else -1
+                while p >= 0:
+                    for s in range(sets):
+                        if (gain >> s) & 1:
+                            strength[s, p] = reached
+                    p = node[p, 2]
+        if node[u, 1] < node[v, 1]:
+            u, v = v, u
+        node[v, 0] = u
+        node[u, 1] += node[v, 1]
+        node[node[u, 3], 2] = v
+        node[u, 3] = node[v, 3]
+        held[u] = hu | hv
     return strength
 
 
@@ -360,7 +372,7 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
 
     count: number of nodes; first, second: (E,) int node ids in [0, count) of each undirected
     edge; levels: (E,) uint16 affinity levels (``affinity_levels``); seeds: (count,) bool, or
-    (S, count) bool for S seed sets flooded on the same graph (built once).
+    (S, count) bool for S seed sets (one pass over the sorted edges for all of them).
     Returns (count,) or (S, count) float32 in [0, 1] (a multiple of 1/LEVELS).
     """
     first, second = np.asarray(first, dtype=np.int64), np.asarray(second, dtype=np.int64)
@@ -373,17 +385,12 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
     if first.size and (min(first.min(), second.min()) < 0
                        or max(first.max(), second.max()) >= count):
         raise ValueError('edge node ids must lie in [0, count)')
-    start, other, level = _adjacency(int(count), first, second, levels)
-    sets = [np.ascontiguousarray(s) for s in seeds.reshape(-1, int(count))]
-    # Every other set on the second thread, the rest here meanwhile.
-    later = [_SECOND.submit(_flood_adjacency, start, other, level, s) for s in sets[1::2]]
-    here = [_flood_adjacency(start, other, level, s) for s in sets[0::2]]
-    strength = np.empty((len(sets), int(count)), dtype=np.int64)
-    for i, values in enumerate(here):
-        strength[2 * i] = values
-    for i, future in enumerate(later):
-        strength[2 * i + 1] = future.result()
-    return (strength * (1.0 / LEVELS)).astype(np.float32).reshape(seeds.shape)
+    sets = seeds.reshape(-1, int(count))
+    strength = np.empty(sets.shape, dtype=np.float32)
+    for i in range(0, sets.shape[0], 63):
+        strength[i:i + 63] = _union_strengths(int(count), first, second, levels,
+                                              np.ascontiguousarray(sets[i:i + 63]))
+    return strength.reshape(seeds.shape)
 
 
 _SECOND = Worker('flood')   # every other seed set's flood
