@@ -7,9 +7,11 @@ import pytest
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
-                                                      connectedness_with_floor, flood_later,
+                                                      connectedness_with_floor,
+                                                      edge_sq_differences, flood_later,
                                                       fuzzy_connectedness,
-                                                      neighbour_sq_differences, region_edges)
+                                                      neighbour_sq_differences, region_edges,
+                                                      region_graph)
 
 
 def brute_force(features, seeds, sigma, threshold, connectivity, allowed, rounded=True):
@@ -172,6 +174,19 @@ def test_region_edges_are_the_grid_edges_inside_the_region(connectivity):
         assert np.array_equal(sq[part], d2[k].ravel()[pix[ok]])
     with pytest.raises(ValueError, match='allowed'):
         region_edges(allowed[1:], features)
+    # The same graph without the features, its nodes' pixels, their squared distances apart.
+    graph = region_graph(allowed, connectivity)
+    assert np.array_equal(graph.first, first) and np.array_equal(graph.second, second)
+    assert np.array_equal(graph.starts, starts)
+    assert np.array_equal(graph.rows * w + graph.cols, pix)
+    assert np.array_equal(edge_sq_differences(features, graph), sq)
+    with pytest.raises(ValueError, match='outside'):
+        edge_sq_differences(features[:, :-3], graph)
+    with pytest.raises(ValueError, match='allowed'):
+        region_graph(allowed.astype(np.uint8))
+    empty = region_graph(np.zeros((3, 4), bool), connectivity)
+    assert empty.first.size == 0 and empty.rows.size == 0
+    assert edge_sq_differences(features, empty).size == 0
 
 
 def test_edge_list_flood_of_several_seed_sets_is_each_ones():

@@ -1600,3 +1600,21 @@ def test_a_wide_local_mean_is_the_gaussian_one_at_half_size():
         assert half.shape == field.shape and half.dtype == np.float32
         assert np.abs(half - full).max() <= 0.005 * np.ptp(field)
     assert np.array_equal(seg._local_mean(field, 2.0), cv2.GaussianBlur(field, (0, 0), 2.0))
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_sampled_mean_sq_is_numpys_sum_of_the_sampled_differences(seed):
+    # The compiled squares summed by numpy: the very float of numpy's strided differences,
+    # on 1- to 3-channel features (2-D too), sizes not a multiple of 4, single rows and
+    # columns, a non-contiguous view.
+    rng = np.random.default_rng(seed)
+    for h, w, channels in [(37, 53, 3), (1, 9, 3), (9, 1, 2), (64, 41, 1), (5, 6, 0)]:
+        feats = rng.normal(0, 5, (h, w, channels)).astype(np.float32)
+        if channels == 0:
+            feats = rng.normal(0, 5, (2 * h, w)).astype(np.float32)[::2]
+        dx = np.diff(feats[::4], axis=1)
+        dy = np.diff(feats[:, ::4], axis=0)
+        total = float((dx * dx).sum() + (dy * dy).sum())
+        count = dx.shape[0] * dx.shape[1] + dy.shape[0] * dy.shape[1]
+        assert seg._sampled_mean_sq(feats) == max(total / max(count, 1), 1e-6)
+    assert seg._sampled_mean_sq(np.ones((8, 8, 3), np.float32)) == 1e-6

@@ -27,6 +27,7 @@ is the larger of those to each: a flood from one set started on the second threa
 only where it beats it, with the values of one flood from both.
 """
 from concurrent.futures import Future
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -35,7 +36,8 @@ from workpiece_grasp.core.workers import Worker
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
            'flood_later', 'connectedness_with_floor',
-           'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
+           'neighbour_sq_differences', 'region_edges', 'region_graph',
+           'edge_sq_differences', 'RegionGraph', 'affinity_levels', 'FORWARD_OFFSETS',
            'LEVELS']
 
 # (dy, dx) of the "forward" neighbours; each undirected edge is stored once, at its first
@@ -236,41 +238,92 @@ def connectedness_with_floor(levels, seeds, floor) -> np.ndarray:
     return (strength * (1.0 / LEVELS)).astype(np.float32)
 
 
-@numba.njit(cache=True)
-def _region_edges(allowed, features, directions):
-    # Node ids in row-major order; the edges direction by direction, each in row-major order
-    # of its first pixel; the squared distance summed channel by channel from 0 (the float32
-    # operations of ``neighbour_sq_differences``).
+@numba.njit(cache=True, nogil=True)
+def _region_topology(allowed, directions):
+    # Node ids in row-major order (each pixel's row and column kept: no division per edge);
+    # the edges direction by direction, each in row-major order of its first pixel.
     h, w = allowed.shape
-    node = np.full(h * w, -1, dtype=np.int64)
-    pixels = np.flatnonzero(allowed.ravel())
-    node[pixels] = np.arange(pixels.size)
-    first = np.empty(pixels.size * directions, dtype=np.int64)
-    second = np.empty(pixels.size * directions, dtype=np.int64)
-    sq = np.empty(pixels.size * directions, dtype=np.float32)
+    node = np.empty((h, w), dtype=np.int32)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            node[y, x] = count if allowed[y, x] else -1
+            count += allowed[y, x]
+    rows = np.empty(count, dtype=np.int32)
+    cols = np.empty(count, dtype=np.int32)
+    for y in range(h):
+        for x in range(w):
+            if allowed[y, x]:
+                rows[node[y, x]], cols[node[y, x]] = y, x
+    first = np.empty(count * directions, dtype=np.int64)
+    second = np.empty(count * directions, dtype=np.int64)
     starts = np.zeros(directions + 1, dtype=np.int64)
     m = 0
     for k in range(directions):
         dy = FORWARD_OFFSETS[k, 0]
         dx = FORWARD_OFFSETS[k, 1]
-        for i in range(pixels.size):
-            p = pixels[i]
-            py = p // w
-            px = p - py * w
-            qy = py + dy
-            qx = px + dx
-            if qy >= h or qx < 0 or qx >= w or not allowed[qy, qx]:
+        for i in range(count):
+            qy = rows[i] + dy
+            qx = cols[i] + dx
+            if qy >= h or qx < 0 or qx >= w or node[qy, qx] < 0:
                 continue
             first[m] = i
-            second[m] = node[qy * w + qx]
-            s = np.float32(0.0)
-            for c in range(features.shape[2]):
-                t = features[py, px, c] - features[qy, qx, c]
-                s += t * t
-            sq[m] = s
+            second[m] = node[qy, qx]
             m += 1
         starts[k + 1] = m
-    return first[:m], second[:m], sq[:m], starts
+    return first[:m], second[:m], starts, rows, cols
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_sq_differences(features, rows, cols, first, second):
+    # The squared distance of each edge's pixels, summed channel by channel from 0 (the
+    # float32 operations of ``neighbour_sq_differences``).
+    h, w, channels = features.shape
+    flat = features.reshape(h * w, channels)
+    pixel = rows.astype(np.int64) * w + cols
+    sq = np.empty(first.size, dtype=np.float32)
+    for e in range(first.size):
+        p, q = pixel[first[e]], pixel[second[e]]
+        s = np.float32(0.0)
+        for c in range(channels):
+            t = flat[p, c] - flat[q, c]
+            s += t * t
+        sq[e] = s
+    return sq
+
+
+class RegionGraph(NamedTuple):
+    """The pixel graph of a region (``region_graph``): (E,) int64 node ids of each
+    undirected edge (``first``, ``second``), (D + 1,) int64 ``starts`` (direction k's edges
+    are [starts[k], starts[k + 1])), and (N,) int32 ``rows``, ``cols`` of each node's pixel."""
+    first: np.ndarray
+    second: np.ndarray
+    starts: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+
+
+def region_graph(allowed, connectivity: int = 4) -> RegionGraph:
+    """The edges of ``region_edges`` without the features: the region's pixels (H x W bool
+    ``allowed``) are the nodes, numbered in row-major order; each undirected edge between two
+    neighbouring region pixels once, ordered by direction (FORWARD_OFFSETS) and then by its
+    first pixel in row-major order. Its squared feature distances: ``edge_sq_differences``."""
+    directions = _check_connectivity(connectivity)
+    allowed = np.asarray(allowed)
+    if allowed.ndim != 2 or allowed.dtype != bool:
+        raise ValueError(f'allowed must be an H x W bool array, got {allowed.dtype} '
+                         f'{allowed.shape}')
+    return RegionGraph(*_region_topology(np.ascontiguousarray(allowed), directions))
+
+
+def edge_sq_differences(features, graph: RegionGraph) -> np.ndarray:
+    """(E,) float32 squared feature distance of each edge of ``graph`` (``region_graph``),
+    the values of ``neighbour_sq_differences``. features: H x W (x C) numbers, H x W the
+    region's image."""
+    f = _check_features(features)
+    if graph.rows.size and (graph.rows.max() >= f.shape[0] or graph.cols.max() >= f.shape[1]):
+        raise ValueError(f'the region lies outside the features of shape {f.shape[:2]}')
+    return _edge_sq_differences(f, graph.rows, graph.cols, graph.first, graph.second)
 
 
 def region_edges(allowed, features, connectivity: int = 4):
@@ -284,11 +337,13 @@ def region_edges(allowed, features, connectivity: int = 4):
     starts: (D + 1,) int64, direction k's edges are [starts[k], starts[k + 1]).
     """
     f = _check_features(features)
-    directions = _check_connectivity(connectivity)
     allowed = np.asarray(allowed)
     if allowed.shape != f.shape[:2] or allowed.dtype != bool:
         raise ValueError(f'allowed must be a bool array of shape {f.shape[:2]}')
-    return _region_edges(np.ascontiguousarray(allowed), f, directions)
+    graph = region_graph(allowed, connectivity)
+    return graph.first, graph.second, _edge_sq_differences(f, graph.rows, graph.cols,
+                                                           graph.first, graph.second), \
+        graph.starts
 
 
 @numba.njit(cache=True, nogil=True)
