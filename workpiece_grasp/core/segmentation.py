@@ -393,8 +393,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   same mask: the minimal sink side does not depend on the flow, nor on the solver), and is
   cancelled when the rule stops at the second; BK takes it when it is done first.
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
-  carried-on pieces while the coarse features are computed, and floods one of the refine's
-  two seed sets (its kernels run without the GIL). None of it changes a result: the masks
+  carried-on pieces while the coarse features are computed, and flooded one of the refine's
+  two seed sets (its kernels run without the GIL) until the ninth round (below: both in one
+  pass here). None of it changes a result: the masks
   are bit-identical on the 80 sim scenes with and without it (nor do this round's other
   speed-ups: the K look-ahead, the compiled pieces, the CIELAB converted once). Measured
   interleaved with 18b8d3d on this 2-core machine, best of 3 per image, load 0.7 to 1.0:
@@ -511,6 +512,21 @@ Choices of ours (METHOD.md marks them **(ours)**):
   1.02 of the time); the Gaussian blur's 2.3 x slowdown at row pitches near 4 KiB (width
   961 to 1024 float32: OpenCV's column pass) worked round by padding (exact only with the
   last width % 8 columns redone: rare widths, no longer on the hot path).
+  A ninth round, the refine's, the same masks on the 80 scenes: the band's connectedness from
+  both seed sets in one pass on this thread by union-find over the edges in decreasing level
+  (``connectedness_on_edges``, Kruskal's order: the same max-min values; on the 7 slowest
+  scenes' bands 4.2 to 6.4 ms against 5.5 to 8.7 for the two bucket floods on two threads,
+  and that thread left to the rim check's work); the band's graph without the features
+  (``region_graph``) built before the look-ahead's box features are waited for, their
+  distances after (``edge_sq_differences``); the box's Potts sigma from one compiled pass
+  of squares summed by numpy as before (``_sampled_squares``: 2.6 against 5.5 ms on a
+  916 x 937 box). Interleaved with fa3c917, best of 3 on the 50 tuning scenes: load 2.0,
+  the refine median 53.5 -> 46.0 ms, mean 56.3 -> 47.0 (sum 0.84), the whole segmentation
+  median 167.9 -> 159.7, mean 179.4 -> 169.3 (sum 0.94); load 2.6, the whole median 117.2
+  -> 114.8, mean 128.0 -> 121.9, over 150 ms 13 -> 10 (sum 0.95); 20 held out, load 2.4,
+  the refine sum 0.87, the whole 0.93; the 7 slowest (4, 8, 9, 14, 25, 29, 41), best of 5:
+  the refine sum 360 -> 318 ms. BK's maxflow (7 to 23 ms on those
+  bands, the GIL held) and the box features (22 to 30 ms, or their wait) are the rest.
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
