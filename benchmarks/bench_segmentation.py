@@ -10,7 +10,8 @@ Prints the Table I style table, the mean error per method, the worst 5 samples, 
 image's rfc and GrabCut timed back to back; then issue 3's check (rfc at most 150 ms and at most
 0.1 x GrabCut per image) with the machine's load average, since the load moves the times, and
 rfc's processor time per image (rfc runs part of its work on a second thread, so on a loaded
-machine its time moves more than its processor time).
+machine its time moves more than its processor time), and a fixed workload's time before and
+after (``machine_probe``: the shared machine's own speed drifts).
 Pictures of the rfc method's worst 5 samples (cropped to the polygon, the image beside its
 errors: false object red, missed object blue, polygon yellow) go to --pictures (default: a
 temporary folder, named in the output). --compare-full N
@@ -50,6 +51,20 @@ def write_picture(path, image, polygon, mask, truth, margin=20):
     x1, y1 = np.minimum(pts.max(axis=(0, 1)) + margin, (w, h))
     both = np.hstack([image[y0:y1, x0:x1], out[y0:y1, x0:x1]])
     cv2.imwrite(str(path), cv2.cvtColor(both, cv2.COLOR_RGB2BGR))
+
+
+def machine_probe(repeats=9):
+    """Milliseconds of a fixed workload (OpenCV's Gaussian blur, sigma 8, of a seeded
+    1280 x 1024 float32 image), best of ``repeats``: this shared machine's speed drifts (the
+    same blur on a 916 x 937 box took 10.4 and 16.9 ms within half an hour on 2026-12-22),
+    so runs compare only with this beside them."""
+    image = np.random.default_rng(0).random((1024, 1280), dtype=np.float32)
+    best = float('inf')
+    for _ in range(repeats):
+        t = time.perf_counter()
+        cv2.GaussianBlur(image, (0, 0), 8.0)
+        best = min(best, time.perf_counter() - t)
+    return 1e3 * best
 
 
 def k_study(loaded, params, rule_rows):
@@ -134,7 +149,7 @@ def main() -> int:
     params = load_params(args.params)
     loaded = [_load(s) for s in samples]
     evaluate(loaded[:1], params, 'rfc')  # numba's cache load and OpenCV start-up, not timed
-    load_before = os.getloadavg()
+    load_before, probe_before = os.getloadavg(), machine_probe()
     table = {m: [] for m in METHODS}
     cpu = []   # rfc's processor time per image, all the process's threads together
     for i, sample in enumerate(loaded):
@@ -154,7 +169,8 @@ def main() -> int:
           f'{int(np.sum(rfc > 0.150))} over); rfc / GrabCut per image mean {ratio.mean():.3f}, '
           f'max {ratio.max():.3f} (limit 0.1: {int(np.sum(ratio > 0.1))} over); load average '
           f'(1 min) {load_before[0]:.2f} before, {os.getloadavg()[0]:.2f} after, '
-          f'{os.cpu_count()} cores')
+          f'{os.cpu_count()} cores; machine probe (machine_probe: a fixed blur) '
+          f'{probe_before:.1f} ms before, {machine_probe():.1f} after')
     cpu = np.array(cpu)
     print(f'rfc processor time per image (all its threads: the second one\'s look-ahead cut, '
           f'outline and floods, OpenCV\'s): median {1e3 * np.median(cpu):.0f} ms, mean '
