@@ -1490,18 +1490,19 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     d2 = neighbour_sq_differences(feats, params.connectivity)
     mean_sq = _mean_sq(d2)
     levels = affinity_levels(d2, params.sigma_psi * unit, params.affinity_threshold)
-    flat = _flat(levels)
-    exclude = exclude() if callable(exclude) else exclude
-    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
-                         share=params.seed_share, exclude=exclude,
-                         valid=_has_noise(cv2.cvtColor(np.ascontiguousarray(image),
-                                                       cv2.COLOR_RGB2GRAY)))
-    timings['features'] = time.perf_counter() - t
-    t = time.perf_counter()
-    # The background's flood from outside the polygon runs on the second thread meanwhile;
+    # The background's flood from outside the polygon runs on the second thread from here,
+    # while this one waits for the rim lines' hulls (``exclude``: drawn on the look-ahead
+    # thread, 3 to 15 ms of waiting on the slowest scenes) and floods from the object seeds;
     # the one from the holes inside, which need the object's, then goes only where it beats
     # it (``connectedness_with_floor``: the values of the flood from both at once).
     outside = flood_later(levels, ~inside)
+    flat = _flat(levels)
+    valid = _has_noise(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY))
+    exclude = exclude() if callable(exclude) else exclude
+    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
+                         share=params.seed_share, exclude=exclude, valid=valid)
+    timings['features'] = time.perf_counter() - t
+    t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
     # Holes: however well the target's pixels connect to the object seeds, a hole connects
     # only weakly (every path crosses the target's edge), and no background seed lies on its
