@@ -16,14 +16,18 @@ strength can only fall along it. That is O(n + levels), about 4x faster than a b
 No relaxation sweeps, no approximation beyond the stated rounding.
 
 The flood may be confined to an ``allowed`` region: paths then never leave it, and pixels
-outside it get connectedness 0. Several seed sets on one graph (``connectedness_on_edges``)
-are flooded two at a time, on the calling thread and a second one (the kernel runs without
-the GIL; each flood is the one it would be alone). The connectedness to a union of seed sets
+outside it get connectedness 0. On a graph given by its edges (``connectedness_on_edges``,
+the refine's band) the same values come from Kruskal's order instead: the edges by
+decreasing level (a counting sort), joined by union-find, a component's pixels given the
+level of the edge that first joins them to a seed; one pass for all seed sets, on the
+calling thread (the refine's two sets: 4.1 to 5.9 ms where the two bucket floods, one on
+each thread, took 5.5 to 8.7). The connectedness to a union of seed sets
 is the larger of those to each: a flood from one set started on the second thread
 (``flood_later``) is the floor from which the other's goes on (``connectedness_with_floor``)
 only where it beats it, with the values of one flood from both.
 """
 from concurrent.futures import Future
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -32,7 +36,8 @@ from workpiece_grasp.core.workers import Worker
 
 __all__ = ['fuzzy_connectedness', 'connectedness_from_levels', 'connectedness_on_edges',
            'flood_later', 'connectedness_with_floor',
-           'neighbour_sq_differences', 'region_edges', 'affinity_levels', 'FORWARD_OFFSETS',
+           'neighbour_sq_differences', 'region_edges', 'region_graph',
+           'edge_sq_differences', 'RegionGraph', 'affinity_levels', 'FORWARD_OFFSETS',
            'LEVELS']
 
 # (dy, dx) of the "forward" neighbours; each undirected edge is stored once, at its first
@@ -233,41 +238,92 @@ def connectedness_with_floor(levels, seeds, floor) -> np.ndarray:
     return (strength * (1.0 / LEVELS)).astype(np.float32)
 
 
-@numba.njit(cache=True)
-def _region_edges(allowed, features, directions):
-    # Node ids in row-major order; the edges direction by direction, each in row-major order
-    # of its first pixel; the squared distance summed channel by channel from 0 (the float32
-    # operations of ``neighbour_sq_differences``).
+@numba.njit(cache=True, nogil=True)
+def _region_topology(allowed, directions):
+    # Node ids in row-major order (each pixel's row and column kept: no division per edge);
+    # the edges direction by direction, each in row-major order of its first pixel.
     h, w = allowed.shape
-    node = np.full(h * w, -1, dtype=np.int64)
-    pixels = np.flatnonzero(allowed.ravel())
-    node[pixels] = np.arange(pixels.size)
-    first = np.empty(pixels.size * directions, dtype=np.int64)
-    second = np.empty(pixels.size * directions, dtype=np.int64)
-    sq = np.empty(pixels.size * directions, dtype=np.float32)
+    node = np.empty((h, w), dtype=np.int32)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            node[y, x] = count if allowed[y, x] else -1
+            count += allowed[y, x]
+    rows = np.empty(count, dtype=np.int32)
+    cols = np.empty(count, dtype=np.int32)
+    for y in range(h):
+        for x in range(w):
+            if allowed[y, x]:
+                rows[node[y, x]], cols[node[y, x]] = y, x
+    first = np.empty(count * directions, dtype=np.int64)
+    second = np.empty(count * directions, dtype=np.int64)
     starts = np.zeros(directions + 1, dtype=np.int64)
     m = 0
     for k in range(directions):
         dy = FORWARD_OFFSETS[k, 0]
         dx = FORWARD_OFFSETS[k, 1]
-        for i in range(pixels.size):
-            p = pixels[i]
-            py = p // w
-            px = p - py * w
-            qy = py + dy
-            qx = px + dx
-            if qy >= h or qx < 0 or qx >= w or not allowed[qy, qx]:
+        for i in range(count):
+            qy = rows[i] + dy
+            qx = cols[i] + dx
+            if qy >= h or qx < 0 or qx >= w or node[qy, qx] < 0:
                 continue
             first[m] = i
-            second[m] = node[qy * w + qx]
-            s = np.float32(0.0)
-            for c in range(features.shape[2]):
-                t = features[py, px, c] - features[qy, qx, c]
-                s += t * t
-            sq[m] = s
+            second[m] = node[qy, qx]
             m += 1
         starts[k + 1] = m
-    return first[:m], second[:m], sq[:m], starts
+    return first[:m], second[:m], starts, rows, cols
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_sq_differences(features, rows, cols, first, second):
+    # The squared distance of each edge's pixels, summed channel by channel from 0 (the
+    # float32 operations of ``neighbour_sq_differences``).
+    h, w, channels = features.shape
+    flat = features.reshape(h * w, channels)
+    pixel = rows.astype(np.int64) * w + cols
+    sq = np.empty(first.size, dtype=np.float32)
+    for e in range(first.size):
+        p, q = pixel[first[e]], pixel[second[e]]
+        s = np.float32(0.0)
+        for c in range(channels):
+            t = flat[p, c] - flat[q, c]
+            s += t * t
+        sq[e] = s
+    return sq
+
+
+class RegionGraph(NamedTuple):
+    """The pixel graph of a region (``region_graph``): (E,) int64 node ids of each
+    undirected edge (``first``, ``second``), (D + 1,) int64 ``starts`` (direction k's edges
+    are [starts[k], starts[k + 1])), and (N,) int32 ``rows``, ``cols`` of each node's pixel."""
+    first: np.ndarray
+    second: np.ndarray
+    starts: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+
+
+def region_graph(allowed, connectivity: int = 4) -> RegionGraph:
+    """The edges of ``region_edges`` without the features: the region's pixels (H x W bool
+    ``allowed``) are the nodes, numbered in row-major order; each undirected edge between two
+    neighbouring region pixels once, ordered by direction (FORWARD_OFFSETS) and then by its
+    first pixel in row-major order. Its squared feature distances: ``edge_sq_differences``."""
+    directions = _check_connectivity(connectivity)
+    allowed = np.asarray(allowed)
+    if allowed.ndim != 2 or allowed.dtype != bool:
+        raise ValueError(f'allowed must be an H x W bool array, got {allowed.dtype} '
+                         f'{allowed.shape}')
+    return RegionGraph(*_region_topology(np.ascontiguousarray(allowed), directions))
+
+
+def edge_sq_differences(features, graph: RegionGraph) -> np.ndarray:
+    """(E,) float32 squared feature distance of each edge of ``graph`` (``region_graph``),
+    the values of ``neighbour_sq_differences``. features: H x W (x C) numbers, H x W the
+    region's image."""
+    f = _check_features(features)
+    if graph.rows.size and (graph.rows.max() >= f.shape[0] or graph.cols.max() >= f.shape[1]):
+        raise ValueError(f'the region lies outside the features of shape {f.shape[:2]}')
+    return _edge_sq_differences(f, graph.rows, graph.cols, graph.first, graph.second)
 
 
 def region_edges(allowed, features, connectivity: int = 4):
@@ -281,76 +337,87 @@ def region_edges(allowed, features, connectivity: int = 4):
     starts: (D + 1,) int64, direction k's edges are [starts[k], starts[k + 1]).
     """
     f = _check_features(features)
-    directions = _check_connectivity(connectivity)
     allowed = np.asarray(allowed)
     if allowed.shape != f.shape[:2] or allowed.dtype != bool:
         raise ValueError(f'allowed must be a bool array of shape {f.shape[:2]}')
-    return _region_edges(np.ascontiguousarray(allowed), f, directions)
-
-
-@numba.njit(cache=True)
-def _adjacency(count, first, second, levels):
-    # Compressed rows: node i's neighbours other[start[i]:start[i + 1]], with their levels.
-    start = np.zeros(count + 1, dtype=np.int64)
-    for e in range(first.size):
-        start[first[e] + 1] += 1
-        start[second[e] + 1] += 1
-    for i in range(count):
-        start[i + 1] += start[i]
-    fill = start[:-1].copy()
-    other = np.empty(2 * first.size, dtype=np.int64)
-    level = np.empty(2 * first.size, dtype=np.int64)
-    for e in range(first.size):
-        a, b = first[e], second[e]
-        other[fill[a]] = b
-        level[fill[a]] = levels[e]
-        fill[a] += 1
-        other[fill[b]] = a
-        level[fill[b]] = levels[e]
-        fill[b] += 1
-    return start, other, level
+    graph = region_graph(allowed, connectivity)
+    return graph.first, graph.second, _edge_sq_differences(f, graph.rows, graph.cols,
+                                                           graph.first, graph.second), \
+        graph.starts
 
 
 @numba.njit(cache=True, nogil=True)
-def _flood_adjacency(start, other, level, seeds):
-    # _flood on compressed rows, the same bucket queue.
-    count = start.size - 1
-    strength = np.zeros(count, dtype=np.int64)
-    done = np.zeros(count, dtype=np.bool_)
-    head = np.full(LEVELS + 1, -1, dtype=np.int64)
-    cap = count + other.size
-    nxt = np.empty(cap, dtype=np.int64)
-    pix = np.empty(cap, dtype=np.int64)
-    used = 0
+def _union_strengths(count, first, second, levels, seeds):
+    # The max-min strengths from every seed set at once, Kruskal's way: the edges taken in
+    # decreasing level, each joining two components (union-find) sets the strength of every
+    # pixel of the one without a set's seed to the edge's level when the other has one: the
+    # highest level at which the pixel and a seed lie in one component, which is the widest
+    # path's bottleneck. The same values as the bucket-queue flood (exact on integer levels,
+    # whatever the order of ties), each pixel set once a seed set; the sort and the
+    # union-find serve all sets. Returns (S, count) float32, level / LEVELS as the floods'
+    # (the float64 product, then float32).
+    sets = seeds.shape[0]
+    strength = np.zeros((sets, count), dtype=np.float32)
+    # Counting sort by level, highest first, of the edges' ends and levels (read in order
+    # below, not through an index: 1.3 x faster); level-0 edges raise nothing.
+    bucket = np.zeros(LEVELS + 1, dtype=np.int64)
+    for e in range(levels.size):
+        bucket[LEVELS - np.int64(levels[e])] += 1
+    m = 0
+    for rank in range(LEVELS + 1):
+        c = bucket[rank]
+        bucket[rank] = m
+        m += c
+    taken = bucket[LEVELS]
+    ends = np.empty((taken, 2), dtype=np.int32)
+    value = np.empty(taken, dtype=np.uint16)
+    for e in range(levels.size):
+        rank = LEVELS - np.int64(levels[e])
+        if rank < LEVELS:
+            j = bucket[rank]
+            bucket[rank] += 1
+            ends[j, 0], ends[j, 1], value[j] = first[e], second[e], levels[e]
+    # Components: each node's row (its root, path halving; the component's size, union by
+    # size; its members as a linked list, the next one and the root's last), one cache line
+    # for the row: 1.15 x faster than an array each; and a bit per seed set that it holds
+    # a seed of (at most 63 sets).
+    node = np.empty((count, 4), dtype=np.int32)   # parent, size, next member, last member
+    held = np.zeros(count, dtype=np.int64)
     for p in range(count):
-        if seeds[p]:
-            strength[p] = LEVELS
-            pix[used] = p
-            nxt[used] = head[LEVELS]
-            head[LEVELS] = used
-            used += 1
-    current = LEVELS
-    while current > 0:
-        e = head[current]
-        if e < 0:
-            current -= 1
+        node[p, 0], node[p, 1], node[p, 2], node[p, 3] = p, 1, -1, p
+    for s in range(sets):
+        for p in range(count):
+            if seeds[s, p]:
+                held[p] |= np.int64(1) << s
+                strength[s, p] = 1.0
+    for i in range(taken):
+        u = ends[i, 0]
+        while node[u, 0] != u:
+            node[u, 0] = node[node[u, 0], 0]
+            u = node[u, 0]
+        v = ends[i, 1]
+        while node[v, 0] != v:
+            node[v, 0] = node[node[v, 0], 0]
+            v = node[v, 0]
+        if u == v:
             continue
-        head[current] = nxt[e]
-        p = pix[e]
-        if done[p]:
-            continue
-        done[p] = True
-        for a in range(start[p], start[p + 1]):
-            q = other[a]
-            if done[q]:
-                continue
-            cand = min(current, level[a])
-            if cand > strength[q]:
-                strength[q] = cand
-                pix[used] = q
-                nxt[used] = head[cand]
-                head[cand] = used
-                used += 1
+        hu, hv = held[u], held[v]
+        if hu != hv:
+            reached = np.float32(np.int64(value[i]) * (1.0 / LEVELS))
+            for root, gain in ((v, hu & ~hv), (u, hv & ~hu)):
+                p = root if gain else -1
+                while p >= 0:
+                    for s in range(sets):
+                        if (gain >> s) & 1:
+                            strength[s, p] = reached
+                    p = node[p, 2]
+        if node[u, 1] < node[v, 1]:
+            u, v = v, u
+        node[v, 0] = u
+        node[u, 1] += node[v, 1]
+        node[node[u, 3], 2] = v
+        node[u, 3] = node[v, 3]
+        held[u] = hu | hv
     return strength
 
 
@@ -360,7 +427,7 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
 
     count: number of nodes; first, second: (E,) int node ids in [0, count) of each undirected
     edge; levels: (E,) uint16 affinity levels (``affinity_levels``); seeds: (count,) bool, or
-    (S, count) bool for S seed sets flooded on the same graph (built once).
+    (S, count) bool for S seed sets (one pass over the sorted edges for all of them).
     Returns (count,) or (S, count) float32 in [0, 1] (a multiple of 1/LEVELS).
     """
     first, second = np.asarray(first, dtype=np.int64), np.asarray(second, dtype=np.int64)
@@ -373,17 +440,12 @@ def connectedness_on_edges(count: int, first, second, levels, seeds) -> np.ndarr
     if first.size and (min(first.min(), second.min()) < 0
                        or max(first.max(), second.max()) >= count):
         raise ValueError('edge node ids must lie in [0, count)')
-    start, other, level = _adjacency(int(count), first, second, levels)
-    sets = [np.ascontiguousarray(s) for s in seeds.reshape(-1, int(count))]
-    # Every other set on the second thread, the rest here meanwhile.
-    later = [_SECOND.submit(_flood_adjacency, start, other, level, s) for s in sets[1::2]]
-    here = [_flood_adjacency(start, other, level, s) for s in sets[0::2]]
-    strength = np.empty((len(sets), int(count)), dtype=np.int64)
-    for i, values in enumerate(here):
-        strength[2 * i] = values
-    for i, future in enumerate(later):
-        strength[2 * i + 1] = future.result()
-    return (strength * (1.0 / LEVELS)).astype(np.float32).reshape(seeds.shape)
+    sets = seeds.reshape(-1, int(count))
+    strength = np.empty(sets.shape, dtype=np.float32)
+    for i in range(0, sets.shape[0], 63):
+        strength[i:i + 63] = _union_strengths(int(count), first, second, levels,
+                                              np.ascontiguousarray(sets[i:i + 63]))
+    return strength.reshape(seeds.shape)
 
 
 _SECOND = Worker('flood')   # every other seed set's flood

@@ -393,8 +393,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   same mask: the minimal sink side does not depend on the flow, nor on the solver), and is
   cancelled when the rule stops at the second; BK takes it when it is done first.
 - Speed: besides that look-ahead, the second thread draws the rim lines and the outline's
-  carried-on pieces while the coarse features are computed, and floods one of the refine's
-  two seed sets (its kernels run without the GIL). None of it changes a result: the masks
+  carried-on pieces while the coarse features are computed, and flooded one of the refine's
+  two seed sets (its kernels run without the GIL) until the ninth round (below: both in one
+  pass here). None of it changes a result: the masks
   are bit-identical on the 80 sim scenes with and without it (nor do this round's other
   speed-ups: the K look-ahead, the compiled pieces, the CIELAB converted once). Measured
   interleaved with 18b8d3d on this 2-core machine, best of 3 per image, load 0.7 to 1.0:
@@ -511,6 +512,21 @@ Choices of ours (METHOD.md marks them **(ours)**):
   1.02 of the time); the Gaussian blur's 2.3 x slowdown at row pitches near 4 KiB (width
   961 to 1024 float32: OpenCV's column pass) worked round by padding (exact only with the
   last width % 8 columns redone: rare widths, no longer on the hot path).
+  A ninth round, the refine's, the same masks on the 80 scenes: the band's connectedness from
+  both seed sets in one pass on this thread by union-find over the edges in decreasing level
+  (``connectedness_on_edges``, Kruskal's order: the same max-min values; on the 7 slowest
+  scenes' bands 4.2 to 6.4 ms against 5.5 to 8.7 for the two bucket floods on two threads,
+  and that thread left to the rim check's work); the band's graph without the features
+  (``region_graph``) built before the look-ahead's box features are waited for, their
+  distances after (``edge_sq_differences``); the box's Potts sigma from one compiled pass
+  of squares summed by numpy as before (``_sampled_squares``: 2.6 against 5.5 ms on a
+  916 x 937 box). Interleaved with fa3c917, best of 3 on the 50 tuning scenes: load 2.0,
+  the refine median 53.5 -> 46.0 ms, mean 56.3 -> 47.0 (sum 0.84), the whole segmentation
+  median 167.9 -> 159.7, mean 179.4 -> 169.3 (sum 0.94); load 2.6, the whole median 117.2
+  -> 114.8, mean 128.0 -> 121.9, over 150 ms 13 -> 10 (sum 0.95); 20 held out, load 2.4,
+  the refine sum 0.87, the whole 0.93; the 7 slowest (4, 8, 9, 14, 25, 29, 41), best of 5:
+  the refine sum 360 -> 318 ms. BK's maxflow (7 to 23 ms on those
+  bands, the GIL held) and the box features (22 to 30 ms, or their wait) are the rest.
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -531,8 +547,9 @@ import numpy as np
 from workpiece_grasp.core.fuzzy_connectedness import (FORWARD_OFFSETS, LEVELS, affinity_levels,
                                                       connectedness_from_levels,
                                                       connectedness_on_edges,
-                                                      connectedness_with_floor, flood_later,
-                                                      neighbour_sq_differences, region_edges)
+                                                      connectedness_with_floor,
+                                                      edge_sq_differences, flood_later,
+                                                      neighbour_sq_differences, region_graph)
 from workpiece_grasp.core.grid_flow import GridFlow
 from workpiece_grasp.core.workers import Worker
 
@@ -1485,11 +1502,35 @@ def _pair_sq_differences(feats, valid, step):
 
 def _sampled_mean_sq(feats) -> float:
     # _mean_sq from the horizontal pairs of every 4th row and the vertical ones of every 4th
-    # column: the same expectation at a sixteenth of the work.
-    dx = np.diff(feats[::4], axis=1)
-    dy = np.diff(feats[:, ::4], axis=0)
-    total = float((dx * dx).sum() + (dy * dy).sum())
+    # column: the same expectation at a sixteenth of the work. The squares of
+    # np.diff(feats[::4], axis=1) and np.diff(feats[:, ::4], axis=0) in one compiled pass
+    # (``_sampled_squares``), summed by numpy as before: the same sum; 2.6 against 5.5 ms on
+    # a 916 x 937 box.
+    dx, dy = _sampled_squares(np.ascontiguousarray(feats if feats.ndim == 3
+                                                   else feats[:, :, None]))
+    total = float(dx.sum() + dy.sum())
     return max(total / max(dx.shape[0] * dx.shape[1] + dy.shape[0] * dy.shape[1], 1), 1e-6)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sampled_squares(feats):
+    # The float32 squares of the differences of horizontal neighbours on every 4th row and
+    # of vertical ones on every 4th column, in the shapes and order of np.diff's arrays.
+    h, w, channels = feats.shape
+    rows, cols = (h + 3) // 4, (w + 3) // 4
+    dx = np.empty((rows, max(w - 1, 0), channels), dtype=np.float32)
+    for i in range(rows):
+        for x in range(w - 1):
+            for c in range(channels):
+                t = feats[4 * i, x + 1, c] - feats[4 * i, x, c]
+                dx[i, x, c] = t * t
+    dy = np.empty((max(h - 1, 0), cols, channels), dtype=np.float32)
+    for y in range(h - 1):
+        for j in range(cols):
+            for c in range(channels):
+                t = feats[y + 1, 4 * j, c] - feats[y, 4 * j, c]
+                dy[y, j, c] = t * t
+    return dx, dy
 
 
 def _flat(levels) -> np.ndarray:
@@ -1527,18 +1568,19 @@ def _rfc_terms(image, inside, params, exclude=None, surround=None):
     d2 = neighbour_sq_differences(feats, params.connectivity)
     mean_sq = _mean_sq(d2)
     levels = affinity_levels(d2, params.sigma_psi * unit, params.affinity_threshold)
-    flat = _flat(levels)
-    exclude = exclude() if callable(exclude) else exclude
-    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
-                         share=params.seed_share, exclude=exclude,
-                         valid=_has_noise(cv2.cvtColor(np.ascontiguousarray(image),
-                                                       cv2.COLOR_RGB2GRAY)))
-    timings['features'] = time.perf_counter() - t
-    t = time.perf_counter()
-    # The background's flood from outside the polygon runs on the second thread meanwhile;
+    # The background's flood from outside the polygon runs on the second thread from here,
+    # while this one waits for the rim lines' hulls (``exclude``: drawn on the look-ahead
+    # thread, 3 to 15 ms of waiting on the slowest scenes) and floods from the object seeds;
     # the one from the holes inside, which need the object's, then goes only where it beats
     # it (``connectedness_with_floor``: the values of the flood from both at once).
     outside = flood_later(levels, ~inside)
+    flat = _flat(levels)
+    valid = _has_noise(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY))
+    exclude = exclude() if callable(exclude) else exclude
+    seeds = object_seeds(feats, inside, params.seed_core, params.seed_spread, flat=flat,
+                         share=params.seed_share, exclude=exclude, valid=valid)
+    timings['features'] = time.perf_counter() - t
+    t = time.perf_counter()
     mu_object = connectedness_from_levels(levels, seeds, allowed=inside)
     # Holes: however well the target's pixels connect to the object seeds, a hole connects
     # only weakly (every path crosses the target's edge), and no background seed lies on its
@@ -3645,10 +3687,15 @@ class _EarlyBox:
             return None
         return _box_features(crop, self.box, params, lab)
 
+    def tell(self, box):
+        """The final box, told ahead of ``features_for``: the worker leaves out the features
+        of another box from then on."""
+        self.final = box
+
     def features_for(self, box):
         """The features of ``box`` (``_box_features``' tuple) if they are the guess's, else
         None without waiting for them."""
-        self.final = box
+        self.tell(box)
         self.known.wait()
         return self.future.result() if self.box == box else None
 
@@ -3664,21 +3711,30 @@ def _refine(crop, inside, coarse, params, k, lab=None, early=None):
     ``_EarlyBox``, its features used when its box is this band's (the same values).
     """
     band, ring, box = _band(coarse, inside, params.band_radius)
-    guess = None if early is None else early.features_for(box)
+    if early is not None:
+        early.tell(box)
     if box is None:
+        if early is not None:
+            early.features_for(box)
         return coarse, 0
-    # Everything on the box around the band and its ring: the features (their noise unit and
-    # Potts sigma are the box's), the graph of the allowed pixels in row-major order.
+    # Everything on the box around the band and its ring: the graph of the allowed pixels in
+    # row-major order (what needs no features first, while the look-ahead's features may
+    # still be computed on the second thread), the features (their noise unit and Potts
+    # sigma are the box's).
+    x0, y0, bw, bh = box
+    window = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+    allowed_box = (band | ring)[window]
+    edges = region_graph(allowed_box, params.connectivity)
+    first, second, starts = edges.first, edges.second, edges.starts
+    in_band, side = band[window][allowed_box], coarse[window][allowed_box]
+    guess = None if early is None else early.features_for(box)
     _, feats, unit, mean_sq = guess if guess is not None and guess[0] == box \
         else _box_features(crop, box, params, lab)
-    x0, y0, bw, bh = box
-    box = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    allowed_box = (band | ring)[box]
-    first, second, sq, starts = region_edges(allowed_box, feats, params.connectivity)
+    box = window
+    sq = edge_sq_differences(feats, edges)
     levels = affinity_levels(sq, params.sigma_psi * unit, params.affinity_threshold)
     weight = potts_weights(sq[None, None], mean_sq)[0, 0]
     weight[starts[2]:] *= np.float32(1.0 / np.sqrt(2.0))
-    in_band, side = band[box][allowed_box], coarse[box][allowed_box]
     # The flood on the band's own graph: the values of a flood confined to ``allowed``.
     mu_object, mu_background = connectedness_on_edges(
         in_band.size, first, second, levels, np.stack([~in_band & side, ~in_band & ~side]))
