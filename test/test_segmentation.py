@@ -1505,6 +1505,12 @@ def test_load_kernels_loads_both_coarse_solvers():
     from workpiece_grasp.core import grid_flow
     seg.load_kernels()
     assert grid_flow._push_relabel.signatures and seg._grid_edges.signatures
+    # And the rim check's that its image does not reach: the hue test on a box (numba's
+    # layout 'A') as well as on a whole image, the bays' and the tint rule's.
+    layouts = {sig[0].layout for sig in seg._likelier_there.signatures}
+    assert layouts >= {'C', 'A'}
+    assert seg._near_points.signatures and seg._stamped.signatures and \
+        seg._middle_pair.signatures
 
 
 def test_chroma_kernels_are_numpys():

@@ -3925,9 +3925,17 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     flow = GridFlow(np.ones((4, 8, 8)), ~free)
     flow.add_terminals(np.where(free, 2.0, 0.0), np.zeros((8, 8)))
     flow.min_cut()
-    # The faces' hue test, which that image does not reach.
-    _likelier_there(np.zeros((1, 1, 3), np.uint8), np.zeros(CHROMA_BINS ** 2),
-                    np.zeros(CHROMA_BINS ** 2), CHROMA_BINS, 1)
+    # The faces' hue test, which that image does not reach (on the whole image and on a box
+    # of it: numba's two array layouts).
+    for lab in (np.zeros((1, 1, 3), np.uint8), np.zeros((2, 3, 3), np.uint8)[:, :2]):
+        _likelier_there(lab, np.zeros(CHROMA_BINS ** 2), np.zeros(CHROMA_BINS ** 2),
+                        CHROMA_BINS, 1)
+    # The bays' tests at the hull's edge middles (columns of an array) and their ring.
+    points, middles = np.zeros(1, np.int64), np.zeros((2, 2), np.int64)
+    _near_points(points, points, middles[:, 0], middles[:, 1], 2)
+    _stamped((2, 2), points, points, *_DISC_17)
+    # The tint rule's medians (that image's tints do not part).
+    _median(np.zeros(3, np.float32))
     # The rim cut's regions and the bays' mouth frame, which it does not reach either.
     _largest_labels(np.zeros((2, 2), np.int32), 2, 0.5)
     _bay_frame(np.zeros((3, 3), bool)[1:, 1:], 0, 0, 0.0, 0.0, np.eye(2), 1.0, 3,
