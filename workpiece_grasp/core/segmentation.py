@@ -2037,18 +2037,9 @@ def _reach_holes(lines, coarse, inside, band_radius, params) -> _RimHoles:
 def _largest_labels(labels, count, share):
     # H x W bool: the pixels of the labels in [1, count) whose pixel count is at least
     # ``share`` of the largest's (one pass to count, one to look up). Counted run by run
-    # along the rows (a pixel at a time, each count waited for the last one's store: 2.0
-    # against 0.8 ms on scene 04's 910 x 930 box).
-    h, w = labels.shape
-    area = np.zeros(count, np.int64)
-    for y in range(h):
-        x = 0
-        while x < w:
-            label, start = labels[y, x], x
-            x += 1
-            while x < w and labels[y, x] == label:
-                x += 1
-            area[label] += x - start
+    # along the rows, by ``_label_stats`` (a pixel at a time, each count waited for the last
+    # one's store: 2.0 against 0.8 ms on scene 04's 910 x 930 box).
+    area = _label_stats(labels, count)[:, 4]
     largest = area[1:].max()
     keep = np.zeros(count, np.bool_)
     for label in range(1, count):
