@@ -530,9 +530,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   A tenth round, the rim check's, the same masks on the 80 scenes and 96 photo-like runs:
   the rules' box, pixel count and filled mask measured once a mask (``_MaskFacts``: the
   rules mostly leave the mask as it is, and six of them filled it afresh); the faces' hue
-  test on their box (scene 48: 12 to 14 -> 2 to 3.5 ms); the tint rule's blurred block means and the
-  clipped area's pixels on the second thread (``_tint_frame``, ``_clipping``: OpenCV's,
-  without the GIL), queued behind the steps and the soft edges; the rim cut's largest
+  test on their box (scene 48: 12 to 14 -> 2 to 3.5 ms); the tint rule's blurred block
+  means and the clipped area's pixels on the second thread (``_tint_frame``,
+  ``_clipping``: OpenCV's, without the GIL), queued behind the steps and the soft edges; the rim cut's largest
   regions counted run by run (2.0 -> 0.8 ms on scene 04's box) and its pixel counts by
   count_nonzero; the bays' chord and turn tests read at the hull's edge middles
   (``_near_points``) and their ring stamped from the piece's pixels (``_stamped``: the
