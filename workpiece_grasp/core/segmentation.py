@@ -530,24 +530,24 @@ Choices of ours (METHOD.md marks them **(ours)**):
   A tenth round, the rim check's, the same masks on the 80 scenes and 96 photo-like runs:
   the rules' box, pixel count and filled mask measured once a mask (``_MaskFacts``: the
   rules mostly leave the mask as it is, and six of them filled it afresh); the faces' hue
-  test on their box (scene 48: 12 to 14 -> 2 to 3.5 ms); the tint rule's blurred block
-  means and the clipped area's pixels on the second thread (``_tint_frame``,
-  ``_clipping``: OpenCV's, without the GIL), queued behind the steps and the soft edges; the rim cut's largest
-  regions counted run by run (2.0 -> 0.8 ms on scene 04's box) and its pixel counts by
-  count_nonzero; the bays' chord and turn tests read at the hull's edge middles
-  (``_near_points``) and their ring stamped from the piece's pixels (``_stamped``: the
-  17 x 17 ellipse's dilation of a long piece's window took 1 to 4 ms); the enclosed faces'
-  hull and outline drawn when a region needs them, the outline on its window; the rimless
+  test on their box (scene 48: 12 to 14 -> 2 to 3.5 ms); the tint rule's blurred block means
+  and the clipped area's pixels on the second thread (``_tint_frame``, ``_clipping``:
+  OpenCV's, without the GIL), queued behind the steps and the soft edges; the rim cut's
+  largest regions counted run by run (2.0 -> 0.8 ms on scene 04's box) and its pixel counts
+  by count_nonzero; the bays' chord and turn tests read at the hull's edge middles
+  (``_near_points``) and their ring stamped from the piece's pixels (``_stamped``: the 17 x
+  17 ellipse's dilation of a long piece's window took 1 to 4 ms); the enclosed faces' hull
+  and outline drawn when a region needs them, the outline on its window; the rimless
   patches' holes labelled on the mask's box; the outline's dilation on the mask's box; the
-  rim ellipse's second fit only when the circle does not do. Interleaved with 58d0955 in
-  one process, best of 3 on the 50 tuning scenes, load 2.5 to 4.5: the rim check median
-  36.7 -> 34.6 ms, mean 40.3 -> 36.5 (sum 0.90), max 100.9 -> 60.8, the nine slowest mean
-  60.8 -> 47.2; the whole segmentation sum 0.95 (in separate processes, best of 3, load
-  4.4: median 171.8 -> 154.4 ms, mean 182.9 -> 172.5, sum 0.94). What is left: the soft
-  edges (Canny on the crop, 5 to 14 ms) on this thread when the steps are still being drawn
-  after the rim cut (the faster rim cut leaves them less time: 4 to 6 of the 6 slowest
-  scenes against 3; waiting for them instead, one run on those 6: 0.95 of the rim check
-  against 0.88), and OpenCV's labellings (about 2 ms each on a crop).
+  rim ellipse's second fit only when the circle does not do. Interleaved with 58d0955 in one
+  process, best of 3 on the 50 tuning scenes, load 2.5 to 4.5: the rim check median 36.7 ->
+  34.6 ms, mean 40.3 -> 36.5 (sum 0.90), max 100.9 -> 60.8, the nine slowest mean 60.8 ->
+  47.2; the whole segmentation sum 0.95 (in separate processes, best of 3, load 4.4: median
+  171.8 -> 154.4 ms, mean 182.9 -> 172.5, sum 0.94). What is left: the soft edges (Canny on
+  the crop, 5 to 14 ms) on this thread when the steps are still being drawn after the rim
+  cut (the faster rim cut leaves them less time: 4 to 6 of the 6 slowest scenes against 3;
+  waiting for them instead, one run on those 6: 0.95 of the rim check against 0.88), and
+  OpenCV's labellings (about 2 ms each on a crop).
   Tried and dropped: the 17 x 17 ellipse as a union of six rectangles (OpenCV's separable
   dilations: 3.0 against 2.6 ms on a 920 x 920 window).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
