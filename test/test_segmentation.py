@@ -650,6 +650,30 @@ def test_rim_cut_with_its_holes_drawn_apart_from_the_mask_is_the_same(scene):
     assert not seg._rim_holes(lines, plate.size, 200.0, 0.6, off).round    # (none centred)
 
 
+def test_rim_side_sets_the_seed_hulls_from_the_lines_pieces_or_their_error():
+    img, plate, _ = _rimmed_plate()
+    params = SegmentationParams()
+    factor = int(params.scale)
+    small = cv2.resize(plate.view(np.uint8), None, fx=1 / factor, fy=1 / factor,
+                       interpolation=cv2.INTER_NEAREST) > 0
+    hulls = seg.Future()
+    lines, _ = seg._rim_side(img, small, params, factor, None, hulls)
+    expected = seg._curl_hulls(lines.labels, lines.stats, lines.pieces, lines.width, small,
+                               factor, params.seed_core, params.seed_rim_depth)
+    np.testing.assert_array_equal(hulls.result(), expected)
+    assert expected.any()                            # (the hole's rim)
+    # The kept pieces' pixels: the compiled lookup, numpy's table[labels].
+    kept = np.isin(np.arange(lines.stats.shape[0]), lines.pieces)
+    np.testing.assert_array_equal(lines.rim, kept[lines.labels])
+    assert lines.rim.any()
+    # A failure there (here: no polygon to draw the hulls on) leaves no main thread
+    # waiting on the hulls: the Future holds the error.
+    failed = seg.Future()
+    with pytest.raises(Exception) as raised:
+        seg._rim_side(img, None, params, factor, None, failed)
+    assert failed.exception(timeout=0) is raised.value
+
+
 def test_largest_labels_are_those_of_at_least_a_share_of_the_largest():
     # Areas 5, 2 and 3 (label 0 is the background, never kept).
     labels = np.array([[1, 1, 1, 0, 2], [1, 1, 0, 3, 2], [0, 0, 0, 3, 3]], np.int32)

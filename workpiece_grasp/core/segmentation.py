@@ -550,6 +550,17 @@ Choices of ours (METHOD.md marks them **(ours)**):
   OpenCV's labellings (about 2 ms each on a crop).
   Tried and dropped: the 17 x 17 ellipse as a union of six rectangles (OpenCV's separable
   dilations: 3.0 against 2.6 ms on a 920 x 920 window).
+  The rim lines' round, the same masks on the 80 scenes: the seeds' hulls (``_curl_hulls``)
+  set for the main thread as soon as the line pieces are known, before the kept pieces'
+  pixels and the float lightness; that lookup compiled, without the GIL (``_looked_up``:
+  0.5 to 0.9 against 1.2 to 2.9 ms on the 6 slowest crops), the noise histogram without
+  the GIL too, the strength divided in place (``_rim_lines`` 4.9 to 7.7 -> 4.1 to 6.3 ms,
+  best of 15 interleaved). Interleaved with 715f0c4, best of 3 on the 50 tuning scenes,
+  load 2.1 to 3.5: mean 110.6 -> 107.4 ms and 128.2 -> 123.4 (sums 0.972 and 0.963),
+  median 104.6 -> 102.2 and 116.3 -> 112.7. Tried and dropped: the 7 x 7 ellipse's
+  black-hat as a union of three rectangles (exact, 0.9 to 2.4 against 0.6 to 1.6 ms); 4
+  interleaved histograms for the noise (no faster); OpenCV's other labellings (SAUF, BBDT:
+  no faster, SAUF's labels differ).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
@@ -1691,17 +1702,17 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
     # Both jobs are done before push-relabel's look-ahead needs that thread (drawn during
     # the cut instead, the outline delayed the look-ahead: the same mean, slower cuts).
     # 'rim_lines' in the timings is the lines' time on that thread.
-    lines, outline = None, None
+    lines, outline, hulls = None, None, Future()
     if params.rim_level > 0:
-        rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab)
+        rim = _LOOK_AHEAD.submit(_rim_side, crop, small_inside, params, factor, lab, hulls)
         if params.face_level > 0 or params.rim_gap > 0:
             outline = _LOOK_AHEAD.submit(lambda: _outline_pieces(rim.result()[0], inside,
                                                                  params.rim_gap))
     unary_object, unary_background, pairs, seeds, separable, times = _rfc_terms(
-        small, small_inside, params, (lambda: rim.result()[1]) if params.rim_level > 0
-        else None, surround)
+        small, small_inside, params, hulls.result if params.rim_level > 0 else None,
+        surround)
     if params.rim_level > 0:
-        lines, _, timings['rim_lines'] = rim.result()
+        lines, timings['rim_lines'] = rim.result()
     timings.update(times)
     t = time.perf_counter()
     background, own = _labelling_energies(unary_object, unary_background, pairs,
@@ -1854,14 +1865,24 @@ def _early_steps(lightness, mask, level):
     return where, _LOOK_AHEAD.submit(_lightness_steps, lightness[y0:y1, x0:x1], level)
 
 
-def _rim_side(crop, small_inside, params, factor, lab):
-    # The rim lines of the crop (``_rim_lines``), the hulls they keep seeds out of at the
-    # cut's resolution (``_curl_hulls``; None without), and the seconds they took.
+def _rim_side(crop, small_inside, params, factor, lab, hulls: Future):
+    # The rim lines of the crop (``_rim_lines``) and the seconds they took; the hulls they
+    # keep seeds out of at the cut's resolution (``_curl_hulls``; None without) set on
+    # ``hulls`` as soon as the line pieces are known, before the lines' last full-crop
+    # steps: the main thread waits for them.
     t = time.perf_counter()
-    lines = _rim_lines(crop, params.rim_level, params.rim_width, lab)
-    exclude = None if params.seed_rim_depth <= 0 else _curl_hulls(
-        lines, small_inside, factor, params.seed_core, params.seed_rim_depth)
-    return lines, exclude, time.perf_counter() - t
+
+    def seed_hulls(labels, stats, pieces):
+        hulls.set_result(None if params.seed_rim_depth <= 0 else _curl_hulls(
+            labels, stats, pieces, int(params.rim_width), small_inside, factor,
+            params.seed_core, params.seed_rim_depth))
+    try:
+        lines = _rim_lines(crop, params.rim_level, params.rim_width, lab, seed_hulls)
+    except BaseException as error:
+        if not hulls.done():
+            hulls.set_exception(error)   # (not a main thread waiting for ever)
+        raise
+    return lines, time.perf_counter() - t
 
 
 def rim_check(image, mask, level: float = 4.0, width: int = 7, share: float = 0.5,
@@ -1913,9 +1934,12 @@ class RimLines(NamedTuple):
     lab: np.ndarray        # H x W x 3 uint8: the image's CIELAB (cv2)
 
 
-def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None) -> RimLines:
+def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None,
+               on_pieces=None) -> RimLines:
     """The rim check's thin dark lines (``RimLines``). image: H x W x 3 uint8 RGB; level and
-    width as in ``rim_check``; lab: optional, the image's CIELAB if converted."""
+    width as in ``rim_check``; lab: optional, the image's CIELAB if converted. on_pieces:
+    optional function of (labels, stats, pieces) as in ``RimLines``, called as soon as
+    they are known."""
     if lab is None:
         lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2Lab)
     lightness8 = cv2.extractChannel(lab, 0)
@@ -1925,19 +1949,34 @@ def _rim_lines(image, level: float = 4.0, width: int = 7, lab=None) -> RimLines:
     element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(width), int(width)))
     # On the 8-bit L*: the closing is never below the image, so the black-hat is the float
     # one's exactly, at a third of its time.
-    strength = cv2.morphologyEx(lightness8, cv2.MORPH_BLACKHAT, element).astype(np.float32) \
-        / max(noise, 0.5)
+    # (Divided in place: the same float32 quotients, one full-crop temporary fewer.)
+    strength = cv2.morphologyEx(lightness8, cv2.MORPH_BLACKHAT, element).astype(np.float32)
+    strength /= np.float32(max(noise, 0.5))
     rim = strength > level
     # Lines, not specks of noise: rim pieces of at least 3 widths' worth of pixels.
-    count, labels, stats = _components(rim.astype(np.uint8), connectivity=8)
+    count, labels, stats = _components(rim.view(np.uint8), connectivity=8)
     pieces = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= 3 * int(width)) + 1
+    if on_pieces is not None:
+        on_pieces(labels, stats, pieces)
     kept = np.zeros(count, dtype=bool)
     kept[pieces] = True
-    return RimLines(kept[labels], labels, stats, pieces, int(width),
+    return RimLines(_looked_up(kept, labels), labels, stats, pieces, int(width),
                     lightness8.astype(np.float32), strength, max(noise, 0.5), lab)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
+def _looked_up(table, labels):
+    # table[labels] (H x W) for an H x W int array ``labels`` of indices into the 1-d
+    # ``table``: numpy's fancy indexing took 1.2 to 2.9 ms on the slowest scenes' crops
+    # (the rim's kept pieces), this loop 0.5 to 0.9, without the GIL.
+    out = np.empty(labels.shape, table.dtype)
+    for y in range(labels.shape[0]):
+        for x in range(labels.shape[1]):
+            out[y, x] = table[labels[y, x]]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _row_step_histogram(values, row_step):
     # Counts of |difference| of horizontal neighbours in every ``row_step``-th row of an
     # H x W uint8 image, pairs with a level saturated or black (``_has_noise``) left out.
@@ -3509,15 +3548,17 @@ def _turn_sectors(hull, near, sectors=12, ok=None):
     return int(np.unique(((angle + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors).size)
 
 
-def _curl_hulls(lines, inside, factor: int, core: float, depth: float, turn_sectors=6):
+def _curl_hulls(labels, stats, pieces, width: int, inside, factor: int, core: float,
+                depth: float, turn_sectors=6):
     """h x w bool on the grid of ``inside`` (the polygon at 1 / ``factor`` of the lines'
-    resolution): the convex hulls of the rim pieces (``_rim_lines``'s ``lines``) that turn
-    through ``turn_sectors`` of 12 directions (180 degrees: a hole's rim, a bay's U, even when
-    it shows on one side and round the end only) and whose pixels lie, by their median, at
-    least ``depth`` times the polygon's inner radius from its edge, where a part's outline
-    does not run; a hull that covers half of the polygon's core (distance to the edge at
-    least ``core`` of the largest) is the part's, not a hole's."""
-    labels, stats, pieces, width = lines.labels, lines.stats, lines.pieces, lines.width
+    resolution): the convex hulls of the rim pieces (``labels``, ``stats``, ``pieces`` and
+    ``width`` as in ``RimLines``) that turn through ``turn_sectors`` of 12 directions (180
+    degrees: a hole's rim, a bay's U, even when it shows on one side and round the end only)
+    and whose pixels lie, by their median, at least ``depth`` times the polygon's inner
+    radius from its edge, where a part's outline does not run; a hull that covers half of
+    the polygon's core (distance to the edge at least ``core`` of the largest) is the
+    part's, not a hole's. (Not the ``RimLines``: drawn before its last steps,
+    ``_rim_side``.)"""
     out = np.zeros(inside.shape, np.uint8)
     dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
     core_mask = dist >= core * dist.max()
