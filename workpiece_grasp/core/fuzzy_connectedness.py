@@ -341,9 +341,7 @@ def region_edges(allowed, features, connectivity: int = 4):
     if allowed.shape != f.shape[:2] or allowed.dtype != bool:
         raise ValueError(f'allowed must be a bool array of shape {f.shape[:2]}')
     graph = region_graph(allowed, connectivity)
-    return graph.first, graph.second, _edge_sq_differences(f, graph.rows, graph.cols,
-                                                           graph.first, graph.second), \
-        graph.starts
+    return graph.first, graph.second, edge_sq_differences(f, graph), graph.starts
 
 
 @numba.njit(cache=True, nogil=True)

@@ -436,8 +436,9 @@ Choices of ours (METHOD.md marks them **(ours)**):
   labels and queues in ``grid_flow`` (no faster); OpenCV's bilateral filter split by rows
   between the two threads (bit-identical, no faster on the shared machine).
   A fifth round, the same masks on the 80 scenes: the a*, b* histograms and the faces' hue
-  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, ``_likelier_there``:
-  no bin image or gathered copies, 10 to 17 ms an image less on the slowest scenes); the
+  test by compiled passes over the CIELAB pixels (``_chroma_histogram``, now in
+  ``_lab_histograms``; ``_likelier_there``: no bin image or gathered copies, 10 to 17 ms an
+  image less on the slowest scenes); the
   upscaling block by block (no division a pixel); on the second thread, the enclosed faces'
   barriers during the refine (``_face_barriers``: no mask in them) and the step holes' steps
   of lightness during the rim cut, for the refined mask's box (``_early_steps``: used where
@@ -1500,11 +1501,11 @@ def _noise_unit(feats, valid=None) -> float:
     if d2.size == 0:
         d2 = _pair_sq_differences(feats, every, step)
     if d2.size:
-        # The middle one or two squared distances (their square roots are the middle
-        # distances: the root keeps the order), then np.median's own arithmetic on them.
-        half = d2.size // 2
-        d2 = np.partition(d2, half)
-        d2 = d2[half:half + 1] if d2.size % 2 else np.array([d2[:half].max(), d2[half]])
+        # The middle one or two squared distances (``_middle_pair``; their square roots are
+        # the middle distances: the root keeps the order), then np.median's own arithmetic
+        # on them.
+        low, high = _middle_pair(d2)
+        d2 = np.array([high] if d2.size % 2 else [low, high], dtype=np.float32)
     return max(float(np.median(np.sqrt(d2))), 1e-3)
 
 
