@@ -322,16 +322,22 @@ def test_band_refinement_changes_only_the_band_and_keeps_the_error_low():
     assert error_rate(fine.mask, truth) <= error_rate(coarse.mask, truth) + 1e-9
 
 
+def _solver_problem(seed):
+    # A 30 x 40 grid's unaries, 8-neighbour pair weights and its first column hard background.
+    rng = np.random.default_rng(seed)
+    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
+    pw = rng.random((4, 30, 40))
+    hard = np.zeros((30, 40), bool)
+    hard[:, 0] = True
+    return u1, u0, pw, hard
+
+
 @pytest.mark.parametrize('solver_class', [seg._CutSolver, seg._FlowSolver])
 def test_incremental_k_sequence_equals_fresh_cuts(solver_class):
     # Lowering K = raising the unary scale by adding t-link capacity to the solved graph:
     # every step must reach the minimum energy of a graph built from scratch, and the
     # push-relabel solver the very mask of a fresh BK cut.
-    rng = np.random.default_rng(3)
-    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
-    pw = rng.random((4, 30, 40))
-    hard = np.zeros((30, 40), bool)
-    hard[:, 0] = True
+    u1, u0, pw, hard = _solver_problem(3)
     solver = solver_class(pw, hard)
     masks = []
     for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
@@ -350,11 +356,7 @@ def test_incremental_k_sequence_equals_fresh_cuts(solver_class):
 def test_flow_solver_look_ahead_gives_the_sequences_masks():
     # The later scale cut from scratch on the look-ahead thread: the same masks as the cut
     # continued through the earlier scales, and the sequence goes on from its flow.
-    rng = np.random.default_rng(4)
-    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
-    pw = rng.random((4, 30, 40))
-    hard = np.zeros((30, 40), bool)
-    hard[:, 0] = True
+    u1, u0, pw, hard = _solver_problem(4)
     plain, ahead = seg._FlowSolver(pw, hard), seg._FlowSolver(pw, hard)
     ahead.ahead(u1, u0, 0.7)
     for scale in (0.05, 0.2, 0.7, 2.0, 6.0):
@@ -372,11 +374,7 @@ def test_bk_solver_takes_the_look_ahead_cut_when_done_and_cancels_it_otherwise()
     # BK takes the push-relabel cut from scratch when it is done by then (its own graph then
     # goes on from the earlier scale), and cancels it and cuts itself when it is not: the
     # same masks as BK alone either way.
-    rng = np.random.default_rng(6)
-    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
-    pw = rng.random((4, 30, 40))
-    hard = np.zeros((30, 40), bool)
-    hard[:, 0] = True
+    u1, u0, pw, hard = _solver_problem(6)
     scales = (0.05, 0.2, 0.7, 2.0, 6.0)
     plain = [seg._CutSolver(pw, hard).solve(u1, u0, scale) for scale in scales]
     taken = seg._CutSolver(pw, hard)
@@ -402,11 +400,7 @@ def test_bk_solver_takes_the_look_ahead_cut_when_done_and_cancels_it_otherwise()
 @pytest.mark.parametrize('steps, tolerance, cuts', [(2, 0.0, 2), (3, 0.0, 3), (5, 0.9, 2),
                                                     (5, 0.5, 3), (5, 0.1, 4), (5, 0.0, 5)])
 def test_k_sequence_the_same_by_either_solver(steps, tolerance, cuts):
-    rng = np.random.default_rng(5)
-    u1, u0 = rng.random((30, 40)), rng.random((30, 40))
-    pw = rng.random((4, 30, 40))
-    hard = np.zeros((30, 40), bool)
-    hard[:, 0] = True
+    u1, u0, pw, hard = _solver_problem(5)
     params = SegmentationParams(k=0.5, k_ratio=0.25, k_steps=steps, k_tolerance=tolerance)
     flow = seg._k_sequence(seg._FlowSolver(pw, hard), u1, u0, params)
     bk = seg._k_sequence(seg._CutSolver(pw, hard), u1, u0, params)
