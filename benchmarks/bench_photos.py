@@ -35,14 +35,13 @@ def main() -> int:
     args = parser.parse_args()
     params = load_params(args.params)
     summary = []
-    warm = True
+    # numba's cache load and OpenCV's start-up, not timed (0.7 s on rfc's first image).
+    warm_up = ('warm-up', *photo_scene(0, **KINDS[args.kinds[0]]))
+    for m in METHODS:
+        evaluate([warm_up], params, m)
     for kind in args.kinds:
         loaded = [(f'{kind}_{seed:02d}', *photo_scene(seed, **KINDS[kind]))
                   for seed in range(args.count)]
-        if warm:   # numba's cache load and OpenCV's start-up, not timed (0.7 s on rfc's first)
-            for m in METHODS:
-                evaluate(loaded[:1], params, m)
-            warm = False
         table = {m: [] for m in METHODS}
         for i, sample in enumerate(loaded):
             for m in METHODS:
