@@ -1158,6 +1158,25 @@ def test_median_is_numpys():
             assert seg._median(values).dtype == np.float32
 
 
+def test_middle_pair_of_many_values_is_numpys_selection():
+    # From 20000 values on, the radix selection on the values' bits: negative values, ties,
+    # zeros of both signs and magnitudes far apart, odd and even counts.
+    rng = np.random.default_rng(7)
+    cases = [rng.normal(size=20000), rng.integers(-3, 4, size=20001),
+             rng.random(30001) ** 2 * 100, rng.normal(size=25000) * 10.0 ** rng.integers(
+                 -30, 30, size=25000), np.concatenate([np.zeros(15000), -np.zeros(10000),
+                                                       np.ones(5)]),
+             np.full(40000, 3.5)]
+    for values in cases:
+        values = values.astype(np.float32)
+        k = values.size // 2
+        chosen = np.partition(values, k)
+        low, high = seg._middle_pair(values)
+        assert high == chosen[k]
+        assert low == (chosen[k] if values.size % 2 else chosen[:k].max())
+        assert seg._median(values) == np.median(values)
+
+
 def test_a_short_gap_in_a_straight_outline_is_closed_before_the_rim_cut():
     # A plate whose dark outline misses 20 pixels of its left edge (and 50 of its right
     # one: two rim pieces); the cut's mask leaks through the left gap onto a patch of table.

@@ -2981,10 +2981,62 @@ def _tint_frame(lab, inside):
 
 @numba.njit(cache=True, nogil=True)
 def _middle_pair(values):
-    # The (n - 1) // 2-th and the n // 2-th smallest of n > 0 float32 values, by selection.
-    k = values.size // 2
-    chosen = np.partition(values, k)
-    return (chosen[k] if values.size % 2 else chosen[:k].max()), chosen[k]
+    # The (n - 1) // 2-th and the n // 2-th smallest of n > 0 float32 values (no NaN), by
+    # selection: numba's np.partition below 20000 values, a radix selection on the values'
+    # bits above (numba's partition grows faster than n: 0.4 ms for 20000 of a box's pair
+    # distances, 10.7 ms for the 430k of a 937 x 916 box, where the radix selection takes
+    # 1.6 and numpy's partition 0.6 with the GIL held).
+    n = values.size
+    if n < 20000:
+        k = n // 2
+        chosen = np.partition(values, k)
+        return (chosen[k] if n % 2 else chosen[:k].max()), chosen[k]
+    bits = np.ascontiguousarray(values).view(np.uint32)
+    # First the top 16 bits of the order-keeping keys, then the low 16 bits of the keys in
+    # the buckets that hold the two ranks.
+    top = np.zeros(65536, dtype=np.int64)
+    for i in range(n):
+        top[_order_key(bits[i]) >> np.uint32(16)] += 1
+    first, second = (n - 1) // 2, n // 2
+    top_first, below_first = _rank_bucket(top, first)
+    top_second, below_second = _rank_bucket(top, second)
+    low_first = np.zeros(65536, dtype=np.int64)
+    low_second = low_first if top_second == top_first else np.zeros(65536, dtype=np.int64)
+    for i in range(n):
+        key = _order_key(bits[i])
+        high = key >> np.uint32(16)
+        if high == top_first:
+            low_first[key & np.uint32(0xFFFF)] += 1
+        elif high == top_second:
+            low_second[key & np.uint32(0xFFFF)] += 1
+    keys = np.empty(2, dtype=np.uint32)
+    keys[0] = (np.uint32(top_first) << np.uint32(16)) | \
+        np.uint32(_rank_bucket(low_first, first - below_first)[0])
+    keys[1] = (np.uint32(top_second) << np.uint32(16)) | \
+        np.uint32(_rank_bucket(low_second, second - below_second)[0])
+    for j in range(2):
+        keys[j] = keys[j] ^ np.uint32(0x80000000) if keys[j] >> np.uint32(31) else ~keys[j]
+    chosen = keys.view(np.float32)
+    return chosen[0], chosen[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _order_key(bits):
+    # A float32's bits (uint32) as a key in the floats' order: the sign bit set on positive
+    # values, every bit flipped on negative ones.
+    return ~bits if bits >> np.uint32(31) else bits | np.uint32(0x80000000)
+
+
+@numba.njit(cache=True, nogil=True)
+def _rank_bucket(counts, rank):
+    # The bucket that holds the rank-th (0-based) of the values counted in ``counts``, and
+    # how many lie in the buckets before it.
+    below = 0
+    bucket = 0
+    while below + counts[bucket] <= rank:
+        below += counts[bucket]
+        bucket += 1
+    return bucket, below
 
 
 def _median(values):
