@@ -172,7 +172,7 @@ def test_downscale_block_means_and_blocks_with_any_polygon_pixel():
         h, w = rng.integers(20, 90, 2)
         crop = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
         inside = rng.random((h, w)) < 0.01
-        small, blocks = seg._downscale(crop, inside, factor)
+        small, blocks = seg._block_means(crop, factor), seg._blocks_inside(inside, factor)
         hc, wc = -(-h // factor), -(-w // factor)
         pad = ((0, hc * factor - h), (0, wc * factor - w))
         expected = np.pad(inside, pad).reshape(hc, factor, wc, factor).any(axis=(1, 3))

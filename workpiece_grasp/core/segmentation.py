@@ -567,6 +567,7 @@ Choices of ours (METHOD.md marks them **(ours)**):
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
 """
 import ctypes
+import functools
 import os
 import threading
 import time
@@ -1376,23 +1377,23 @@ def segment(image, polygon, params: SegmentationParams = SegmentationParams(),
     roi = _roi(inside_full)
     y0, y1, x0, x1 = roi
     if params.method == 'rfc':
-        surround, surround_chroma, lab = None, None, None
+        surroundings, lab = None, None
         if params.surround_overlap > 0:
             b0, b1, c0, c1 = _background_band(inside_full, roi)
             band_lab = cv2.cvtColor(np.ascontiguousarray(img[b0:b1, c0:c1]), cv2.COLOR_RGB2Lab)
             band = ~inside_full[b0:b1, c0:c1]
-            surround, surround_chroma = _lab_histograms(band_lab, band)
+            # (Counted once the rim lines are under way: ``_rfc``.)
+            surroundings = functools.cache(lambda: _lab_histograms(band_lab, band))
             # The region of interest lies in the band's box: its CIELAB is converted already.
             lab = np.ascontiguousarray(band_lab[y0 - b0:y1 - b0, x0 - c0:x1 - c0])
         crop, inside = img[y0:y1, x0:x1], inside_full[y0:y1, x0:x1]
-        roi_mask, result = _rfc(crop, inside, params, surround, lab, surround_chroma)
+        roi_mask, result = _rfc(crop, inside, params, surroundings, lab)
         if params.scale > 1 and params.fallback_fill < 1.0 and \
                 np.count_nonzero(roi_mask) >= params.fallback_fill * np.count_nonzero(inside):
             # The polygon is drawn round the target: a mask that fills it found no edge (a
             # texture the coarse blocks blur into the target's look). Once at full size.
             t_first = result.timings
-            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surround, lab,
-                                    surround_chroma)
+            roi_mask, result = _rfc(crop, inside, params.with_(scale=1), surroundings, lab)
             result.timings = {**{f'first_{k}': v for k, v in t_first.items()},
                               **result.timings}
             result.fallback = True
@@ -1573,20 +1574,31 @@ def _flat(levels) -> np.ndarray:
     return (levels >= LEVELS // 2).all(axis=0)
 
 
-def _downscale(crop, inside, factor):
-    # Block means of the image (INTER_AREA on a copy padded to whole blocks, its edge
-    # pixels repeated) and the blocks that hold any pixel inside the polygon.
-    if factor == 1:
-        return crop, inside
-    h, w = inside.shape
+def _block_padding(shape, factor):
+    # The blocks' grid (rows, columns) and the padding (top, bottom, left, right) to it.
+    h, w = shape[:2]
     hc, wc = -(-h // factor), -(-w // factor)
-    pad = (0, hc * factor - h, 0, wc * factor - w)
+    return (hc, wc), (0, hc * factor - h, 0, wc * factor - w)
+
+
+def _block_means(crop, factor):
+    # Block means of the image: INTER_AREA on a copy padded to whole blocks, its edge pixels
+    # repeated.
+    if factor == 1:
+        return crop
+    (hc, wc), pad = _block_padding(crop.shape, factor)
     img = cv2.copyMakeBorder(np.ascontiguousarray(crop), *pad, cv2.BORDER_REPLICATE)
-    small = cv2.resize(img, (wc, hc), interpolation=cv2.INTER_AREA)
+    return cv2.resize(img, (wc, hc), interpolation=cv2.INTER_AREA)
+
+
+def _blocks_inside(inside, factor):
+    # The blocks that hold any pixel inside the polygon.
+    if factor == 1:
+        return inside
+    (hc, wc), pad = _block_padding(inside.shape, factor)
     # A block's mean of the 0 / 1 mask (float32) is positive exactly when it holds a pixel.
     marks = cv2.copyMakeBorder(inside.astype(np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
-    blocks = cv2.resize(marks, (wc, hc), interpolation=cv2.INTER_AREA) > 0
-    return small, blocks
+    return cv2.resize(marks, (wc, hc), interpolation=cv2.INTER_AREA) > 0
 
 
 def _rfc_terms(image, inside, params, exclude=None, surround=None):
@@ -1688,15 +1700,15 @@ def _labelling_energies(unary_object, unary_background, pairs, inside, scale):
 BK_LOOK_AHEAD_RATIO = 1.5
 
 
-def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
+def _rfc(crop, inside, params, surroundings=None, lab=None):
     """The rfc method on a region of interest: a cut at 1 / ``scale`` resolution, then an
-    exact cut in a band around its boundary at full resolution. surround, surround_chroma:
-    the colour and the a*, b* histograms of the band round the polygon
-    (``_lab_histograms``) or None. lab: optional, the crop's 8-bit CIELAB (cv2) when
-    converted already."""
+    exact cut in a band around its boundary at full resolution. surroundings: None, or a
+    function of no arguments that returns the colour and the a*, b* histograms of the band
+    round the polygon (``_lab_histograms``). lab: optional, the crop's 8-bit CIELAB (cv2)
+    when converted already."""
     timings = {}
     factor = int(params.scale)
-    small, small_inside = _downscale(crop, inside, factor)
+    small_inside = _blocks_inside(inside, factor)
     # The rim lines serve the seeds (no seed inside a hole's or a bay's rim) and the rim check.
     # They and the outline's carried-on pieces (the lines alone) are drawn on the second
     # thread while the features are computed here; the seeds wait for the lines' hulls.
@@ -1709,6 +1721,10 @@ def _rfc(crop, inside, params, surround=None, lab=None, surround_chroma=None):
         if params.face_level > 0 or params.rim_gap > 0:
             outline = _LOOK_AHEAD.submit(lambda: _outline_pieces(rim.result()[0], inside,
                                                                  params.rim_gap))
+    # The block means and the surroundings' histograms meanwhile (the second thread's chain
+    # runs into the look-ahead cut).
+    small = _block_means(crop, factor)
+    surround, surround_chroma = (None, None) if surroundings is None else surroundings()
     unary_object, unary_background, pairs, seeds, separable, times = _rfc_terms(
         small, small_inside, params, hulls.result if params.rim_level > 0 else None,
         surround)
