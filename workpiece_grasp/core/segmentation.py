@@ -1766,9 +1766,15 @@ def _rfc(crop, inside, params, surroundings=None, lab=None):
             _face_barriers, lines.rim, outline.result()[0], inside)
         hole_rims = _LOOK_AHEAD.submit(_reach_holes, cutting, mask, inside,
                                        params.band_radius if refining else 0, params)
-        # And the soft edges' gradients.
+        # And the soft edges' gradients, then what the tint rule and the clipped outlines
+        # measure apart from the mask (needed at the rim check's end; done in the refine,
+        # that thread is free for the steps and the soft edges when the rim check begins).
         gradients = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_gradients, lines.lightness)
+        tints = None if params.hole_tint <= 0 and params.face_tint <= 0 else \
+            _LOOK_AHEAD.submit(_tint_frame, lines.lab, inside)
+        clipping = None if params.bay_share <= 0 else _LOOK_AHEAD.submit(
+            _clipping, crop, lines.lab, inside)
     if refining:
         t = time.perf_counter()
         mask, result.band_pixels = _refine(crop, inside, mask, params, ks[-1], crop_lab,
@@ -1784,12 +1790,6 @@ def _rfc(crop, inside, params, surroundings=None, lab=None):
             _early_steps(lines.lightness, mask, params.hole_step)
         soft = None if params.hole_soft <= 0 else _LOOK_AHEAD.submit(
             _soft_edges, lines.lightness, mask, params.hole_soft, gradients.result())
-        # Then what the tint rule and the clipped outlines measure apart from the mask
-        # (needed a dozen ms later: not ahead of the steps and the soft edges).
-        tints = None if params.hole_tint <= 0 and params.face_tint <= 0 else \
-            _LOOK_AHEAD.submit(_tint_frame, lines.lab, inside)
-        clipping = None if params.bay_share <= 0 else _LOOK_AHEAD.submit(
-            _clipping, crop, lines.lab, inside)
         refined = mask
         mask = _rim_cut(cutting, mask, params.rim_share, params.hole_arc, params.hole_cover,
                         hole_rims.result())
