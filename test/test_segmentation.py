@@ -1159,10 +1159,10 @@ def test_median_is_numpys():
 
 
 def test_middle_pair_of_many_values_is_numpys_selection():
-    # From 20000 values on, the radix selection on the values' bits: negative values, ties,
+    # From 10000 values on, the radix selection on the values' bits: negative values, ties,
     # zeros of both signs and magnitudes far apart, odd and even counts.
     rng = np.random.default_rng(7)
-    cases = [rng.normal(size=20000), rng.integers(-3, 4, size=20001),
+    cases = [rng.normal(size=10000), rng.integers(-3, 4, size=20001),
              rng.random(30001) ** 2 * 100, rng.normal(size=25000) * 10.0 ** rng.integers(
                  -30, 30, size=25000), np.concatenate([np.zeros(15000), -np.zeros(10000),
                                                        np.ones(5)]),

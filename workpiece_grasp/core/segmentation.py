@@ -2463,7 +2463,7 @@ def _lightness_steps(lightness, level: float) -> np.ndarray:
     blurred = cv2.GaussianBlur(lightness, (0, 0), 1.0)
     ok = valid[:, 1:] & valid[:, :-1]
     diffs = np.abs(np.diff(blurred[::4], axis=1))[ok]
-    noise = max(float(np.median(diffs)) if diffs.size else 0.25, 0.25)
+    noise = max(float(_median(diffs)) if diffs.size else 0.25, 0.25)
     steps = cv2.morphologyEx(blurred, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) \
         > level * noise
     # One pixel wider: a ring's weak spots, where noise drops a step below the level, close.
@@ -2525,7 +2525,7 @@ def _soft_edges(lightness, mask, level: float, gradients=None) -> np.ndarray:
     # Canny on the gradients in units of 1/16 of that median (int16, as it wants, saturated).
     every = (slice(None, None, 2), slice(None, None, 2))
     magnitude = cv2.magnitude(gx[every], gy[every])[mask[every]]
-    scale = 16.0 / max(float(np.median(magnitude)) if magnitude.size else 0.0, 1e-3)
+    scale = 16.0 / max(float(_median(magnitude)) if magnitude.size else 0.0, 1e-3)
     return cv2.Canny(cv2.addWeighted(gx, scale, gx, 0.0, 0.0, dtype=cv2.CV_16S),
                      cv2.addWeighted(gy, scale, gy, 0.0, 0.0, dtype=cv2.CV_16S),
                      0.4 * level * 16.0, level * 16.0, L2gradient=True)
@@ -2998,12 +2998,12 @@ def _tint_frame(lab, inside):
 @numba.njit(cache=True, nogil=True)
 def _middle_pair(values):
     # The (n - 1) // 2-th and the n // 2-th smallest of n > 0 float32 values (no NaN), by
-    # selection: numba's np.partition below 20000 values, a radix selection on the values'
-    # bits above (numba's partition grows faster than n: 0.4 ms for 20000 of a box's pair
-    # distances, 10.7 ms for the 430k of a 937 x 916 box, where the radix selection takes
-    # 1.6 and numpy's partition 0.6 with the GIL held).
+    # selection: numba's np.partition below 10000 values, a radix selection on the values'
+    # bits above (numba's partition grows faster than n: 0.06 ms for 5000 of a box's pair
+    # distances, 0.4 for 20000, 10.7 for the 430k of a 937 x 916 box, where the radix
+    # selection takes 0.16, 0.22 and 1.6 ms, and numpy's partition 0.6 with the GIL held).
     n = values.size
-    if n < 20000:
+    if n < 10000:
         k = n // 2
         chosen = np.partition(values, k)
         return (chosen[k] if n % 2 else chosen[:k].max()), chosen[k]
