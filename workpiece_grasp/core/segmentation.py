@@ -562,6 +562,24 @@ Choices of ours (METHOD.md marks them **(ours)**):
   black-hat as a union of three rectangles (exact, 0.9 to 2.4 against 0.6 to 1.6 ms); 4
   interleaved histograms for the noise (no faster); OpenCV's other labellings (SAUF, BBDT:
   no faster, SAUF's labels differ).
+  An eleventh round, the same masks on the 80 scenes: the middle pair of 10000 values or
+  more by a radix selection on the float32 bits (``_middle_pair``: numba's np.partition took
+  10.7 ms for the 430k pair distances of a 937 x 916 box, twice a box; this 1.6), and the
+  steps' noise and the soft edges' median gradient through it (numpy's median, with the GIL
+  held, on 100k to 215k values); the rim lines submitted before the block means and the
+  surroundings' histograms (the second thread's chain into the look-ahead cut 5 to 7 ms
+  sooner); the tint frame and the clipping measured during the refine. Interleaved, best of
+  3 on the 50 tuning scenes, load 1.1 to 1.7, each step against the one before: sums 0.953,
+  0.992, 0.985, 0.974. Tried and dropped: the refine's band cut by push-relabel on its edge
+  list (exact, the same masks on the 80: 0.84 of BK's time on the band, 0.991 of the
+  whole; BK, the issue's solver, kept); push-relabel with float32 capacities (the same masks
+  on the 17 push-relabel scenes of the 50, 0.94 of their cuts' time, its exactness no
+  longer BK's); a wave after each global relabelling, every node in order of decreasing
+  distance pushing down (it moves 96 % of the excess in 2 to 3 ms, and the rest takes the
+  same time: 0.99); BK on the residual graph after that wave (4 to 6 times slower); the
+  Hough transform at 1 degree rather than 0.5 (half its 5 to 24 ms; 0.579 -> 0.588 % on
+  the 50, 1.421 -> 1.426 % held out); the coarse cut at scale 4 (held out 1.421 -> 2.30 %);
+  the 4-neighbourhood (0.579 -> 0.970 % on the 50).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
