@@ -114,3 +114,24 @@ def test_an_interrupt_wrapped_in_a_system_error_is_the_stop(cause, code):
                           timeout=120)
     assert done.returncode == code, done.stderr[-1500:]
     assert ('Traceback' in done.stderr) == (code != 0), done.stderr[-1500:]
+
+
+@pytest.mark.usefixtures('ros_domain')
+def test_a_blocked_teardown_still_exits_0():
+    # A node whose destroy_node never returns (rclpy's native teardown once blocked so until
+    # the SIGKILL): the process leaves after TEARDOWN_LIMIT_S with exit 0 and says why.
+    program = ('import sys, time\nfrom rclpy.node import Node\n'
+               'from workpiece_grasp.nodes import common\n'
+               'common.TEARDOWN_LIMIT_S = 1.0\n'
+               'class Stuck(Node):\n'
+               '    def __init__(self):\n'
+               '        super().__init__("stuck")\n'
+               '        self.create_timer(0.1, self.stop)\n'
+               '    def stop(self):\n        raise KeyboardInterrupt\n'
+               '    def destroy_node(self):\n        time.sleep(600)\n'
+               'sys.exit(common.run_node(Stuck))')
+    done = subprocess.run([sys.executable, '-c', program], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-1500:]
+    assert 'teardown still blocked after 1 s' in done.stderr, done.stderr[-1500:]
+    assert 'destroy_node' in done.stderr   # the stack dump shows where

@@ -6,6 +6,7 @@ import gc
 import os
 from pathlib import Path
 import signal
+import threading
 import time
 
 import rclpy
@@ -171,15 +172,40 @@ def run_node(node_factory, args=None, executor_factory=None):
         if not _from_interrupt(exc):
             raise
     finally:
+        watchdog = _teardown_watchdog(TEARDOWN_LIMIT_S)
         if node is not None:
             node.destroy_node()
         try:
             rclpy.try_shutdown()
         except RCLError:
             pass   # SIGINT's own shutdown of the context came between the check and the call
+        watchdog.cancel()
         _forget_caught_keyboard_interrupt()
         gc.freeze()
     return 0
+
+
+# Seconds the node's teardown (destroy_node, the context's shutdown) may take before the
+# process leaves without it (``_teardown_watchdog``): well within the 20 s that
+# ``orchestration.processes`` waits for a stopped node before its SIGKILL.
+TEARDOWN_LIMIT_S = 8.0
+
+
+def _teardown_watchdog(seconds: float) -> threading.Timer:
+    """A timer that, unless cancelled within ``seconds``, writes every thread's stack to
+    stderr and ends the process with exit 0. The node has stopped by then, and the process
+    is leaving: once in a full test run rclpy's destroy_node blocked inside the node's
+    native teardown (capture_node, stopped before its first capture, no callback running:
+    its main thread alone, in ``destroy_when_not_in_use``) until the SIGKILL, exit -9."""
+    def leave():
+        os.write(2, f'node teardown still blocked after {seconds:g} s: leaving without '
+                    f'it\n'.encode())
+        faulthandler.dump_traceback(all_threads=True)
+        os._exit(0)
+    timer = threading.Timer(seconds, leave)
+    timer.daemon = True
+    timer.start()
+    return timer
 
 
 def _from_interrupt(exc: BaseException) -> bool:
