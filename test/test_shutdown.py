@@ -23,6 +23,14 @@ MODULES = {
 DEADLINE = 120.0  # s for each exit: imports, rclpy.init and teardown on a loaded machine
 
 
+def _exit_stderr(args, code, cwd=None) -> str:
+    # Runs this Python with ``args``, checks its exit code, returns its stderr.
+    done = subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                          timeout=DEADLINE, cwd=cwd)
+    assert done.returncode == code, done.stderr[-1500:]
+    return done.stderr
+
+
 @pytest.mark.usefixtures('ros_domain')
 def test_sigint_while_starting_exits_0(tmp_path):
     procs = {name: start_node(module, log=tmp_path / f'{name}.log')
@@ -74,10 +82,8 @@ def test_context_shut_down_before_the_node_is_made_exits_0():
                'from workpiece_grasp.nodes.common import run_node\n'
                'def made_after_shutdown():\n    rclpy.shutdown()\n    return Node("late")\n'
                'sys.exit(run_node(made_after_shutdown))')
-    done = subprocess.run([sys.executable, '-c', program], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr[-1500:]
-    assert 'Traceback' not in done.stderr, done.stderr[-1500:]
+    stderr = _exit_stderr(['-c', program], 0)
+    assert 'Traceback' not in stderr, stderr[-1500:]
 
 
 @pytest.mark.usefixtures('ros_domain')
@@ -92,10 +98,8 @@ def test_keyboard_interrupt_through_pyrun_string_exits_0(tmp_path):
         'run.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]\n'
         'def interrupted():\n    run(b"raise KeyboardInterrupt", 257, {}, {})\n'
         'if __name__ == "__main__":\n    sys.exit(run_node(interrupted))\n')
-    done = subprocess.run([sys.executable, '-m', 'interrupted_node'], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-1500:]
-    assert 'Traceback' not in done.stderr, done.stderr[-1500:]
+    stderr = _exit_stderr(['-m', 'interrupted_node'], 0, cwd=tmp_path)
+    assert 'Traceback' not in stderr, stderr[-1500:]
 
 
 @pytest.mark.usefixtures('ros_domain')
@@ -110,10 +114,8 @@ def test_an_interrupt_wrapped_in_a_system_error_is_the_stop(cause, code):
                '    except BaseException as exc:\n'
                '        raise SystemError("returned a result with an exception set") from exc\n'
                'sys.exit(run_node(planning))')
-    done = subprocess.run([sys.executable, '-c', program], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == code, done.stderr[-1500:]
-    assert ('Traceback' in done.stderr) == (code != 0), done.stderr[-1500:]
+    stderr = _exit_stderr(['-c', program], code)
+    assert ('Traceback' in stderr) == (code != 0), stderr[-1500:]
 
 
 @pytest.mark.usefixtures('ros_domain')
@@ -130,8 +132,6 @@ def test_a_blocked_teardown_still_exits_0():
                '    def stop(self):\n        raise KeyboardInterrupt\n'
                '    def destroy_node(self):\n        time.sleep(600)\n'
                'sys.exit(common.run_node(Stuck))')
-    done = subprocess.run([sys.executable, '-c', program], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr[-1500:]
-    assert 'teardown still blocked after 1 s' in done.stderr, done.stderr[-1500:]
-    assert 'destroy_node' in done.stderr   # the stack dump shows where
+    stderr = _exit_stderr(['-c', program], 0)
+    assert 'teardown still blocked after 1 s' in stderr, stderr[-1500:]
+    assert 'destroy_node' in stderr   # the stack dump shows where
