@@ -148,7 +148,10 @@ def main() -> int:
     samples = find_samples(folder)[:args.limit or None]
     params = load_params(args.params)
     loaded = [_load(s) for s in samples]
-    evaluate(loaded[:1], params, 'rfc')  # numba's cache load and OpenCV start-up, not timed
+    # numba's cache loads (or compiles, after a change of the source) and OpenCV's start-up,
+    # not timed: the kernels that the first sample does not reach, then that sample.
+    seg.load_kernels(params)
+    evaluate(loaded[:1], params, 'rfc')
     load_before, probe_before = os.getloadavg(), machine_probe()
     table = {m: [] for m in METHODS}
     cpu = []   # rfc's processor time per image, all the process's threads together
