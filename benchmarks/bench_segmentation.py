@@ -105,8 +105,8 @@ def solver_study(loaded, params, repeats=3):
     for name, image, polygon, _truth in loaded:
         inside_full = seg.polygon_mask(polygon, image.shape[:2])
         y0, y1, x0, x1 = seg._roi(inside_full)
-        small, inside = seg._downscale(image[y0:y1, x0:x1], inside_full[y0:y1, x0:x1],
-                                       int(params.scale))
+        small = seg._block_means(image[y0:y1, x0:x1], int(params.scale))
+        inside = seg._blocks_inside(inside_full[y0:y1, x0:x1], int(params.scale))
         u1, u0, pairs, _, _, _ = seg._rfc_terms(small, inside, params)
         best, masks = {}, {}
         for _ in range(repeats):
