@@ -6,6 +6,7 @@ import gc
 import os
 from pathlib import Path
 import signal
+import sys
 import threading
 import time
 
@@ -198,6 +199,11 @@ def _teardown_watchdog(seconds: float) -> threading.Timer:
     native teardown (capture_node, stopped before its first capture, no callback running:
     its main thread alone, in ``destroy_when_not_in_use``) until the SIGKILL, exit -9."""
     def leave():
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()   # (os._exit does not: what the node wrote, then the note)
+            except (OSError, ValueError, AttributeError):
+                pass
         os.write(2, f'node teardown still blocked after {seconds:g} s: leaving without '
                     f'it\n'.encode())
         faulthandler.dump_traceback(all_threads=True)
