@@ -1528,7 +1528,7 @@ def _noise_unit(feats, valid=None) -> float:
     return max(float(np.median(np.sqrt(d2))), 1e-3)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pair_sq_differences(feats, valid, step):
     # Squared feature distance (float32, summed channel by channel from 0, as
     # ``neighbour_sq_differences``) of each pair of pixels ``step`` apart in a row or a
@@ -2370,7 +2370,7 @@ def _unlike_surroundings(faces, lab, seeds, surround_chroma) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _likelier_there(lab, there, own, bins, first):
     # H x W bool: the pixels of 8-bit CIELAB ``lab`` whose joint bin of channels ``first``
     # to 2 (``bins`` levels each, as ``_lab_histograms``) is at least SURROUND_LEAST of
@@ -3897,7 +3897,7 @@ def _refine(crop, inside, coarse, params, k, lab=None, early=None):
     return mask, int(cost_object.size)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _band_links(first, second, node, side, weight, cost_object, cost_background):
     # The band's n-links (both ends in the band: node ids and weights, in edge order) and,
     # added in place in edge order, the Potts terms to fixed neighbours as t-link costs: paid
@@ -3968,7 +3968,7 @@ def _lab_histograms(lab, where):
     return colour / count, chroma / count
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _joint_bin_counts(lab, where):
     # How many of the ``where`` pixels fall in each joint bin of ``_lab_histograms``' two
     # (int64), in one pass: no bin image and no gathered copy. The bin widths are constants
