@@ -568,9 +568,11 @@ Choices of ours (METHOD.md marks them **(ours)**):
   steps' noise and the soft edges' median gradient through it (numpy's median, with the GIL
   held, on 100k to 215k values); the rim lines submitted before the block means and the
   surroundings' histograms (the second thread's chain into the look-ahead cut 5 to 7 ms
-  sooner); the tint frame and the clipping measured during the refine. Interleaved, best of
-  3 on the 50 tuning scenes, load 1.1 to 1.7, each step against the one before: sums 0.953,
-  0.992, 0.985, 0.974. Tried and dropped: the refine's band cut by push-relabel on its edge
+  sooner); the tint frame and the clipping measured during the refine; the last four
+  kernels that held the GIL (``_pair_sq_differences``, ``_likelier_there``, ``_band_links``,
+  ``_joint_bin_counts``) without it. Interleaved, best of 3 on the 50 tuning scenes, load
+  1.1 to 1.7, each step against the one before: sums 0.953, 0.992, 0.985, 0.974, 0.991.
+  Tried and dropped: the refine's band cut by push-relabel on its edge
   list (exact, the same masks on the 80: 0.84 of BK's time on the band, 0.991 of the
   whole; BK, the issue's solver, kept); push-relabel with float32 capacities (the same masks
   on the 17 push-relabel scenes of the 50, 0.94 of their cuts' time, its exactness no
