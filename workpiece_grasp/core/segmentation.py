@@ -581,7 +581,10 @@ Choices of ours (METHOD.md marks them **(ours)**):
   same time: 0.99); BK on the residual graph after that wave (4 to 6 times slower); the
   Hough transform at 1 degree rather than 0.5 (half its 5 to 24 ms; 0.579 -> 0.588 % on
   the 50, 1.421 -> 1.426 % held out); the coarse cut at scale 4 (held out 1.421 -> 2.30 %);
-  the 4-neighbourhood (0.579 -> 0.970 % on the 50).
+  the 4-neighbourhood (0.579 -> 0.970 % on the 50); without the look-ahead, the refine's box
+  features of the second K's mask on the second thread while BK cuts the third (a guess at
+  the last box, right in 8 of the 11 such scenes of the 50: sums 1.008 on the 50, 0.995 held
+  out; BK holds the GIL meanwhile, and a wrong guess takes the core the refine then needs).
   Stopping rule: K_i = k * k_ratio^i, stop at the first i >= 1 whose mask differs from the
   previous one by at most ``k_tolerance`` of its area (a segmentation stable under halving
   the smoothness weight follows strong edges, not the noise), else after ``k_steps`` cuts.
