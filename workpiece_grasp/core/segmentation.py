@@ -1361,6 +1361,12 @@ def _facts(facts, mask) -> _MaskFacts:
     return facts if facts is not None and facts.mask is mask else _MaskFacts(mask)
 
 
+def _less(mask, drop):
+    # ``mask`` less ``drop`` (H x W bool each): the same array when nothing is dropped, so
+    # that the next rule reuses its ``_MaskFacts``.
+    return mask & ~drop if drop.any() else mask
+
+
 def _histogram_costs(features, samples_a, samples_b, bins):
     # -log of the smoothed, normalised histograms of two sample sets, looked up per pixel.
     lo = np.minimum(samples_a.min(axis=0), samples_b.min(axis=0))
@@ -1827,10 +1833,9 @@ def _rfc(crop, inside, params, surroundings=None, lab=None):
         facts = None
         if params.hole_step > 0:
             facts = _facts(facts, mask)
-            drop = _step_holes(crop, mask, params.hole_step, params.hole_step_share,
-                               lines.lightness, early=steps, facts=facts)
-            if drop.any():
-                mask = mask & ~drop
+            mask = _less(mask, _step_holes(crop, mask, params.hole_step,
+                                           params.hole_step_share, lines.lightness,
+                                           early=steps, facts=facts))
         if params.face_level > 0:
             facts = _facts(facts, mask)
             faces = _enclosed_faces(lines, inside, mask, params.face_level, params.face_hull,
@@ -1845,22 +1850,17 @@ def _rfc(crop, inside, params, surroundings=None, lab=None):
             # After the faces: a face added above can close the mask round a hole by its
             # outline.
             facts = _facts(facts, mask)
-            drop = _soft_holes(crop, mask, params.hole_soft, params.hole_step_share,
-                               arc_deg=params.hole_soft_arc, edges=soft.result(), facts=facts)
-            if drop.any():
-                mask = mask & ~drop
+            mask = _less(mask, _soft_holes(crop, mask, params.hole_soft,
+                                           params.hole_step_share, arc_deg=params.hole_soft_arc,
+                                           edges=soft.result(), facts=facts))
         if params.bay_share > 0:
             facts = _facts(facts, mask)
-            drop = _bays(mask, lines, None if soft is None else soft.result(),
-                         params.face_level if params.face_level > 0 else 8.0,
-                         params.bay_share, facts=facts)
-            if drop.any():
-                mask = mask & ~drop
+            mask = _less(mask, _bays(mask, lines, None if soft is None else soft.result(),
+                                     params.face_level if params.face_level > 0 else 8.0,
+                                     params.bay_share, facts=facts))
             # A bay whose wall shows on a short arc only.
-            drop = _arc_bays(mask, lines, inside, params.face_level
-                             if params.face_level > 0 else 8.0, params.bay_share)
-            if drop.any():
-                mask = mask & ~drop
+            mask = _less(mask, _arc_bays(mask, lines, inside, params.face_level
+                                         if params.face_level > 0 else 8.0, params.bay_share))
             # A clipped area's straight dark lines: the outline it hides.
             mask = _clipped_outlines(crop, mask, lines, inside, params.bay_share,
                                      clipping=clipping.result())
@@ -2053,13 +2053,9 @@ def _rim_cut(lines, mask, share, hole_arc, hole_cover, holes=None):
         holes = _rim_holes(lines, share * np.count_nonzero(mask), hole_arc, hole_cover, mask)
     # (The pixel counts by count_nonzero: the same as mask.sum()'s, a tenth of its time.)
     if hole_arc > 0:
-        discs = _round_discs(holes.round, mask, share * np.count_nonzero(mask))
-        if discs.any():
-            mask = mask & ~discs
+        mask = _less(mask, _round_discs(holes.round, mask, share * np.count_nonzero(mask)))
     if hole_cover > 0:
-        discs = _hull_discs(holes.hull, mask, share * np.count_nonzero(mask))
-        if discs.any():
-            mask = mask & ~discs
+        mask = _less(mask, _hull_discs(holes.hull, mask, share * np.count_nonzero(mask)))
     box = _box(mask, 2)
     if box is None:
         return mask
@@ -2998,7 +2994,7 @@ def _by_tint(lab, mask, inside, contrast: float, face_level: float, max_share: f
 
 def _tint_frame(lab, inside):
     # ``_by_tint``'s part that does not look at the mask, on the second thread during the
-    # rim check (OpenCV's, without the GIL: 2 to 4 ms of the slowest scenes' rim check): ((y0,
+    # refine (OpenCV's, without the GIL: 2 to 4 ms of the slowest scenes' rim check): ((y0,
     # x0, h, w): the polygon's box's corner and half size; the blurred a*, b* block means,
     # h x w x 2 float32; the unsaturated blocks, the polygon's, h x w bool and uint8), or
     # None for a polygon under 16 pixels across.
@@ -3405,7 +3401,7 @@ def _clipped_outlines(crop, mask, lines, inside, max_share: float, min_length: i
 
 def _clipping(crop, lab, inside, least=0.0):
     # ``_clipped_outlines``' part that does not look at the mask, on the second thread during
-    # the rim check (OpenCV's, without the GIL): how many pixels have L* (cv2's 8 bits) over
+    # the refine (OpenCV's, without the GIL): how many pixels have L* (cv2's 8 bits) over
     # 253 (the cheap test first: every channel at 254 or more makes L* 254 or more), and the
     # polygon's pixels with every channel 254 or more (H x W bool; None when that count is
     # under ``least``).
@@ -4058,7 +4054,8 @@ def load_kernels(params: SegmentationParams = SegmentationParams()) -> None:
     points, middles = np.zeros(1, np.int64), np.zeros((2, 2), np.int64)
     _near_points(points, points, middles[:, 0], middles[:, 1], 2)
     _stamped((2, 2), points, points, *_DISC_17)
-    # The tint rule's medians (that image's tints do not part).
+    # The medians (``_middle_pair``'s selections, compiled whole: that image's are small,
+    # and its tints do not part).
     _median(np.zeros(3, np.float32))
     # The rim cut's regions and the bays' mouth frame, which it does not reach either.
     _largest_labels(np.zeros((2, 2), np.int32), 2, 0.5)
