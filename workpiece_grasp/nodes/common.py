@@ -173,14 +173,18 @@ def run_node(node_factory, args=None, executor_factory=None):
         if not _from_interrupt(exc):
             raise
     finally:
+        # (Cancelled whatever the teardown does: a teardown that raises leaves with its
+        # error, not with the watchdog's exit 0 during the interpreter's finalization.)
         watchdog = _teardown_watchdog(TEARDOWN_LIMIT_S)
-        if node is not None:
-            node.destroy_node()
         try:
-            rclpy.try_shutdown()
-        except RCLError:
-            pass   # SIGINT's own shutdown of the context came between the check and the call
-        watchdog.cancel()
+            if node is not None:
+                node.destroy_node()
+            try:
+                rclpy.try_shutdown()
+            except RCLError:
+                pass   # SIGINT's own shutdown of the context came between check and call
+        finally:
+            watchdog.cancel()
         _forget_caught_keyboard_interrupt()
         gc.freeze()
     return 0
